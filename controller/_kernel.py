@@ -1,0 +1,132 @@
+"""The ensemble's compiled inner loop (numba): every run, step by step, to arrival or time-out.
+
+It calls the *same* component-form functions as the rest of navctl, compiled with numba: the
+strategy laws (:mod:`strategies.laws`), the physics step (:func:`sim_camera.physics.advance`),
+the speed-to-intensity model (:func:`hardware.calibration.intensity_for_speed`) and the merit
+terms (:func:`controller.merit.step_terms`). Nothing here restates a formula.
+
+Parallelism and determinism: runs are grouped in blocks, each block owns one
+``numpy.random.Generator`` and consumes it run after run, and ``prange`` spreads the blocks over
+the cores. A run's random numbers therefore depend only on its block's seed and its place in the
+block, never on the number of threads.
+"""
+
+from __future__ import annotations
+
+import math
+import types
+from typing import Any
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+import strategies.laws
+from controller.merit import step_terms
+from hardware.calibration import intensity_for_speed
+from sim_camera.physics import advance
+from strategies import STRATEGIES
+
+_jit = numba.njit(cache=True, error_model="numpy")
+
+
+def _jit_module(module: types.ModuleType) -> dict[str, Any]:
+    """Compile every function defined in ``module``, so that calls among them resolve.
+
+    numba cannot call a plain Python function, and the laws call their helpers (``angle``,
+    ``nonzero``) and each other. Each function is cloned with a shared globals namespace in
+    which every name is replaced by its compiled version; the module itself is untouched.
+    """
+    namespace = dict(vars(module))
+    for name, obj in vars(module).items():
+        if isinstance(obj, types.FunctionType) and obj.__module__ == module.__name__:
+            clone = types.FunctionType(obj.__code__, namespace, name, obj.__defaults__)
+            namespace[name] = _jit(clone)
+    return namespace
+
+
+_laws = _jit_module(strategies.laws)
+_onoff = _laws[STRATEGIES["onoff"].law.__name__]
+_linscl = _laws[STRATEGIES["linscl"].law.__name__]
+_mindev = _laws[STRATEGIES["mindev"].law.__name__]
+_always_on = _laws[STRATEGIES["always-on"].law.__name__]
+_off = _laws[STRATEGIES["off"].law.__name__]
+_advance = _jit(advance)
+_intensity = _jit(intensity_for_speed)
+_step_terms = _jit(step_terms)
+
+if [s.code for s in STRATEGIES.values()] != [0, 1, 2, 3, 4] or len(STRATEGIES) != 5:
+    raise ImportError("controller._kernel dispatches on strategy codes 0..4: extend _speed()")
+
+
+@_jit
+def _speed(code, x, y, px, py, xt, yt, v_max, alpha0, sigma_t):  # type: ignore[no-untyped-def]
+    if code == 0:
+        return _onoff(x, y, px, py, 0.0, 0.0, xt, yt, v_max, alpha0, sigma_t)
+    if code == 1:
+        return _linscl(x, y, px, py, 0.0, 0.0, xt, yt, v_max, alpha0, sigma_t)
+    if code == 2:
+        return _mindev(x, y, px, py, 0.0, 0.0, xt, yt, v_max, alpha0, sigma_t)
+    if code == 3:
+        return _always_on(x, y, px, py, 0.0, 0.0, xt, yt, v_max, alpha0, sigma_t)
+    return _off(x, y, px, py, 0.0, 0.0, xt, yt, v_max, alpha0, sigma_t)
+
+
+@_jit
+def _run_block(  # type: ignore[no-untyped-def]
+    gen, lo, hi, code, xt, yt, alpha0, v_max, sigma_t, dt, d_t, d_r, epsilon,
+    threshold, slope, max_intensity, max_steps,
+    steps, arrived, sum_y2, energy, path,
+):
+    radius2 = 0.25 * sigma_t * sigma_t
+    for i in range(lo, hi):
+        length = math.hypot(xt[i], yt[i])
+        nx, ny = -yt[i] / length, xt[i] / length
+        x, y, phi, psi = 0.0, 0.0, math.atan2(yt[i], xt[i]), 0.0
+        k, s_y2, s_e, s_path, hit = 0, 0.0, 0.0, 0.0, False
+        while k < max_steps:
+            c = math.cos(psi)
+            px, py = math.cos(phi) * c, math.sin(phi) * c
+            v = _speed(code, x, y, px, py, xt[i], yt[i], v_max, alpha0[i], sigma_t)
+            intensity = _intensity(v, threshold, slope, max_intensity)
+            x1, y1, phi, psi = _advance(
+                x, y, phi, psi, px, py, v,
+                gen.standard_normal(), gen.standard_normal(),
+                gen.standard_normal(), gen.standard_normal(),
+                dt, d_t, d_r, epsilon,
+            )
+            t_y2, t_e, t_path = _step_terms(x, y, x1, y1, 0.0, 0.0, nx, ny, intensity, dt)
+            s_y2 += t_y2
+            s_e += t_e
+            s_path += t_path
+            x, y = x1, y1
+            k += 1
+            if (x - xt[i]) ** 2 + (y - yt[i]) ** 2 <= radius2:
+                hit = True
+                break
+        steps[i], arrived[i] = k, hit
+        sum_y2[i], energy[i], path[i] = s_y2, s_e, s_path
+
+
+@numba.njit(parallel=True, cache=True, error_model="numpy")
+def run_blocks(  # type: ignore[no-untyped-def]
+    generators, bounds, code, xt, yt, alpha0, v_max, sigma_t, dt, d_t, d_r, epsilon,
+    threshold, slope, max_intensity, max_steps,
+    steps, arrived, sum_y2, energy, path,
+):
+    """Run the runs bounds[b]:bounds[b+1] with generators[b], for every block b, in parallel.
+
+    Every run starts at (0, 0), in the plane, pointing at its target (xt[i], yt[i]) (µm).
+    Results go to the output arrays (steps, arrived, sum of y^2, energy, path length).
+    """
+    for b in numba.prange(bounds.shape[0] - 1):
+        block = np.int64(b)  # prange counts in uint64; index in int64 (no unsafe casts)
+        _run_block(generators[block], bounds[block], bounds[block + 1], code, xt, yt, alpha0, v_max,
+                   sigma_t, dt, d_t, d_r, epsilon, threshold, slope, max_intensity, max_steps,
+                   steps, arrived, sum_y2, energy, path)
+
+
+def empty_outputs(n: int) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.float64],
+                                   NDArray[np.float64], NDArray[np.float64]]:
+    """Output arrays for ``n`` runs: steps, arrived, sum of y^2, energy, path."""
+    return (np.zeros(n, np.int64), np.zeros(n, np.bool_), np.zeros(n), np.zeros(n), np.zeros(n))

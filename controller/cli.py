@@ -1,0 +1,202 @@
+"""The ``navctl`` command line.
+
+``navctl --strategy S ...`` is ``navctl run --strategy S ...``. Exit codes (DESIGN.md): 0 success
+(or a run that ended reached/timeout), 1 a run that ended in fault or lost, 2 bad usage or bad
+input (one line on stderr naming the value and what is allowed, no traceback), 130 SIGINT,
+143 SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any, NoReturn
+
+from hardware.errors import ConfigError, HardwareError, InputFileError, NavctlError, PortError
+from strategies import STRATEGIES
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 2, 130, 143
+
+
+class UsageError(ConfigError):
+    """A command-line value is not allowed (exit 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line on stderr and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{self.prog}: {message}")
+
+
+# -- value checks shared by the sub-commands ------------------------------------------------
+
+def _number(text: str, what: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{what} must be a finite number, got {text!r}")
+    return value
+
+
+def strategy_name(text: str) -> str:
+    if text not in STRATEGIES:
+        raise argparse.ArgumentTypeError(
+            f"unknown strategy {text!r}; choose one of: {', '.join(STRATEGIES)}"
+        )
+    return text
+
+
+def alpha0_deg(text: str) -> float:
+    value = _number(text, "alpha0")
+    if not 0.0 < value <= 180.0:
+        raise argparse.ArgumentTypeError(f"alpha0 must be in (0, 180] degrees, got {text}")
+    return value
+
+
+def positive_seconds(text: str) -> float:
+    value = _number(text, "a duration")
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0, got {text}")
+    return value
+
+
+def distance_um(text: str) -> float:
+    value = _number(text, "distance")
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f"distance must be a number of µm > 0, got {text}")
+    return value
+
+
+def nonnegative(text: str) -> float:
+    value = _number(text, "the value")
+    if value < 0.0:
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text}")
+    return value
+
+
+def count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text}")
+    return value
+
+
+def seed_value(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        message = f"seed must be a whole number >= 0, got {text!r}"
+        raise argparse.ArgumentTypeError(message) from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"seed must be a whole number >= 0, got {text}")
+    return value
+
+
+# -- sub-commands ----------------------------------------------------------------------------
+
+Command = Callable[[argparse.Namespace], int]
+
+
+def _add_simulate(sub: Any) -> None:
+    from controller import simulate_cmd
+
+    p = sub.add_parser(
+        "simulate", help="run the vectorised ensemble (the paper's simulation study)",
+        description="Simulate many independent runs per condition. Lists given to --alpha0 and "
+        "--distance make a sweep: one condition per (alpha0, distance) pair.",
+    )
+    p.add_argument("--strategy", type=strategy_name, required=True,
+                   help=f"one of: {', '.join(STRATEGIES)}")
+    p.add_argument("--alpha0", type=alpha0_deg, nargs="+", default=[63.0], metavar="DEG",
+                   help="OnOff/LinScl cone half-angle in degrees, (0, 180] (default 63)")
+    p.add_argument("--distance", type=distance_um, nargs="+", default=[30.0], metavar="UM",
+                   help="start-to-target distance l in µm (default 30)")
+    p.add_argument("--runs", type=count, default=600, help="runs per condition (default 600)")
+    p.add_argument("--seed", type=seed_value, default=0, help="random seed (default 0)")
+    p.add_argument("--dt", type=positive_seconds, default=0.5, metavar="S",
+                   help="sampling period in s (default 0.5)")
+    p.add_argument("--epsilon", type=nonnegative, default=1.0, metavar="E",
+                   help="rotation-control factor: D_R* = E D_R while v = 0 (default 1)")
+    p.add_argument("--max-duration", type=positive_seconds, default=6 * 3600.0, metavar="S",
+                   help="time limit of a run in s (default 21600, six hours)")
+    p.add_argument("--json", action="store_true", help="print one JSON line per condition")
+    p.set_defaults(command=simulate_cmd.main)
+
+
+def build_parser() -> _Parser:
+    parser = _Parser(
+        prog="navctl",
+        description="Closed-loop navigation of a light-driven Janus microswimmer. "
+        "`navctl --strategy S` is `navctl run --strategy S`.",
+    )
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
+    _add_simulate(sub)
+    return parser
+
+
+def _commands(parser: _Parser) -> set[str]:
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return set(action.choices)
+    return set()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``navctl`` console script; returns the exit code."""
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    if args_list and args_list[0] not in _commands(parser) and args_list[0] not in ("-h", "--help"):
+        args_list.insert(0, "run")
+    try:
+        args = parser.parse_args(args_list)
+        if not hasattr(args, "command"):
+            parser.print_help()
+            return EXIT_OK
+        return int(args.command(args))
+    except PortError as exc:
+        return _fail(exc, EXIT_USAGE)
+    except (ConfigError, InputFileError) as exc:
+        return _fail(exc, EXIT_USAGE)
+    except HardwareError as exc:
+        return _fail(exc, EXIT_FAILED)
+    except NavctlError as exc:
+        return _fail(exc, EXIT_FAILED)
+    except KeyboardInterrupt:
+        print("navctl: interrupted", file=sys.stderr)
+        return EXIT_SIGINT
+    except SystemExit as exc:  # --help
+        return int(exc.code or 0) if not isinstance(exc.code, str) else EXIT_USAGE
+
+
+def _fail(exc: BaseException, code: int) -> int:
+    print(f"navctl: error: {exc}" if not str(exc).startswith("navctl") else str(exc),
+          file=sys.stderr)
+    return code
+
+
+def print_json(obj: Any) -> None:
+    """One JSON object on one line of stdout (NaN becomes null)."""
+    print(json.dumps(_finite(obj), separators=(", ", ": ")), flush=True)
+
+
+def _finite(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,16 @@
+"""Navigation strategies: pure, vectorised laws (r, p, r0, r_t, params) -> v (µm/s).
+
+Conventions: positions in µm in image axes (x = column direction, y = row direction, y down);
+p is the in-plane orientation, |p| <= 1, of which only the direction is used; angles in radians.
+No I/O, no state, numpy only: the live loop (one particle), the tests (arrays) and the ensemble
+kernel (numba-compiled component laws, :mod:`strategies.laws`) run the same source.
+
+    >>> from strategies import get_strategy, StrategyParams
+    >>> float(get_strategy("onoff")([0, 0], [1, 0], [0, 0], [30, 0], StrategyParams()))
+    0.2
+"""
+
+from strategies.params import PARTICLE_DIAMETER_UM, StrategyParams
+from strategies.registry import STRATEGIES, Strategy, get_strategy
+
+__all__ = ["PARTICLE_DIAMETER_UM", "STRATEGIES", "Strategy", "StrategyParams", "get_strategy"]
