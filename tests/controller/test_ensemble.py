@@ -8,13 +8,13 @@ import random
 import numba
 import numpy as np
 import pytest
-from reference_model import run_once
 
 from controller import _kernel
 from controller.ensemble import Condition, EnsembleSettings, simulate
 from hardware.calibration import PropulsionCalibration
 from sim_camera.physics import DiffusionParams
 from strategies import STRATEGIES, StrategyParams
+from tests.reference_model import run_once
 
 
 def _close(a: np.ndarray, b: np.ndarray, what: str) -> None:

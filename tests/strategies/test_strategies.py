@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
-from reference_model import v_mindev as paper_mindev
-from reference_model import v_onoff as paper_onoff
 
 from strategies import STRATEGIES, StrategyParams, get_strategy
 from strategies.laws import angle
+from tests.reference_model import v_mindev as paper_mindev
+from tests.reference_model import v_onoff as paper_onoff
 
 NAMES = list(STRATEGIES)
 coord = st.floats(-150, 150, allow_nan=False)
