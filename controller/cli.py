@@ -132,6 +132,47 @@ def _add_simulate(sub: Any) -> None:
     p.set_defaults(command=simulate_cmd.main)
 
 
+def fraction(text: str) -> float:
+    value = _number(text, "the fraction")
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be a fraction in (0, 1), got {text}")
+    return value
+
+
+def positive(text: str) -> float:
+    value = _number(text, "the value")
+    if value <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text}")
+    return value
+
+
+def _add_imaging_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--threshold", type=fraction, metavar="F",
+                   help="particle pixels are darker than F times the background (default 0.7)")
+    p.add_argument("--fixed-threshold", type=positive, metavar="DN",
+                   help="particle pixels are darker than this grey level instead")
+    p.add_argument("--diameter-px", type=positive, metavar="PX",
+                   help="expected particle diameter in pixels (default 13.8)")
+
+
+def _add_analyze(sub: Any) -> None:
+    from controller import analyze_cmd
+
+    p = sub.add_parser(
+        "analyze", help="detect the particle in every frame of an image, TIFF, folder or video",
+        description="Find the particle and its orientation in every frame of PATH (an image, "
+        "a multi-page TIFF, a folder of images, or a video OpenCV can read). Axes: x = column, "
+        "y = row, origin at the centre of pixel (0, 0); phi = atan2(py, px) in degrees.",
+    )
+    p.add_argument("path", metavar="PATH")
+    _add_imaging_flags(p)
+    p.add_argument("--track", action="store_true",
+                   help="follow one particle from frame to frame (a window around the last "
+                   "position; the nearest particle when there are several)")
+    p.add_argument("--json", action="store_true", help="print one JSON line per frame")
+    p.set_defaults(command=analyze_cmd.main)
+
+
 def build_parser() -> _Parser:
     parser = _Parser(
         prog="navctl",
@@ -140,6 +181,7 @@ def build_parser() -> _Parser:
     )
     sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
     _add_simulate(sub)
+    _add_analyze(sub)
     return parser
 
 

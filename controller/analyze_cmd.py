@@ -1,0 +1,48 @@
+"""``navctl analyze PATH``: the particle in every frame of an image, TIFF, folder or video."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from controller.cli import EXIT_OK, UsageError, print_json
+from hardware.files import iter_frames
+from imaging import Detection, ImagingSettings, Tracker, analyze
+
+
+def settings_from(args: argparse.Namespace) -> ImagingSettings:
+    """Imaging settings from the defaults and the command line's overrides."""
+    overrides: dict[str, object] = {}
+    if args.threshold is not None:
+        overrides["relative_threshold"] = args.threshold
+    if args.fixed_threshold is not None:
+        overrides |= {"threshold_mode": "fixed", "fixed_threshold": args.fixed_threshold}
+    if args.diameter_px is not None:
+        overrides["particle_diameter_px"] = args.diameter_px
+    try:
+        return ImagingSettings.model_validate(overrides)
+    except ValueError as exc:
+        raise UsageError(f"navctl analyze: {exc}") from None
+
+
+def main(args: argparse.Namespace) -> int:
+    settings = settings_from(args)
+    tracker = Tracker(settings) if args.track else None
+    for index, frame in enumerate(iter_frames(args.path)):
+        detection = tracker.update(frame) if tracker else analyze(frame, settings)
+        if args.json:
+            print_json({"frame": index} | detection.as_dict())
+            continue
+        if index == 0:
+            print(f"{'frame':>6} {'status':>10} {'x_px':>9} {'y_px':>9} {'|p| px':>7} "
+                  f"{'phi deg':>8}")
+        print(_line(index, detection))
+    return EXIT_OK
+
+
+def _line(index: int, d: Detection) -> str:
+    def num(value: float, digits: int) -> str:
+        return f"{value:.{digits}f}" if math.isfinite(value) else "-"
+
+    return (f"{index:6d} {d.status.value:>10} {num(d.x_px, 2):>9} {num(d.y_px, 2):>9} "
+            f"{num(d.p_len_px, 2):>7} {num(d.phi_deg, 1):>8}")

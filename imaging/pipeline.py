@@ -1,0 +1,221 @@
+"""Frame -> :class:`Detection`: the paper's pipeline, with an anti-aliased silhouette.
+
+Full frame: the background level is the median of a sparse grid of pixels; a coarse pass
+(every ``coarse_step_px``-th pixel) finds the blobs darker than the threshold; each is then
+measured in a window around it, exactly as in tracking (ROI) mode. ROI mode: the same window
+analysis on a window around the last position (its background is the median of the window's
+border); a particle not in the window, or cut by its border, sends the analysis to the full
+frame.
+
+Window analysis, for each below-threshold blob whose area is plausible for a particle (dust
+and noise are smaller or fainter, clumps larger):
+
+* the silhouette is filled from the outer contour; its 1-px erosion is the *interior*;
+* the inside level L of every pixel: its own value in the interior, and near the rim the
+  brightest interior value within a few pixels (so a rim pixel on the cap side is judged
+  against the cap, on the crescent side against the crescent);
+* coverage w = clip((B - I) / (B - L), 0, 1) on the rim, 1 in the interior: an anti-aliased
+  silhouette whose barycenter has no pixelisation error (a binary mask's barycenter moves in
+  1-px steps, which is a large part of |p|);
+* contrast stretch s = clip((L - lo) / (hi - lo), 0, 1) with lo/hi the 5th/95th percentile of
+  the interior: 0 on the cap, 1 on the bright crescent;
+* barycenter b = centroid of w, intensity centroid c = centroid of w s, p = c - b. The same
+  coverage in both centroids makes their residual edge errors cancel in p.
+
+The per-pixel work runs in a compiled kernel (:mod:`imaging._kernel`). Nothing here raises on
+bad frame *content* (blank, noise, saturated, cut by the border): that is a status. A frame of
+the wrong type or shape raises ``TypeError``/``ValueError``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from imaging import _kernel
+from imaging.detection import Detection, Status
+from imaging.settings import ImagingSettings
+
+DEFAULT_SETTINGS = ImagingSettings()
+_PAD = 4  # px of background kept around a blob for its measurement
+
+Box = tuple[int, int, int, int]  # x0, y0, x1, y1 (end-exclusive), in frame pixels
+
+
+def check_frame(frame: Any) -> NDArray[Any]:
+    """``frame`` if it is a 2-D uint8 or uint16 numpy array; a clear error otherwise."""
+    if not isinstance(frame, np.ndarray):
+        raise TypeError(f"a frame must be a numpy array, got {type(frame).__name__}")
+    if frame.dtype not in (np.uint8, np.uint16):
+        raise TypeError(f"a frame must be uint8 or uint16 (8- or 16-bit grey), got {frame.dtype}")
+    if frame.ndim != 2:
+        raise ValueError(f"a frame must be 2-D (rows, columns) grey, got shape {frame.shape}")
+    if frame.shape[0] < 8 or frame.shape[1] < 8:
+        raise ValueError(f"a frame must be at least 8 x 8 px, got shape {frame.shape}")
+    return frame
+
+
+def analyze(
+    frame: NDArray[Any],
+    settings: ImagingSettings = DEFAULT_SETTINGS,
+    roi: Box | None = None,
+    near: tuple[float, float] | None = None,
+) -> Detection:
+    """Find the particle in ``frame`` (or first in the window ``roi``) and measure it.
+
+    ``near``: a position (px) to prefer when there are several candidates; the nearest one
+    within ``settings.max_jump_px`` is taken, and none farther (tracking).
+    """
+    check_frame(frame)
+    if roi is not None:
+        found = _analyze_window(frame, roi, settings, near, background=None)
+        if found is not None and found.status is not Status.NOT_FOUND:
+            return found
+    return _analyze_full(frame, settings, near)
+
+
+def _top(frame: NDArray[Any]) -> int:
+    return 255 if frame.dtype == np.uint8 else 65535
+
+
+def _darker_than(view: NDArray[Any], level: float) -> NDArray[np.uint8]:
+    """255 where a pixel is darker than ``level``, else 0 (OpenCV: fast on strided views)."""
+    return cv2.compare(view, level, cv2.CMP_LT)  # type: ignore[call-overload, no-any-return]
+
+
+def _threshold(background: float, settings: ImagingSettings) -> float:
+    if settings.threshold_mode == "fixed" and settings.fixed_threshold is not None:
+        return settings.fixed_threshold
+    return settings.relative_threshold * background
+
+
+def _analyze_full(
+    frame: NDArray[Any], settings: ImagingSettings, near: tuple[float, float] | None
+) -> Detection:
+    step = settings.background_step_px
+    sample = frame[step // 2::step, step // 2::step].ravel()
+    background = float(np.partition(sample, sample.size // 2)[sample.size // 2])
+    coarse_step = settings.coarse_step_px
+    offset = coarse_step // 2
+    mask = _darker_than(frame[offset::coarse_step, offset::coarse_step],
+                        _threshold(background, settings))
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    half = max(settings.roi_size_px, 3 * settings.particle_diameter_px) / 2
+    measured = []
+    for contour in contours:
+        cx, cy = _centre(contour)
+        x, y = cx * coarse_step + offset, cy * coarse_step + offset
+        box = (math.floor(x - half), math.floor(y - half), math.ceil(x + half) + 1,
+               math.ceil(y + half) + 1)
+        found = _analyze_window(frame, box, settings, (x, y), background, grow=True)
+        if found is not None and found.status is not Status.NOT_FOUND:
+            measured.append(found)
+    if not measured:
+        clipped = background >= _top(frame)
+        return Detection(Status.SATURATED if clipped else Status.NOT_FOUND, background=background)
+    count = len(measured)
+    if near is not None:
+        best = min(measured, key=lambda d: math.hypot(d.x_px - near[0], d.y_px - near[1]))
+        if math.hypot(best.x_px - near[0], best.y_px - near[1]) > settings.max_jump_px:
+            return Detection(Status.NOT_FOUND, candidates=count, background=background)
+        return _with(best, candidates=count)
+    if count == 1:
+        return measured[0]
+    expected = settings.expected_area_px
+    best = min(measured, key=lambda d: abs(d.area_px - expected))
+    return _with(best, status=Status.SEVERAL, candidates=count)
+
+
+def _with(d: Detection, **changes: Any) -> Detection:
+    fields = {k: getattr(d, k) for k in Detection.__dataclass_fields__}
+    return Detection(**(fields | changes))
+
+
+def _analyze_window(
+    frame: NDArray[Any],
+    box: Box,
+    settings: ImagingSettings,
+    near: tuple[float, float] | None,
+    background: float | None,
+    grow: bool = False,
+) -> Detection | None:
+    """Analyse the window ``box``; None if the particle is cut by the window's border (not
+    the frame's) and the window may not ``grow`` to take it in."""
+    height, width = frame.shape
+    x0, y0 = max(0, box[0]), max(0, box[1])
+    x1, y1 = min(width, box[2]), min(height, box[3])
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        return None
+    view = frame[y0:y1, x0:x1]
+    if background is None:
+        background = float(_kernel.border_median(view))
+    top = _top(frame)
+    mask = _darker_than(view, _threshold(background, settings))
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    lo_area = settings.min_area_fraction * settings.expected_area_px
+    hi_area = settings.max_area_fraction * settings.expected_area_px
+    blobs = [c for c in contours if lo_area <= _blob_area(c) <= hi_area]
+    if not blobs:
+        return Detection(Status.NOT_FOUND, background=background)
+
+    chosen, status = _choose(blobs, near, (x0, y0), settings)
+    if chosen is None:
+        return Detection(Status.NOT_FOUND, candidates=len(blobs), background=background)
+    bx, by, bw, bh = cv2.boundingRect(chosen)
+    touches_frame = (bx + x0 <= 0 or by + y0 <= 0 or bx + x0 + bw >= width
+                     or by + y0 + bh >= height)
+    touches_window = bx <= 0 or by <= 0 or bx + bw >= x1 - x0 or by + bh >= y1 - y0
+    if touches_window and not touches_frame:
+        if not grow:
+            return None
+        w, h = x1 - x0, y1 - y0
+        return _analyze_window(frame, (x0 - w // 2, y0 - h // 2, x1 + w // 2, y1 + h // 2),
+                               settings, near, background, grow=False)
+
+    wx0, wy0 = max(bx - _PAD, 0), max(by - _PAD, 0)
+    wx1, wy1 = min(bx + bw + _PAD, x1 - x0), min(by + bh + _PAD, y1 - y0)
+    window = view[wy0:wy1, wx0:wx1]
+    filled = np.zeros(window.shape, np.uint8)
+    cv2.drawContours(filled, [chosen], -1, 1, thickness=-1, offset=(-wx0, -wy0))
+    x, y, px, py, area, clipped = _kernel.measure(window, filled, background, float(top))
+    if touches_frame:
+        status = Status.EDGE
+    elif clipped > settings.saturation_fraction * window.size or background >= top:
+        status = Status.SATURATED
+    return Detection(status, x + wx0 + x0, y + wy0 + y0, px, py, area, len(blobs), background)
+
+
+def _blob_area(contour: NDArray[Any]) -> float:
+    """Pixel area of a blob from its outer contour (polygon area plus half its perimeter)."""
+    return float(cv2.contourArea(contour) + cv2.arcLength(contour, True) / 2 + 1)
+
+
+def _centre(contour: NDArray[Any]) -> tuple[float, float]:
+    x, y, w, h = cv2.boundingRect(contour)
+    return x + (w - 1) / 2, y + (h - 1) / 2
+
+
+def _choose(
+    blobs: list[NDArray[Any]],
+    near: tuple[float, float] | None,
+    offset: tuple[int, int],
+    settings: ImagingSettings,
+) -> tuple[NDArray[Any] | None, Status]:
+    """The blob to measure and its status (FOUND, or SEVERAL with nothing to choose by)."""
+    if near is not None:
+        def distance(c: NDArray[Any]) -> float:
+            cx, cy = _centre(c)
+            return math.hypot(cx + offset[0] - near[0], cy + offset[1] - near[1])
+
+        best = min(blobs, key=distance)
+        if distance(best) > settings.max_jump_px:
+            return None, Status.NOT_FOUND
+        return best, Status.FOUND
+    if len(blobs) == 1:
+        return blobs[0], Status.FOUND
+    expected = settings.expected_area_px
+    return min(blobs, key=lambda c: abs(_blob_area(c) - expected)), Status.SEVERAL
