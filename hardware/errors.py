@@ -11,7 +11,8 @@
         ├── DeviceReplyError            a reply that is a refusal or has the wrong shape
         ├── DeviceFaultError            the device reports a fault or an open interlock
         └── CameraError                 the camera failed
-            └── CameraTimeoutError      no new frame within the camera timeout
+            ├── CameraTimeoutError      no new frame within the camera timeout
+            └── EndOfStreamError             a recording played as a camera has no more frames
 
 ``strategies`` and ``imaging`` import no other package of ours, so they raise the builtin
 ``ValueError``/``TypeError`` with a message naming the value; the CLI translates at its boundary.
@@ -59,3 +60,7 @@ class CameraError(HardwareError):
 
 class CameraTimeoutError(CameraError):
     """No new frame arrived within the camera timeout."""
+
+
+class EndOfStreamError(CameraError):
+    """A recording played back as a camera has run out of frames."""

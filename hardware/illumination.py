@@ -1,0 +1,168 @@
+"""The light at the sample: intensity (W/mm²) in, laser power and AOD blanking out.
+
+The loop talks only to :class:`Illumination`. Through the optical calibration (the scanned
+field's area and the fraction of the laser's power that reaches it) an intensity becomes a laser
+power; intensity 0 means *blanked*: the AOD's RF is switched off (microseconds), the laser keeps
+emitting at its last power while the run lasts. NaN, infinities and negative intensities are
+refused before anything reaches a device; intensities above the maximum are clamped. The
+safe-off sequence lives here, once: AOD RF off on every channel, laser emission off, then both
+read back and logged, each step in its own guard so one failing does not skip the next.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from hardware.errors import ConfigError, HardwareError
+from hardware.protocols import Deflector, Laser
+
+log = logging.getLogger(__name__)
+
+
+class OpticalCalibration(BaseModel):
+    """Intensity at the sample = laser power x transmission / field area, while RF is on."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    field_area_mm2: float = Field(0.39 * 0.31, gt=0.0, description="the scanned field (mm²)")
+    transmission: float = Field(0.5, gt=0.0, le=1.0,
+                                description="fraction of the laser's output reaching the field")
+
+    def intensity_w_mm2(self, power_w: float) -> float:
+        return power_w * self.transmission / self.field_area_mm2
+
+    def power_w(self, intensity_w_mm2: float) -> float:
+        return intensity_w_mm2 * self.field_area_mm2 / self.transmission
+
+
+@dataclass
+class SafeOffReport:
+    """What the safe-off sequence did and read back (None: could not be read back)."""
+
+    aod_rf_off: bool | None = None
+    laser_off: bool | None = None
+    errors: list[str] = field(default_factory=list)
+
+    @property
+    def confirmed(self) -> bool:
+        """Both devices read back off."""
+        return self.aod_rf_off is True and self.laser_off is True
+
+    def as_dict(self) -> dict[str, object]:
+        return {"aod_rf_off": self.aod_rf_off, "laser_off": self.laser_off,
+                "confirmed": self.confirmed, "errors": list(self.errors)}
+
+
+class Illumination:
+    """Commands intensities through a laser and a deflector; see the module docstring.
+
+    ``before_change`` is called before any device setting changes (the simulated rig uses it
+    to advance its physics with the light that was on until then).
+    """
+
+    def __init__(
+        self,
+        laser: Laser,
+        deflector: Deflector,
+        optics: OpticalCalibration,
+        max_intensity_w_mm2: float,
+        before_change: Callable[[], None] | None = None,
+    ) -> None:
+        needed = optics.power_w(max_intensity_w_mm2)
+        if needed > laser.max_power_w * (1 + 1e-9):
+            raise ConfigError(
+                f"the maximum intensity {max_intensity_w_mm2} W/mm² needs {needed:.4f} W of "
+                f"laser power, more than the laser's configured maximum {laser.max_power_w} W")
+        self.laser = laser
+        self.deflector = deflector
+        self.optics = optics
+        self.max_intensity_w_mm2 = max_intensity_w_mm2
+        self.before_change = before_change
+        self.armed = False
+        self.intensity_w_mm2 = 0.0  # last commanded (0 = blanked)
+        self._power_w: float | None = None
+        self._rf_on: bool | None = None  # None: unknown, set it
+
+    def arm(self) -> None:
+        """Ready to illuminate: beam blanked, laser at zero power, emission on (read back)."""
+        self.blank()
+        self._set_power(0.0)
+        self._changing()
+        self.laser.set_emission(True)
+        self.armed = True
+        log.info("illumination armed: laser emitting, beam blanked")
+
+    def set_intensity_w_mm2(self, intensity_w_mm2: float) -> float:
+        """Command an intensity; returns the one actually commanded (after the clamp)."""
+        if not math.isfinite(intensity_w_mm2) or intensity_w_mm2 < 0:
+            raise ValueError(f"intensity must be a finite number >= 0 W/mm², "
+                             f"got {intensity_w_mm2!r}")
+        if not self.armed:
+            raise HardwareError("illumination is not armed; call arm() first")
+        intensity = min(intensity_w_mm2, self.max_intensity_w_mm2)
+        if intensity == 0.0:
+            self.blank()
+        else:
+            self._set_power(self.optics.power_w(intensity))
+            if self._rf_on is not True:
+                self._changing()
+                self.deflector.set_rf(True)
+                self._rf_on = True
+        self.intensity_w_mm2 = intensity
+        return intensity
+
+    def blank(self) -> None:
+        """RF off on every AOD channel: no light reaches the sample."""
+        if self._rf_on is not False:
+            self._changing()
+            self._rf_on = None
+            self.deflector.set_rf(False)
+            self._rf_on = False
+        self.intensity_w_mm2 = 0.0
+
+    def _set_power(self, power_w: float) -> None:
+        if self._power_w is None or abs(power_w - self._power_w) > 1e-6:
+            self._changing()
+            self._power_w = None
+            self._power_w = self.laser.set_power_w(power_w)
+
+    def _changing(self) -> None:
+        if self.before_change is not None:
+            self.before_change()
+
+    def safe_off(self) -> SafeOffReport:
+        """AOD RF off, laser off, both read back and logged; every step guarded on its own."""
+        report = SafeOffReport()
+        self.armed = False
+        self.intensity_w_mm2 = 0.0
+        self._changing()
+        steps: list[tuple[str, Callable[[], object]]] = [
+            ("AOD RF off", lambda: self.deflector.set_rf(False)),
+            ("laser emission off", lambda: self.laser.set_emission(False)),
+        ]
+        for what, action in steps:
+            try:
+                action()
+            except (HardwareError, ValueError) as exc:
+                report.errors.append(f"{what}: {exc}")
+                log.exception("safe-off: %s failed", what)
+        self._rf_on = None
+        try:
+            report.aod_rf_off = not any(s.on for s in self.deflector.status().values())
+        except (HardwareError, ValueError) as exc:
+            report.errors.append(f"AOD read-back: {exc}")
+            log.exception("safe-off: reading the AOD back failed")
+        try:
+            report.laser_off = not self.laser.emission()
+        except (HardwareError, ValueError) as exc:
+            report.errors.append(f"laser read-back: {exc}")
+            log.exception("safe-off: reading the laser back failed")
+        level = logging.INFO if report.confirmed else logging.ERROR
+        log.log(level, "safe-off: AOD RF off %s, laser off %s%s", report.aod_rf_off,
+                report.laser_off, f" ({'; '.join(report.errors)})" if report.errors else "")
+        return report

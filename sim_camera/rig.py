@@ -1,0 +1,192 @@
+"""The simulated rig: one Janus particle, a camera that renders it, and the simulated laser and
+AOD whose light drives it.
+
+The particle follows :mod:`sim_camera.physics` with its *own* propulsion response (defaults:
+threshold 0.28 W/mm², 0.5 µm/s per W/mm²), driven by the intensity that actually reaches the
+sample: the simulated laser's output while every AOD channel is on, times the optics'
+transmission, over the field's area. In the mixed mode (simulated camera, real serial laser and
+AOD, for commissioning) it is driven by the commanded intensity instead, given as a callable.
+
+Time: the rig reads the injected clock (a :class:`~sim_camera.clock.VirtualClock` by default, so
+a run takes no wall-clock time; or ``time.monotonic`` for real time). Before any device changes
+state, and at every grab, the physics is advanced to the present with the light that was on
+until then, in steps of at most ``max_step_s``; so the intensity is piecewise constant exactly
+as commanded. Positions: world µm = pixel coordinates x ``pixel_size_um`` (image axes).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from types import TracebackType
+from typing import Self
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from hardware.calibration import PropulsionCalibration
+from hardware.errors import CameraError
+from hardware.illumination import OpticalCalibration
+from hardware.protocols import Frame
+from sim_camera.devices import Fault, SimCobolt, SimMPDS, SimSerial
+from sim_camera.physics import PAPER_D_R_1_S, PAPER_D_T_UM2_S, DiffusionParams, ParticleState
+from sim_camera.physics import step as physics_step
+from sim_camera.render import Appearance, CameraModel, ParticleView, Renderer
+from strategies import PARTICLE_DIAMETER_UM
+
+
+class SimRigSettings(BaseModel):
+    """The simulated rig: camera, particle truth, optics and devices (keys of ``[sim]``)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    width_px: int = Field(1280, ge=64)
+    height_px: int = Field(1024, ge=64)
+    pixel_size_um: float = Field(0.305, gt=0.0)
+    bit_depth: int = Field(8, description="8 or 16")
+    noise_dn: float = Field(5.0, ge=0.0, description="noise sigma on the background (8-bit DN)")
+    start_px: tuple[float, float] | None = Field(
+        None, description="where the particle starts; default: a quarter in from the left")
+    start_phi_deg: float = Field(0.0, description="initial azimuth of p (0 = +x)")
+    start_psi_deg: float = Field(0.0, description="initial tilt of the cap axis")
+    threshold_w_mm2: float = Field(0.28, ge=0.0, description="the particle's true threshold")
+    slope_um_s_per_w_mm2: float = Field(0.5, gt=0.0, description="its true slope")
+    d_t_um2_s: float = Field(PAPER_D_T_UM2_S, ge=0.0)
+    d_r_1_s: float = Field(PAPER_D_R_1_S, ge=0.0)
+    diameter_um: float = Field(PARTICLE_DIAMETER_UM, gt=0.0)
+    optics: OpticalCalibration = Field(default_factory=OpticalCalibration,
+                                       description="the true optics of the simulated rig")
+    laser_max_power_w: float = Field(0.3, gt=0.0, description="what the laser allows (gmlp?)")
+    max_step_s: float = Field(0.5, gt=0.0, description="longest physics step")
+
+    def camera_model(self) -> CameraModel:
+        return CameraModel(self.width_px, self.height_px, self.pixel_size_um, self.bit_depth)
+
+    def appearance(self) -> Appearance:
+        """Read and shot noise adding up to ``noise_dn`` on the background (shot noise at the
+        renderer's default gain while it fits, read noise alone below that)."""
+        gain = Appearance().electrons_per_dn
+        shot_var = Appearance().background_dn / gain
+        if self.noise_dn**2 >= shot_var:
+            return Appearance(read_noise_dn=math.sqrt(self.noise_dn**2 - shot_var),
+                              electrons_per_dn=gain)
+        return Appearance(read_noise_dn=self.noise_dn, electrons_per_dn=0.0)
+
+
+class SimRig:
+    """The particle, its devices and its camera, on one clock. See the module docstring."""
+
+    def __init__(
+        self,
+        settings: SimRigSettings | None = None,
+        seed: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+        commanded_intensity: Callable[[], float] | None = None,
+        laser_fault: Fault | str = Fault.NONE,
+        aod_fault: Fault | str = Fault.NONE,
+    ) -> None:
+        self.settings = s = settings or SimRigSettings()
+        self.clock, self.sleep = clock, sleep
+        physics_seed, render_seed = np.random.SeedSequence(seed).spawn(2)
+        self.rng = np.random.default_rng(physics_seed)
+        self.truth = PropulsionCalibration(
+            threshold_w_mm2=s.threshold_w_mm2, slope_um_s_per_w_mm2=s.slope_um_s_per_w_mm2,
+            max_intensity_w_mm2=max(10.0, s.threshold_w_mm2 * 2))
+        self.diffusion = DiffusionParams(s.d_t_um2_s, s.d_r_1_s)
+        start = s.start_px or (0.25 * s.width_px, 0.5 * s.height_px)
+        self.state = ParticleState.create(np.array(start) * s.pixel_size_um,
+                                          math.radians(s.start_phi_deg),
+                                          math.radians(s.start_psi_deg))
+        self.renderer = Renderer(s.camera_model(), s.appearance(),
+                                 np.random.default_rng(render_seed))
+        self.laser = SimCobolt(clock, laser_fault, sim_max_power_w=s.laser_max_power_w)
+        self.aod = SimMPDS(clock, aod_fault)
+        self.laser.on_change = self.aod.on_change = self.sync
+        self.commanded_intensity = commanded_intensity
+        self.time_s = clock()
+        self.light_s = 0.0  # how long light above the threshold has reached the particle
+
+    # -- the light and the physics -------------------------------------------------------------
+
+    def intensity_w_mm2(self) -> float:
+        """The intensity reaching the sample now (W/mm²)."""
+        if self.commanded_intensity is not None:
+            return float(self.commanded_intensity())
+        if not self.aod.all_on:
+            return 0.0
+        return self.settings.optics.intensity_w_mm2(self.laser.output_w)
+
+    def speed_um_s(self) -> float:
+        """The particle's propulsion speed under the present light (µm/s)."""
+        return float(self.truth.speed_um_s(self.intensity_w_mm2()))
+
+    def sync(self) -> None:
+        """Advance the particle to the clock's present with the light on until now."""
+        now = self.clock()
+        speed = self.speed_um_s()
+        while self.time_s < now - 1e-12:
+            dt = min(self.settings.max_step_s, now - self.time_s)
+            physics_step(self.state, speed, dt, self.diffusion, self.rng)
+            if speed > 0:
+                self.light_s += dt
+            self.time_s += dt
+
+    @property
+    def position_px(self) -> tuple[float, float]:
+        x, y = self.state.r_um[0] / self.settings.pixel_size_um
+        return float(x), float(y)
+
+    def view(self) -> ParticleView:
+        x, y = self.position_px
+        return ParticleView(x, y, float(self.state.phi_rad[0]), float(self.state.psi_rad[0]),
+                            self.settings.diameter_um)
+
+    # -- devices -----------------------------------------------------------------------------
+
+    def laser_port(self, timeout_s: float = 0.5) -> SimSerial:
+        """An in-process serial port to the simulated laser, on the rig's clock."""
+        return SimSerial(self.laser, self.clock, self.sleep, timeout_s, timeout_s)
+
+    def aod_port(self, timeout_s: float = 0.5) -> SimSerial:
+        return SimSerial(self.aod, self.clock, self.sleep, timeout_s, timeout_s)
+
+    def camera(self, timeout_s: float = 1.0) -> SimCamera:
+        return SimCamera(self, timeout_s)
+
+
+class SimCamera:
+    """Renders the rig's particle at every grab (a frame is taken when asked for)."""
+
+    def __init__(self, rig: SimRig, timeout_s: float = 1.0) -> None:
+        self.rig = rig
+        self.timeout_s = timeout_s
+        self._index = -1
+        self._open = False
+
+    @property
+    def dropped_frames(self) -> int:
+        return 0
+
+    def open(self) -> None:
+        self._open = True
+
+    def grab(self, timeout_s: float | None = None) -> Frame:
+        if not self._open:
+            raise CameraError("the simulated camera is not open")
+        self.rig.sync()
+        self._index += 1
+        image = self.rig.renderer.render([self.rig.view()])
+        return Frame(image, self._index, self.rig.clock())
+
+    def close(self) -> None:
+        self._open = False
+
+    def __enter__(self) -> Self:
+        self.open()
+        return self
+
+    def __exit__(self, t: type[BaseException] | None, e: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
