@@ -173,6 +173,56 @@ def _add_analyze(sub: Any) -> None:
     p.set_defaults(command=analyze_cmd.main)
 
 
+def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True) -> None:
+    p.add_argument("--config", metavar="FILE", help="a rig.toml (see rig.example.toml)")
+    p.add_argument("--strategy", type=strategy_name, help=f"one of: {', '.join(STRATEGIES)}")
+    p.add_argument("--alpha0", type=alpha0_deg, metavar="DEG",
+                   help="cone half-angle in degrees, (0, 180]; MinDev uses it for its OnOff "
+                   "case, off and always-on ignore it (default 63)")
+    p.add_argument("--distance", type=distance_um, metavar="UM",
+                   help="target distance from the start in µm (default 30)")
+    p.add_argument("--laser-port", metavar="URL",
+                   help="the laser's serial port (a device path or pyserial URL); given, the "
+                   "laser is real, else simulated")
+    p.add_argument("--aod-port", metavar="URL", help="the AOD driver's serial port, likewise")
+    p.add_argument("--camera", metavar="SOURCE",
+                   help="sim | opencv:N | a recording to play as if live (default sim)")
+    p.add_argument("--max-duration", type=positive_seconds, metavar="S",
+                   help="time limit in s (default 21600)")
+    p.add_argument("--period", type=positive_seconds, metavar="S",
+                   help="sampling period in s (default 0.5)")
+    p.add_argument("--seed", type=seed_value, help="seed of the simulated rig (default 0)")
+    p.add_argument("--realtime", action="store_true",
+                   help="pace the simulated rig at the period (default: virtual time)")
+    if for_run:
+        p.add_argument("--record", metavar="DIR",
+                       help="record the run in a new run directory inside DIR")
+        p.add_argument("--json", action="store_true", help="print one JSON object at the end")
+
+
+def _add_run(sub: Any) -> None:
+    from controller import run_cmd
+
+    p = sub.add_parser(
+        "run", help="steer the particle to the target (the default command)",
+        description="Run the closed loop: every period grab a frame, find the particle and its "
+        "orientation, ask the strategy for the speed and set the laser intensity. With no "
+        "hardware configured it runs the simulated rig in virtual time.")
+    _add_run_flags(p)
+    p.set_defaults(command=run_cmd.main)
+
+
+def _add_config(sub: Any) -> None:
+    from controller import run_cmd
+
+    p = sub.add_parser("config", help="print the resolved configuration",
+                       description="Print the configuration a run would use (defaults, then "
+                       "--config FILE, then the flags) as TOML.")
+    p.add_argument("--show", action="store_true", help="print the resolved config (default)")
+    _add_run_flags(p, for_run=False)
+    p.set_defaults(command=run_cmd.show_config)
+
+
 def build_parser() -> _Parser:
     parser = _Parser(
         prog="navctl",
@@ -180,8 +230,10 @@ def build_parser() -> _Parser:
         "`navctl --strategy S` is `navctl run --strategy S`.",
     )
     sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
+    _add_run(sub)
     _add_simulate(sub)
     _add_analyze(sub)
+    _add_config(sub)
     return parser
 
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from hardware.errors import ConfigError, HardwareError
+from hardware.errors import ConfigError, DeviceFaultError, HardwareError
 from hardware.protocols import Deflector, Laser
 
 log = logging.getLogger(__name__)
@@ -29,7 +29,7 @@ class OpticalCalibration(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    field_area_mm2: float = Field(0.39 * 0.31, gt=0.0, description="the scanned field (mm²)")
+    field_area_mm2: float = Field(0.1209, gt=0.0, description="the scanned field, 0.39 x 0.31 mm²")
     transmission: float = Field(0.5, gt=0.0, le=1.0,
                                 description="fraction of the laser's output reaching the field")
 
@@ -115,6 +115,17 @@ class Illumination:
                 self._rf_on = True
         self.intensity_w_mm2 = intensity
         return intensity
+
+    def check(self) -> None:
+        """While armed, confirm the laser still emits (one query). A laser that stopped by
+        itself (fault, interlock, power) raises DeviceFaultError saying why; a silent one
+        raises the device's own error. Otherwise a failure would only show when a setting
+        next changes, which with a steady intensity may be never."""
+        if self.armed and not self.laser.emission():
+            explain = getattr(self.laser, "_explain_refusal", None)
+            if explain is not None:
+                explain()
+            raise DeviceFaultError("the laser stopped emitting by itself")
 
     def blank(self) -> None:
         """RF off on every AOD channel: no light reaches the sample."""

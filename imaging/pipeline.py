@@ -72,10 +72,29 @@ def analyze(
     """
     check_frame(frame)
     if roi is not None:
-        found = _analyze_window(frame, roi, settings, near, background=None)
-        if found is not None and found.status is not Status.NOT_FOUND:
+        found = analyze_roi(frame, roi, settings, near)
+        if found is not None:
             return found
     return _analyze_full(frame, settings, near)
+
+
+def analyze_roi(
+    frame: NDArray[Any],
+    roi: Box,
+    settings: ImagingSettings = DEFAULT_SETTINGS,
+    near: tuple[float, float] | None = None,
+) -> Detection | None:
+    """Analyse only the window ``roi`` (its background: the median of the window's border).
+
+    None when the particle is not in the window or is cut by its border (not the frame's):
+    then only the whole frame can tell. The result depends on the window's pixels alone, so it
+    can be reproduced from a recorded crop that contains the window.
+    """
+    check_frame(frame)
+    found = _analyze_window(frame, roi, settings, near, background=None)
+    if found is None or found.status is Status.NOT_FOUND:
+        return None
+    return found
 
 
 def _top(frame: NDArray[Any]) -> int:

@@ -8,7 +8,7 @@ from typing import Any
 from numpy.typing import NDArray
 
 from imaging.detection import Detection
-from imaging.pipeline import DEFAULT_SETTINGS, analyze
+from imaging.pipeline import DEFAULT_SETTINGS, Box, analyze, analyze_roi
 from imaging.settings import ImagingSettings
 
 
@@ -25,6 +25,8 @@ class Tracker:
     def __init__(self, settings: ImagingSettings = DEFAULT_SETTINGS) -> None:
         self.settings = settings
         self.last: tuple[float, float] | None = None
+        #: The window the last update analysed, or None when it analysed the whole frame.
+        self.window: Box | None = None
 
     def reset(self) -> None:
         """Forget the particle: the next frame is searched whole, without preference."""
@@ -34,16 +36,23 @@ class Tracker:
         """Follow the particle nearest (x_px, y_px) from the next frame on."""
         self.last = (float(x_px), float(y_px))
 
+    def window_around(self, x_px: float, y_px: float) -> Box:
+        """The analysis window centred on (x_px, y_px)."""
+        half = self.settings.roi_size_px / 2
+        return (math.floor(x_px - half), math.floor(y_px - half), math.ceil(x_px + half) + 1,
+                math.ceil(y_px + half) + 1)
+
     def update(self, frame: NDArray[Any]) -> Detection:
         """Detect the particle in ``frame`` and remember where it was found."""
-        if self.last is None:
-            detection = analyze(frame, self.settings)
-        else:
-            half = self.settings.roi_size_px / 2
-            x, y = self.last
-            roi = (math.floor(x - half), math.floor(y - half), math.ceil(x + half) + 1,
-                   math.ceil(y + half) + 1)
-            detection = analyze(frame, self.settings, roi=roi, near=self.last)
+        detection = None
+        self.window = None
+        if self.last is not None:
+            self.window = self.window_around(*self.last)
+            detection = analyze_roi(frame, self.window, self.settings, near=self.last)
+            if detection is None:
+                self.window = None  # not in the window: the whole frame decides
+        if detection is None:
+            detection = analyze(frame, self.settings, near=self.last)
         if detection.found:
             self.last = (detection.x_px, detection.y_px)
         return detection

@@ -27,7 +27,7 @@ analysis can notice. Everything random comes from the Generator given to the ren
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from sim_camera import _render_kernel
 from strategies import PARTICLE_DIAMETER_UM
 
 
@@ -174,49 +175,35 @@ class Renderer:
         radius = view.diameter_um / 2 / self.camera.pixel_size_um
         c = math.cos(view.psi_rad)
         n = (math.cos(view.phi_rad) * c, math.sin(view.phi_rad) * c, math.sin(view.psi_rad))
-        bg = self.look.background_dn
-
         cap_t = math.sqrt(self.look.cap_dn / self.look.body_dn)  # per crossing of the cap
-
-        def transmission(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
-            r2 = u * u + v * v
-            inside = r2 < radius * radius
-            h = np.sqrt(np.maximum(radius * radius - r2, 0.0))
-            in_plane = u * n[0] + v * n[1]
-            crossings = (in_plane + h * n[2] < 0).astype(np.float64) + (in_plane - h * n[2] < 0)
-            level = self.look.body_dn * cap_t**crossings
-            return np.where(inside, level / bg, 1.0)
-
-        return self._supersampled(view.x_px, view.y_px, radius, transmission)
+        body = self.look.body_dn / self.look.background_dn
+        # transmission by number of cap crossings (0, 1, 2), and 1 outside the sphere
+        levels = np.array([body, body * cap_t, body * cap_t * cap_t, 1.0], np.float32)
+        return self._supersampled(view.x_px, view.y_px, radius, n, levels)
 
     def _dust_patch(self, dust: Dust) -> tuple[int, int, NDArray[np.float32]]:
-        def transmission(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
-            return np.where(u * u + v * v < dust.radius_px**2, dust.transmission, 1.0)
-
-        return self._supersampled(dust.x_px, dust.y_px, dust.radius_px, transmission)
+        t = dust.transmission
+        return self._supersampled(dust.x_px, dust.y_px, dust.radius_px, (0.0, 0.0, 0.0),
+                                  np.array([t, t, t, 1.0], np.float32))
 
     def _supersampled(
-        self, x: float, y: float, radius: float,
-        transmission: Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]],
+        self, x: float, y: float, radius: float, n: tuple[float, float, float],
+        levels: NDArray[np.float32],
     ) -> tuple[int, int, NDArray[np.float32]]:
-        """Average ``transmission(u, v)`` (offsets from the centre, px) over ss x ss points per
-        pixel of a box around (x, y), blur it, and return (top row, left column, patch)."""
+        """The object's ss x ss supersampled transmission over its own box, padded for the
+        PSF and blurred: (top row, left column, patch)."""
         pad = self._pad()
-        left = math.floor(x - radius) - pad
-        top = math.floor(y - radius) - pad
-        width = math.ceil(x + radius) + pad + 1 - left
-        height = math.ceil(y + radius) + pad + 1 - top
-        ss = self.look.supersample
-        offsets = (np.arange(ss) + 0.5) / ss - 0.5
-        cols = (left + np.arange(width)[:, None] + offsets[None, :]).ravel() - x
-        rows = (top + np.arange(height)[:, None] + offsets[None, :]).ravel() - y
-        fine = transmission(cols[None, :], rows[:, None])
-        # Blur the darkness 1 - T (zero outside the patch), so the border stays at T = 1.
-        darkness = (1.0 - fine.reshape(height, ss, width, ss).mean(axis=(1, 3))).astype(np.float32)
+        x0, y0 = math.floor(x - radius), math.floor(y - radius)  # the object's own box
+        width, height = math.ceil(x + radius) + 1 - x0, math.ceil(y + radius) + 1 - y0
+        fine = _render_kernel.coverage(x, y, radius, n[0], n[1], n[2], levels,
+                                       self.look.supersample, x0, y0, width, height)
+        # Blur the darkness 1 - T (zero outside the object), so the border stays at T = 1.
+        darkness = np.zeros((height + 2 * pad, width + 2 * pad), np.float32)
+        darkness[pad:pad + height, pad:pad + width] = 1.0 - fine
         if self.look.blur_sigma_px > 0:
-            darkness = cv2.GaussianBlur(darkness, (0, 0), self.look.blur_sigma_px,
-                                        borderType=cv2.BORDER_CONSTANT)
-        return top, left, (1.0 - darkness).astype(np.float32)
+            darkness = np.asarray(cv2.GaussianBlur(darkness, (0, 0), self.look.blur_sigma_px,
+                                                   borderType=cv2.BORDER_CONSTANT), np.float32)
+        return y0 - pad, x0 - pad, (1.0 - darkness).astype(np.float32)
 
     def _clip(
         self, top: int, left: int, shape: tuple[int, ...]

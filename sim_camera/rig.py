@@ -30,8 +30,13 @@ from hardware.errors import CameraError
 from hardware.illumination import OpticalCalibration
 from hardware.protocols import Frame
 from sim_camera.devices import Fault, SimCobolt, SimMPDS, SimSerial
-from sim_camera.physics import PAPER_D_R_1_S, PAPER_D_T_UM2_S, DiffusionParams, ParticleState
-from sim_camera.physics import step as physics_step
+from sim_camera.physics import (
+    PAPER_D_R_1_S,
+    PAPER_D_T_UM2_S,
+    DiffusionParams,
+    ParticleState,
+    advance,
+)
 from sim_camera.render import Appearance, CameraModel, ParticleView, Renderer
 from strategies import PARTICLE_DIAMETER_UM
 
@@ -125,13 +130,24 @@ class SimRig:
     def sync(self) -> None:
         """Advance the particle to the clock's present with the light on until now."""
         now = self.clock()
+        if self.time_s >= now - 1e-12:
+            return
         speed = self.speed_um_s()
+        d = self.diffusion
+        (x, y), phi, psi = self.state.r_um[0], self.state.phi_rad[0], self.state.psi_rad[0]
         while self.time_s < now - 1e-12:
             dt = min(self.settings.max_step_s, now - self.time_s)
-            physics_step(self.state, speed, dt, self.diffusion, self.rng)
+            # physics.step for one particle, on plain numbers (same draws, same order)
+            zx, zy, zphi, zpsi = self.rng.standard_normal(4)
+            tilt = math.cos(psi)
+            x, y, phi, psi = advance(x, y, phi, psi, math.cos(phi) * tilt, math.sin(phi) * tilt,
+                                     speed, zx, zy, zphi, zpsi, dt, d.translational_um2_s,
+                                     d.rotational_1_s, d.epsilon)
             if speed > 0:
                 self.light_s += dt
             self.time_s += dt
+        self.state.r_um[0] = (x, y)
+        self.state.phi_rad[0], self.state.psi_rad[0] = phi, psi
 
     @property
     def position_px(self) -> tuple[float, float]:

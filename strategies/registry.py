@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
@@ -12,6 +12,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from strategies.laws import always_on_law, linscl_law, mindev_law, off_law, onoff_law
 from strategies.params import StrategyParams
+
+Pair = Sequence[float] | NDArray[np.float64]
+"""One 2-vector: a tuple, a list or an array of shape (2,)."""
 
 Law = Callable[..., Any]
 """law(x, y, px, py, x0, y0, xt, yt, v_max, alpha0, sigma_t) -> v; see :mod:`strategies.laws`."""
@@ -53,6 +56,15 @@ class Strategy:
         v = self.law(x, y, px, py, x0, y0, xt, yt, params.v_max_um_s, params.alpha0_rad,
                      params.target_diameter_um)
         return np.array(np.broadcast_to(np.asarray(v, dtype=np.float64), shape))
+
+    def speed_one(
+        self, r: Pair, p: Pair, r0: Pair, r_t: Pair, params: StrategyParams,
+    ) -> float:
+        """The same law for one particle, on plain numbers (the live loop's call: no array
+        machinery). r_t must differ from r0."""
+        return float(self.law(float(r[0]), float(r[1]), float(p[0]), float(p[1]),
+                              float(r0[0]), float(r0[1]), float(r_t[0]), float(r_t[1]),
+                              params.v_max_um_s, params.alpha0_rad, params.target_diameter_um))
 
 
 STRATEGIES: MappingProxyType[str, Strategy] = MappingProxyType({

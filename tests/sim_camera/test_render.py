@@ -51,14 +51,19 @@ def test_cap_pointing_up_gives_a_uniform_disc():
 
 
 def test_crescent_shrinks_as_the_cap_tilts():
+    """The crescent's brightness above the once-crossed cap level, summed over the disc, falls
+    as the cap turns up and vanishes when it points straight up."""
     sharp = Appearance(read_noise_dn=0.0, electrons_per_dn=0.0, blur_sigma_px=0.0)
+    once = 90 * math.sqrt(35 / 90)
+    disc = np.hypot(*np.mgrid[-32:32, -32:32]) < 6.0
 
-    def crescent_px(tilt_deg: float) -> int:  # pixels at the uncapped body level
+    def crescent(tilt_deg: float) -> float:
         img = Renderer(SMALL, sharp).render([ParticleView(32, 32, 0.0, math.radians(tilt_deg))])
-        return int((np.abs(img.astype(int) - 90) <= 2).sum())
+        return float(np.clip(img.astype(float) - once, 0, None)[disc].sum())
 
-    areas = [crescent_px(a) for a in (0, 30, 60, 85)]
-    assert areas[0] > areas[1] > areas[2] > areas[3] and areas[0] > 50, areas
+    values = [crescent(a) for a in (0, 30, 60, 85, 90)]
+    assert values[0] > values[1] > values[2] >= values[3] >= values[4], values  # 85°: a rim sliver
+    assert values[4] < 0.01 * values[0]
 
 
 def test_sub_pixel_centre_shifts_the_image_smoothly():

@@ -1,0 +1,249 @@
+"""navctl's configuration: frozen, strict pydantic models read from TOML, CLI flags on top.
+
+Every section and key is documented in ``rig.example.toml``. Unknown keys (typos) and values
+outside their range fail with one line naming the key, the value and what is allowed.
+A port left empty means that device is simulated; a camera ``sim`` means the simulated rig.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from hardware.calibration import PropulsionCalibration
+from hardware.errors import ConfigError
+from hardware.illumination import OpticalCalibration
+from imaging import ImagingSettings
+from sim_camera.rig import SimRigSettings
+from strategies import PARTICLE_DIAMETER_UM, STRATEGIES
+
+_STRICT = ConfigDict(frozen=True, extra="forbid")
+
+
+class LaserConfig(BaseModel):
+    """The Cobolt-compatible laser. ``port`` empty: simulated."""
+
+    model_config = _STRICT
+    port: str | None = Field(None, description="device path or pyserial URL")
+    baudrate: int = Field(115200, gt=0)
+    timeout_s: float = Field(0.5, gt=0.0)
+    write_timeout_s: float = Field(0.5, gt=0.0)
+    retries: int = Field(1, ge=0, le=5)
+    max_power_w: float = Field(0.25, gt=0.0, description="the most navctl will ever set")
+
+
+class AodConfig(BaseModel):
+    """The MPDS-compatible AOD RF driver. ``port`` empty: simulated."""
+
+    model_config = _STRICT
+    port: str | None = None
+    baudrate: int = Field(57600, gt=0)
+    timeout_s: float = Field(0.5, gt=0.0)
+    write_timeout_s: float = Field(0.5, gt=0.0)
+    retries: int = Field(1, ge=0, le=5)
+    channels: tuple[int, ...] = Field((1, 2), min_length=1)
+    rf_power_dbm: float | None = Field(None, ge=0.0, le=22.0,
+                                       description="set on every channel at connect")
+
+
+class CameraConfig(BaseModel):
+    model_config = _STRICT
+    source: str = Field("sim", description="sim | opencv:N | a recording (TIFF, folder, video)")
+    timeout_s: float = Field(1.0, gt=0.0)
+    pixel_size_um: float = Field(0.305, gt=0.0)
+
+
+class StrategyConfig(BaseModel):
+    model_config = _STRICT
+    name: str = "onoff"
+    alpha0_deg: float = Field(63.0, gt=0.0, le=180.0)
+    v_max_um_s: float = Field(0.2, gt=0.0)
+
+    @model_validator(mode="after")
+    def _known(self) -> StrategyConfig:
+        if self.name not in STRATEGIES:
+            raise ValueError(f"unknown strategy {self.name!r}; choose one of: "
+                             f"{', '.join(STRATEGIES)}")
+        return self
+
+
+class TargetConfig(BaseModel):
+    model_config = _STRICT
+    distance_um: float = Field(30.0, gt=0.0, description="from the start, along direction_deg")
+    direction_deg: float = Field(0.0, description="0 = +x (columns), 90 = +y (rows, down)")
+    position_um: tuple[float, float] | None = Field(
+        None, description="an absolute target in image µm instead (x, y)")
+    diameter_um: float = Field(PARTICLE_DIAMETER_UM, gt=0.0)
+    wait_for_alignment: bool = Field(False, description="blank until p points at the target")
+    alignment_tolerance_deg: float = Field(15.0, gt=0.0, le=180.0)
+    alignment_timeout_s: float = Field(900.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _reachable(self) -> TargetConfig:
+        if self.position_um is None and self.distance_um <= self.diameter_um / 2:
+            raise ValueError(f"distance_um must exceed the target radius "
+                             f"({self.diameter_um / 2:g} µm), got {self.distance_um!r}")
+        return self
+
+
+class LoopConfig(BaseModel):
+    model_config = _STRICT
+    period_s: float = Field(0.5, gt=0.0)
+    max_duration_s: float = Field(6 * 3600.0, gt=0.0)
+    lost_timeout_s: float = Field(5.0, gt=0.0, description="particle unseen this long: LOST")
+    in_plane_p_px: float = Field(1.45, gt=0.0, description="|p| of an in-plane particle")
+    orientation_min_fraction: float = Field(
+        0.0, ge=0.0, lt=1.0, description="blank while |p| is below this fraction of "
+        "in_plane_p_px (orientation unknown); 0 = off, as in the paper")
+
+
+class RecordingConfig(BaseModel):
+    model_config = _STRICT
+    frames: Literal["roi", "full", "none"] = "roi"
+    roi_size_px: int = Field(64, ge=16)
+
+
+class RigConfig(BaseModel):
+    """Everything ``navctl run`` needs (sections of ``rig.toml``)."""
+
+    model_config = _STRICT
+    seed: int = Field(0, ge=0)
+    realtime: bool = Field(False, description="pace the simulated rig at the period")
+    laser: LaserConfig = Field(default_factory=LaserConfig)
+    aod: AodConfig = Field(default_factory=AodConfig)
+    camera: CameraConfig = Field(default_factory=CameraConfig)
+    strategy: StrategyConfig = Field(default_factory=StrategyConfig)
+    target: TargetConfig = Field(default_factory=TargetConfig)
+    loop: LoopConfig = Field(default_factory=LoopConfig)
+    imaging: ImagingSettings = Field(default_factory=ImagingSettings)
+    optics: OpticalCalibration = Field(default_factory=OpticalCalibration)
+    calibration: PropulsionCalibration = Field(default_factory=PropulsionCalibration)
+    recording: RecordingConfig = Field(default_factory=RecordingConfig)
+    sim: SimRigSettings = Field(default_factory=SimRigSettings)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RigConfig:
+        speed = self.calibration.max_speed_um_s
+        if self.strategy.v_max_um_s > speed * (1 + 1e-9):
+            raise ValueError(
+                f"strategy.v_max_um_s {self.strategy.v_max_um_s} exceeds what the calibration's "
+                f"maximum intensity gives ({speed:.4g} µm/s)")
+        if "pixel_size_um" in self.sim.model_fields_set and \
+                self.sim.pixel_size_um != self.camera.pixel_size_um:
+            raise ValueError("set the pixel size as camera.pixel_size_um, not sim.pixel_size_um")
+        return self
+
+    @property
+    def simulated_camera(self) -> bool:
+        return self.camera.source == "sim"
+
+    @property
+    def real_hardware(self) -> bool:
+        """A real serial device or a live camera: the run must keep real time."""
+        return bool(self.laser.port or self.aod.port or self.camera.source.startswith("opencv:"))
+
+    def imaging_settings(self) -> ImagingSettings:
+        """The imaging settings, with the particle diameter in px following the pixel size
+        unless it was set explicitly."""
+        if "particle_diameter_px" in self.imaging.model_fields_set:
+            return self.imaging
+        return self.imaging.model_copy(update={
+            "particle_diameter_px": self.sim.diameter_um / self.camera.pixel_size_um})
+
+    def sim_settings(self) -> SimRigSettings:
+        return self.sim.model_copy(update={"pixel_size_um": self.camera.pixel_size_um})
+
+
+# -- loading -------------------------------------------------------------------------------------
+
+def _describe(error: ValidationError, source: str) -> str:
+    """The first problem of a validation error as one line naming the key and the value."""
+    first = error.errors()[0]
+    key = ".".join(str(part) for part in first["loc"]) or "(top level)"
+    if first["type"] == "extra_forbidden":
+        section = first["loc"][:-1]
+        model: Any = RigConfig
+        for part in section:
+            field = model.model_fields.get(str(part))
+            model = field.annotation if field is not None else None
+            if model is None or not isinstance(model, type):
+                break
+        allowed = ", ".join(model.model_fields) if isinstance(model, type) and issubclass(
+            model, BaseModel) else "see rig.example.toml"
+        return f"{source}: unknown key {key!r} (allowed here: {allowed})"
+    message = first["msg"].removeprefix("Value error, ")
+    value = first.get("input")
+    shown = "" if isinstance(value, Mapping) else f" (got {value!r})"
+    return f"{source}: {key}: {message}{shown}"
+
+
+def _merge(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in update.items():
+        if isinstance(value, Mapping) and isinstance(out.get(key), Mapping):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    """The TOML file as a dict; ConfigError for a missing, unreadable or malformed file."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"config file {str(path)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"config file {str(path)!r} cannot be read: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
+
+
+def load_config(path: Path | None = None, overrides: Mapping[str, Any] | None = None
+                ) -> RigConfig:
+    """Defaults, then the TOML file (if any), then ``overrides`` (nested dict, from flags)."""
+    data = read_toml(path) if path is not None else {}
+    source = str(path) if path is not None else "config"
+    try:
+        if path is not None:
+            RigConfig.model_validate(data)  # report the file's own mistakes as the file's
+        return RigConfig.model_validate(_merge(data, overrides or {}))
+    except ValidationError as exc:
+        raise ConfigError(_describe(exc, source if not overrides else
+                                    f"{source} with the command line")) from None
+
+
+def to_toml(config: BaseModel) -> str:
+    """The config as TOML (what ``navctl config --show`` prints); unset optional keys are
+    written as comments."""
+    lines: list[str] = []
+
+    def value(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, int | float):
+            return repr(v) if not (isinstance(v, float) and math.isinf(v)) else "inf"
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, list | tuple):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        raise TypeError(v)
+
+    def section(model: BaseModel, name: str) -> None:
+        scalars = [(k, v) for k, v in model if not isinstance(v, BaseModel)]
+        nested = [(k, v) for k, v in model if isinstance(v, BaseModel)]
+        if name:
+            lines.append(f"\n[{name}]")
+        for key, v in scalars:
+            lines.append(f"# {key} =  (not set)" if v is None else f"{key} = {value(v)}")
+        for key, v in nested:
+            section(v, f"{name}.{key}" if name else key)
+
+    section(config, "")
+    return "\n".join(lines).lstrip("\n") + "\n"

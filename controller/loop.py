@@ -1,0 +1,458 @@
+"""The closed loop: every period, frame -> detection -> strategy -> intensity -> light.
+
+States::
+
+    IDLE --start--> RUNNING --> REACHED | TIMEOUT | LOST | ABORTED | FAULT --teardown--> SAFE
+
+Start: the particle is found (whole frame), r0 = its position, the target is r0 plus
+``distance_um`` along ``direction_deg`` (or an absolute position); optionally the beam stays
+blanked until p points at the target. Then the light is armed and the ticks run on a deadline
+schedule: tick k starts at t0 + k period on the injected clock (never ``sleep(period)``); a tick
+that ends after the next deadline is an overrun, and the missed deadlines are skipped.
+
+One tick: grab the newest frame (stale or out-of-order frames are counted and not used) ->
+track -> pixels to µm -> strategy (or v = 0 when the particle is not seen, its orientation is
+unknown, or it has arrived) -> calibration -> illumination -> record -> end conditions: inside
+the target circle (REACHED), the time limit (TIMEOUT), unseen for ``lost_timeout_s`` (LOST).
+A particle not seen blanks the beam at once. Monotonic timestamps of grab, analysis, decision
+and actuation are recorded with every step.
+
+Teardown on every path (normal end, exception, SIGINT/SIGTERM as :class:`RunAborted`, device
+error): the illumination's safe-off (AOD RF off, laser off, read back, logged), then the camera
+and the recording, each guarded on its own; signals arriving during teardown are remembered,
+not raised, so teardown completes.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from types import FrameType, TracebackType
+from typing import Any, Self
+
+import numpy as np
+
+from controller.config import LoopConfig, TargetConfig
+from controller.merit import MeritAccumulator
+from controller.recording import Recorder
+from hardware.calibration import PropulsionCalibration
+from hardware.errors import CameraTimeoutError, ConfigError, HardwareError
+from hardware.illumination import Illumination, SafeOffReport
+from hardware.protocols import Camera, Frame
+from imaging import Detection, ImagingSettings, Tracker
+from strategies import Strategy, StrategyParams
+
+log = logging.getLogger(__name__)
+
+
+class RunState(StrEnum):
+    IDLE = "idle"
+    RUNNING = "running"
+    REACHED = "reached"
+    TIMEOUT = "timeout"
+    LOST = "lost"
+    ABORTED = "aborted"
+    FAULT = "fault"
+    SAFE = "safe"
+
+
+class RunAborted(BaseException):
+    """The operator stopped the run (SIGINT or SIGTERM). A BaseException, so no ``except
+    Exception`` on the way swallows it."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+class SignalGuard:
+    """Turns SIGINT and SIGTERM into :class:`RunAborted` in the main thread while active;
+    while ``shielded`` (teardown) it only remembers them."""
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self.shielded = False
+        self._previous: dict[int, Any] = {}
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.received is None:
+            self.received = signum
+        if not self.shielded:
+            raise RunAborted(signum)
+
+    def __enter__(self) -> Self:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, t: type[BaseException] | None, e: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+class _EndOfRun(Exception):  # noqa: N818 (control flow: how a run ends, not an error)
+    def __init__(self, state: RunState, reason: str) -> None:
+        super().__init__(reason)
+        self.state, self.reason = state, reason
+
+
+@dataclass
+class RunResult:
+    """How a run ended, with its figures of merit (the contract's ``--json`` object)."""
+
+    outcome: RunState
+    reason: str
+    steps: int = 0
+    overruns: int = 0
+    stale_frames: int = 0
+    dropped_frames: int = 0
+    elapsed_s: float = 0.0
+    time_to_target_s: float | None = None
+    deviation_um: float = math.nan
+    energy_j_mm2: float = 0.0
+    path_um: float = 0.0
+    latency_ms: dict[str, float] = field(default_factory=dict)
+    safe_off: SafeOffReport | None = None
+    record_dir: str | None = None
+    start_um: tuple[float, float] | None = None
+    target_um: tuple[float, float] | None = None
+    usage_error: str | None = None
+    signal: int | None = None
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "outcome": self.outcome.value, "reason": self.reason,
+            "T_s": self.time_to_target_s, "D_um": self.deviation_um,
+            "E_J_mm2": self.energy_j_mm2, "S_um": self.path_um, "steps": self.steps,
+            "overruns": self.overruns, "stale_frames": self.stale_frames,
+            "dropped_frames": self.dropped_frames, "elapsed_s": self.elapsed_s,
+            "latency_ms": self.latency_ms, "record_dir": self.record_dir,
+            "start_um": self.start_um, "target_um": self.target_um,
+            "safe_off": self.safe_off.as_dict() if self.safe_off else None,
+        }
+
+
+class ControlLoop:
+    """One run of the closed loop; see the module docstring. Call :meth:`run` once."""
+
+    def __init__(
+        self,
+        camera: Camera,
+        illumination: Illumination,
+        strategy: Strategy,
+        params: StrategyParams,
+        calibration: PropulsionCalibration,
+        imaging: ImagingSettings,
+        loop: LoopConfig,
+        target: TargetConfig,
+        pixel_size_um: float,
+        camera_timeout_s: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+        perf_counter: Callable[[], float] = time.perf_counter,
+        recorder: Recorder | None = None,
+        on_step: Callable[[dict[str, Any]], None] | None = None,
+        guard: SignalGuard | None = None,
+        clean_up: Callable[[], None] | None = None,
+    ) -> None:
+        self.camera, self.illumination = camera, illumination
+        self.strategy, self.params, self.calibration = strategy, params, calibration
+        self.config, self.target_config = loop, target
+        self.pixel_size_um = pixel_size_um
+        self.camera_timeout_s = camera_timeout_s
+        self.clock, self.sleep, self.perf = clock, sleep, perf_counter
+        self.recorder, self.on_step, self.guard = recorder, on_step, guard
+        self.clean_up = clean_up
+        self.tracker = Tracker(imaging)
+        self.state = RunState.IDLE
+        self.r0: np.ndarray | None = None
+        self.r_t: np.ndarray | None = None
+        self.merit: MeritAccumulator | None = None
+        self.steps = self.overruns = self.stale_frames = 0
+        self.energy_j_mm2 = 0.0
+        self.latencies_ms: list[float] = []
+        self._last_index = -1
+        self._last_frame_t: float | None = None
+        self._last_seen_t = -math.inf
+        self._prev_r: np.ndarray | None = None
+        self._prev: tuple[float, float] | None = None  # (grab time, intensity) of the last tick
+        self._t0 = 0.0
+        self._frame_shape: tuple[int, ...] | None = None
+
+    # -- the run -----------------------------------------------------------------------------
+
+    def run(self) -> RunResult:
+        outcome, reason, usage = RunState.FAULT, "not started", None
+        aborted: int | None = None
+        try:
+            self.camera.open()
+            self._acquire()
+            if self.target_config.wait_for_alignment:
+                self._align()
+            self.illumination.arm()
+            self.state = RunState.RUNNING
+            log.info("running: %s from %s µm to %s µm", self.strategy.name, self.r0, self.r_t)
+            self._run_ticks()
+        except _EndOfRun as end:
+            outcome, reason = end.state, end.reason
+        except RunAborted as exc:
+            outcome, reason, aborted = RunState.ABORTED, f"stopped by {exc}", exc.signum
+        except KeyboardInterrupt:
+            outcome, reason, aborted = RunState.ABORTED, "stopped by SIGINT", signal.SIGINT
+        except ConfigError as exc:
+            outcome, reason, usage = RunState.FAULT, str(exc), str(exc)
+        except HardwareError as exc:
+            log.error("device error: %s", exc)
+            outcome, reason = RunState.FAULT, f"device error: {exc}"
+        except Exception as exc:
+            log.exception("the run failed")
+            outcome, reason = RunState.FAULT, f"{type(exc).__name__}: {exc}"
+        finally:
+            self.state = outcome
+            report = self._teardown()
+        self.state = RunState.SAFE
+        if aborted is None and self.guard is not None and self.guard.received is not None:
+            aborted = self.guard.received
+        return self._result(outcome, reason, report, usage, aborted)
+
+    def _teardown(self) -> SafeOffReport | None:
+        if self.guard is not None:
+            self.guard.shielded = True
+        report = None
+        try:
+            report = self.illumination.safe_off()
+        except BaseException:
+            log.exception("teardown: safe-off raised")
+        try:
+            self.camera.close()
+        except BaseException:
+            log.exception("teardown: closing the camera failed")
+        if self.clean_up is not None:
+            try:
+                self.clean_up()
+            except BaseException:
+                log.exception("teardown: closing the devices failed")
+        return report
+
+    def _result(self, outcome: RunState, reason: str, report: SafeOffReport | None,
+                usage: str | None, aborted: int | None) -> RunResult:
+        merit = self.merit.result() if self.merit is not None else None
+        lat = np.asarray(self.latencies_ms) if self.latencies_ms else np.zeros(1)
+        elapsed = (self._prev[0] - self._t0) if self._prev is not None else 0.0
+        result = RunResult(
+            outcome, reason, steps=self.steps, overruns=self.overruns,
+            stale_frames=self.stale_frames, dropped_frames=self.camera.dropped_frames,
+            elapsed_s=elapsed,
+            time_to_target_s=elapsed if outcome is RunState.REACHED else None,
+            deviation_um=float(merit.deviation_um[0]) if merit is not None else math.nan,
+            energy_j_mm2=self.energy_j_mm2,
+            path_um=float(merit.path_um[0]) if merit is not None else 0.0,
+            latency_ms={"p50": float(np.percentile(lat, 50)),
+                        "p99": float(np.percentile(lat, 99)), "max": float(lat.max())},
+            safe_off=report,
+            record_dir=str(self.recorder.path) if self.recorder is not None else None,
+            start_um=tuple(map(float, self.r0)) if self.r0 is not None else None,  # type: ignore[arg-type]
+            target_um=tuple(map(float, self.r_t)) if self.r_t is not None else None,  # type: ignore[arg-type]
+            usage_error=usage, signal=aborted,
+        )
+        if self.recorder is not None:
+            try:
+                self.recorder.close(result.summary())
+            except BaseException:
+                log.exception("teardown: writing the summary failed")
+        return result
+
+    # -- start ---------------------------------------------------------------------------------
+
+    def _acquire(self) -> None:
+        """Find the particle; r0 is where it is, the target follows from the config."""
+        deadline = self.clock() + self.config.lost_timeout_s
+        while True:
+            frame = self._fresh_frame()
+            detection = self.tracker.update(frame.image) if frame is not None else None
+            if detection is not None and detection.found:
+                break
+            if self.clock() >= deadline:
+                what = detection.status.value if detection is not None else "no frames"
+                raise _EndOfRun(RunState.LOST, f"no particle at the start ({what}) within "
+                                          f"{self.config.lost_timeout_s:g} s")
+            self.sleep(self.config.period_s)
+        assert frame is not None
+        self.r0 = np.array([detection.x_px, detection.y_px]) * self.pixel_size_um
+        tc = self.target_config
+        if tc.position_um is not None:
+            self.r_t = np.array(tc.position_um, dtype=float)
+        else:
+            theta = math.radians(tc.direction_deg)
+            self.r_t = self.r0 + tc.distance_um * np.array([math.cos(theta), math.sin(theta)])
+        height, width = frame.image.shape
+        tx, ty = self.r_t / self.pixel_size_um
+        if not (0 <= tx <= width - 1 and 0 <= ty <= height - 1):
+            raise ConfigError(
+                f"the target at ({self.r_t[0]:.1f}, {self.r_t[1]:.1f}) µm is outside the "
+                f"camera's field (0..{(width - 1) * self.pixel_size_um:.0f} x "
+                f"0..{(height - 1) * self.pixel_size_um:.0f} µm) for a start at "
+                f"({self.r0[0]:.1f}, {self.r0[1]:.1f}) µm; choose a shorter distance or "
+                "another direction")
+        if np.hypot(*(self.r_t - self.r0)) <= tc.diameter_um / 2:
+            raise ConfigError("the target is where the particle already is")
+        self.merit = MeritAccumulator(self.r0, self.r_t, self.config.period_s)
+        self._last_seen_t = self.clock()
+        if self.recorder is not None:
+            self.recorder.update_header(start={"r0_um": self.r0.tolist(),
+                                               "target_um": self.r_t.tolist(),
+                                               "frame_shape": list(frame.image.shape)})
+
+    def _align(self) -> None:
+        """Keep the beam blanked until p points at the target (the paper's start)."""
+        assert self.r_t is not None
+        tolerance = math.radians(self.target_config.alignment_tolerance_deg)
+        deadline = self.clock() + self.target_config.alignment_timeout_s
+        while self.clock() < deadline:
+            frame = self._fresh_frame()
+            if frame is not None:
+                d = self.tracker.update(frame.image)
+                if d.found:
+                    to_target = self.r_t - np.array([d.x_px, d.y_px]) * self.pixel_size_um
+                    angle = math.atan2(abs(np.cross([d.px_px, d.py_px], to_target)),
+                                       float(np.dot([d.px_px, d.py_px], to_target)))
+                    if angle <= tolerance:
+                        return
+            self.sleep(self.config.period_s)
+        raise _EndOfRun(RunState.TIMEOUT, "p did not point at the target within "
+                                     f"{self.target_config.alignment_timeout_s:g} s")
+
+    # -- ticks ---------------------------------------------------------------------------------
+
+    def _run_ticks(self) -> None:
+        period = self.config.period_s
+        self._t0 = self.clock()
+        k = 0
+        while True:
+            deadline = self._t0 + k * period
+            now = self.clock()
+            if now < deadline:
+                self.sleep(deadline - now)
+            self._tick(k, deadline)
+            k += 1
+            now = self.clock()
+            if now > self._t0 + k * period:
+                self.overruns += 1
+                skipped = math.floor((now - self._t0) / period) + 1 - k
+                log.warning("tick %d overran its period; %d deadline(s) skipped", k - 1, skipped)
+                k += skipped
+
+    def _fresh_frame(self) -> Frame | None:
+        """The newest frame, or None (timeout, or a frame older than the last one used)."""
+        try:
+            frame = self.camera.grab(self.camera_timeout_s)
+        except CameraTimeoutError as exc:
+            log.warning("camera: %s", exc)
+            return None
+        if frame.index <= self._last_index or (
+                self._last_frame_t is not None and frame.timestamp_s < self._last_frame_t):
+            self.stale_frames += 1
+            return None
+        if self.clock() - frame.timestamp_s > self.config.period_s:  # late: an old state
+            self.stale_frames += 1
+            self._last_index = frame.index
+            return None
+        self._last_index, self._last_frame_t = frame.index, frame.timestamp_s
+        self._frame_shape = frame.image.shape
+        return frame
+
+    def _tick(self, k: int, deadline: float) -> None:
+        assert self.r0 is not None and self.r_t is not None and self.merit is not None
+        start = self.perf()
+        t_start = self.clock()
+        frame = self._fresh_frame()
+        t_grab = self.clock()
+        if self._prev is not None:  # the light of the last tick shone until now
+            self.energy_j_mm2 += self._prev[1] * (t_grab - self._prev[0])
+        detection = self.tracker.update(frame.image) if frame is not None else None
+        window = self.tracker.window if frame is not None else None
+        t_analysis = self.clock()
+        found = detection is not None and detection.found
+        end: _EndOfRun | None = None
+        note = ""
+        r = p = None
+        speed = 0.0
+        if found:
+            assert detection is not None
+            self._last_seen_t = t_grab
+            r = np.array([detection.x_px, detection.y_px]) * self.pixel_size_um
+            p = np.array([detection.px_px, detection.py_px]) / self.config.in_plane_p_px
+            if self._prev_r is not None:
+                self.merit.add_step(self._prev_r, r, 0.0)
+            self._prev_r = r
+            if np.hypot(*(r - self.r_t)) <= self.target_config.diameter_um / 2:
+                note = "reached"
+                end = _EndOfRun(RunState.REACHED, "inside the target circle")
+            elif float(np.hypot(*p)) < self.config.orientation_min_fraction:
+                note = "orientation unknown"
+            else:
+                speed = self.strategy.speed_one(r, p, self.r0, self.r_t, self.params)
+        else:
+            note = detection.status.value if detection is not None else "no fresh frame"
+            if t_grab - self._last_seen_t >= self.config.lost_timeout_s:
+                end = _EndOfRun(RunState.LOST, f"particle not seen for "
+                                          f"{t_grab - self._last_seen_t:.1f} s ({note})")
+        intensity = float(self.calibration.intensity_w_mm2(speed))  # refuses NaN/negative
+        t_decision = self.clock()
+        commanded = self.illumination.set_intensity_w_mm2(intensity)
+        self.illumination.check()
+        t_actuation = self.clock()
+        self.latencies_ms.append((self.perf() - start) * 1e3)
+        self._prev = (t_grab, commanded)
+        self.steps += 1
+        elapsed = t_grab - self._t0
+        if end is None and elapsed >= self.config.max_duration_s:
+            end = _EndOfRun(RunState.TIMEOUT, f"time limit of {self.config.max_duration_s:g} s")
+        self._record(k, frame, detection, window, r, p, speed, commanded, note,
+                     (deadline, t_start, t_grab, t_analysis, t_decision, t_actuation))
+        if end is not None:
+            raise end
+
+    def _record(self, k: int, frame: Frame | None, d: Detection | None,
+                window: tuple[int, int, int, int] | None, r: np.ndarray | None,
+                p: np.ndarray | None, speed: float, intensity: float, note: str,
+                times: tuple[float, ...]) -> None:
+        assert self.r_t is not None and self.merit is not None
+        deadline, t_start, t_grab, t_analysis, t_decision, t_actuation = times
+        step: dict[str, Any] = {
+            "tick": k, "t_s": t_grab - self._t0, "t_deadline": deadline, "t_start": t_start,
+            "t_grab": t_grab, "t_analysis": t_analysis, "t_decision": t_decision,
+            "t_actuation": t_actuation, "frame_index": frame.index if frame else None,
+            "status": d.status.value if d is not None else "no_frame",
+            "x_px": d.x_px if d else None, "y_px": d.y_px if d else None,
+            "px_px": d.px_px if d else None, "py_px": d.py_px if d else None,
+            "window": list(window) if window is not None else None,
+            "v_um_s": speed, "intensity_w_mm2": intensity, "note": note,
+            "compute_ms": self.latencies_ms[-1], "overruns": self.overruns,
+        }
+        if r is not None and p is not None:
+            step |= {"x_um": float(r[0]), "y_um": float(r[1]), "p_x": float(p[0]),
+                     "p_y": float(p[1]),
+                     "distance_um": float(np.hypot(*(r - self.r_t))),
+                     "deviation_um": float(self.merit.deviation_um(r))}
+        origin = None
+        if self.recorder is not None:
+            if frame is not None:
+                # the crop holds the analysis window (replay reproduces the detection exactly)
+                centre = self.tracker.last if window is None else (
+                    (window[0] + window[2] - 1) / 2, (window[1] + window[3] - 1) / 2)
+                origin = self.recorder.frame_origin(frame.image.shape, centre)
+                if origin is not None:
+                    step["frame_x0_px"], step["frame_y0_px"] = origin
+            self.recorder.write_step(step)
+        if self.on_step is not None:
+            self.on_step(step)
+        if self.recorder is not None and frame is not None and origin is not None:
+            # last, so the writer thread works while the loop waits for the next deadline
+            self.recorder.write_frame(k, frame.image, origin)

@@ -1,0 +1,193 @@
+"""A run directory: everything needed to replay and reprocess a run.
+
+::
+
+    <root>/run-YYYYMMDD-HHMMSS-<strategy>[-n]/
+        run.json        resolved config, calibration, versions, start time; written first
+                        (rewritten atomically once the start and the target are known)
+        steps.jsonl     one JSON object per tick, flushed to the OS every tick
+        frames/NNNNNN.tif   the tick's frame (full, or an ROI crop; the crop's origin is in
+                        the step as frame_x0_px, frame_y0_px), each written to a temporary
+                        name and renamed, so every frame file present is complete. Frames
+                        are written by a background thread (a full 1280 x 1024 TIFF takes
+                        about 2 ms, which the tick should not wait for).
+        summary.json    the outcome and the figures of merit, at the end
+
+Files are written to a temporary name and renamed (``os.replace``), so a crash never leaves a
+half-written ``run.json``, frame or summary; ``steps.jsonl`` is appended and flushed every tick,
+so a SIGKILL loses at most the tick in flight (a torn last line is skipped on reading); the
+frame writer is normally done long before the next tick, so at most that tick's frame is lost
+too. Power loss can lose what the OS had not yet written: ``fsync`` is not called every tick,
+it costs milliseconds.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import platform
+import queue
+import threading
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tifffile
+from numpy.typing import NDArray
+
+log = logging.getLogger(__name__)
+
+
+def _finite(obj: Any) -> Any:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return _finite(obj.item())
+    return obj
+
+
+def dumps(obj: Any) -> str:
+    """JSON with NaN/inf as null (a cheap check first: most objects have none)."""
+    try:
+        return json.dumps(obj, separators=(",", ":"), allow_nan=False)
+    except ValueError:
+        return json.dumps(_finite(obj), separators=(",", ":"))
+
+
+def write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in ("navctl", "numpy", "opencv-python-headless", "pyserial", "pydantic",
+                 "tifffile", "numba"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "unknown"
+    return out
+
+
+class _FrameWriter(threading.Thread):
+    """Writes queued frames to their files, each to a temporary name then renamed."""
+
+    def __init__(self) -> None:
+        super().__init__(name="frame-writer", daemon=True)
+        self.queue: queue.Queue[tuple[Path, NDArray[Any]] | None] = queue.Queue(maxsize=8)
+        self.write_s: list[float] = []
+        self.failed: str | None = None
+        self.start()
+
+    def run(self) -> None:
+        while (item := self.queue.get()) is not None:
+            final, data = item
+            start = time.perf_counter()
+            tmp = final.with_name(f".{final.name}.tmp")
+            try:
+                tifffile.imwrite(tmp, data, photometric="minisblack")
+                os.replace(tmp, final)
+            except OSError as exc:  # a full disk must not stop the run; it is reported
+                if self.failed is None:
+                    log.error("recording frames failed: %s", exc)
+                self.failed = str(exc)
+            self.write_s.append(time.perf_counter() - start)
+
+    def stop(self) -> None:
+        self.queue.put(None)
+        self.join(timeout=30)
+
+
+class Recorder:
+    """Writes one run directory inside ``root`` (created if needed)."""
+
+    def __init__(self, root: Path, label: str, header: dict[str, Any],
+                 frames: str = "roi", roi_size_px: int = 64) -> None:
+        root.mkdir(parents=True, exist_ok=True)
+        stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+        base = f"run-{stamp}-{label}"
+        path, n = root / base, 1
+        while True:
+            try:
+                path.mkdir()
+                break
+            except FileExistsError:
+                n += 1
+                path = root / f"{base}-{n}"
+        self.path = path
+        self.frames_mode = frames
+        self.roi_size_px = roi_size_px
+        self.header = {"format": "navctl-run/1", "started_utc": datetime.now(UTC).isoformat(),
+                       "versions": versions()} | header
+        write_atomic(path / "run.json", json.dumps(_finite(self.header), indent=2))
+        if frames != "none":
+            (path / "frames").mkdir()
+        self._steps = open(path / "steps.jsonl", "a", buffering=1)  # noqa: SIM115
+        self.writer = _FrameWriter() if frames != "none" else None
+
+    def update_header(self, **fields: Any) -> None:
+        """Add fields to run.json (atomically)."""
+        self.header |= fields
+        write_atomic(self.path / "run.json", json.dumps(_finite(self.header), indent=2))
+
+    def frame_origin(self, shape: tuple[int, ...], centre_px: tuple[float, float] | None
+                     ) -> tuple[int, int] | None:
+        """Where the recorded part of a frame starts (0, 0 for a full frame), or None when
+        frames are not recorded. ROI crops are centred on ``centre_px`` when it is known."""
+        if self.writer is None:
+            return None
+        if self.frames_mode != "roi" or centre_px is None or not all(
+                math.isfinite(c) for c in centre_px):
+            return 0, 0
+        half = self.roi_size_px // 2
+        height, width = shape
+        x0 = int(min(max(round(centre_px[0]) - half, 0), max(width - self.roi_size_px, 0)))
+        y0 = int(min(max(round(centre_px[1]) - half, 0), max(height - self.roi_size_px, 0)))
+        return x0, y0
+
+    def write_frame(self, tick: int, image: NDArray[Any], origin: tuple[int, int]) -> None:
+        """Queue the tick's frame (or its crop starting at ``origin``) for the writer thread."""
+        if self.writer is None:
+            return
+        x0, y0 = origin
+        data = image if origin == (0, 0) and self.frames_mode == "full" else image[
+            y0:y0 + self.roi_size_px, x0:x0 + self.roi_size_px]
+        self.writer.queue.put((self.path / "frames" / f"{tick:06d}.tif", np.array(data)))
+
+    def write_step(self, step: dict[str, Any]) -> None:
+        self._steps.write(dumps(step) + "\n")
+        self._steps.flush()
+
+    def close(self, summary: dict[str, Any] | None = None) -> None:
+        """Finish the frames, close the steps file, write summary.json (if given). Idempotent."""
+        if self.writer is not None and self.writer.is_alive():
+            self.writer.stop()
+        if not self._steps.closed:
+            self._steps.close()
+        if summary is not None:
+            write_atomic(self.path / "summary.json", json.dumps(_finite(summary), indent=2))
+
+
+def read_steps(run_dir: Path) -> list[dict[str, Any]]:
+    """The steps of a run directory; a torn last line (a crash mid-write) is skipped."""
+    steps = []
+    with open(run_dir / "steps.jsonl") as fh:
+        for line in fh:
+            if line.strip():
+                try:
+                    steps.append(json.loads(line))
+                except json.JSONDecodeError:
+                    break
+    return steps

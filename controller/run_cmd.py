@@ -1,0 +1,154 @@
+"""``navctl run`` (also ``navctl --strategy S``) and ``navctl config --show``."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+from controller.cli import (
+    EXIT_FAILED,
+    EXIT_OK,
+    EXIT_SIGINT,
+    EXIT_SIGTERM,
+    EXIT_USAGE,
+    print_json,
+)
+from controller.config import RigConfig, load_config, to_toml
+from controller.loop import RunResult, RunState, SignalGuard
+from controller.rig_factory import build_loop, build_rig
+
+log = logging.getLogger("navctl")
+
+
+def overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The config values the command line sets (as a nested dict)."""
+    out: dict[str, Any] = {}
+
+    def put(path: str, value: Any) -> None:
+        if value is None:
+            return
+        *sections, key = path.split(".")
+        node = out
+        for section in sections:
+            node = node.setdefault(section, {})
+        node[key] = value
+
+    put("strategy.name", args.strategy)
+    put("strategy.alpha0_deg", args.alpha0)
+    put("target.distance_um", args.distance)
+    put("laser.port", args.laser_port)
+    put("aod.port", args.aod_port)
+    put("camera.source", args.camera)
+    put("loop.max_duration_s", args.max_duration)
+    put("loop.period_s", args.period)
+    put("seed", args.seed)
+    if args.realtime:
+        put("realtime", True)
+    return out
+
+
+def resolve(args: argparse.Namespace) -> RigConfig:
+    return load_config(Path(args.config) if args.config else None, overrides(args))
+
+
+class StatusLine:
+    """A live status line on stderr: a terminal gets it rewritten, a log one line a minute."""
+
+    def __init__(self, stream: TextIO | None = None, clock: Any = time.monotonic) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.clock = clock
+        self.live = self.stream.isatty()
+        self.interval_s = 0.25 if self.live else 60.0
+        self._next = clock() + (0.0 if self.live else 5.0)
+
+    def __call__(self, step: dict[str, Any]) -> None:
+        now = self.clock()
+        if now < self._next:
+            return
+        self._next = now + self.interval_s
+        distance = step.get("distance_um")
+        text = (f"{step['t_s']:8.1f} s  d {distance:6.1f} µm  " if distance is not None
+                else f"{step['t_s']:8.1f} s  d     -  µm  ")
+        text += (f"v {step['v_um_s']:.3f} µm/s  I {step['intensity_w_mm2']:.3f} W/mm²  "
+                 f"{step['compute_ms']:.1f} ms  {step['note'] or 'running'}")
+        print(("\r" + text.ljust(90)) if self.live else text, end="" if self.live else "\n",
+              file=self.stream, flush=True)
+
+    def finish(self) -> None:
+        if self.live:
+            print(file=self.stream)
+
+
+def summary_table(result: RunResult, config: RigConfig) -> str:
+    def num(value: float | None, digits: int, unit: str) -> str:
+        if value is None or (isinstance(value, float) and not math.isfinite(value)):
+            return "-"
+        return f"{value:.{digits}f} {unit}"
+
+    safe = result.safe_off
+    rows = [
+        ("strategy", f"{config.strategy.name} (alpha0 {config.strategy.alpha0_deg:g}°)"),
+        ("outcome", f"{result.outcome.value}: {result.reason}"),
+        ("time to target T", num(result.time_to_target_s, 1, "s")),
+        ("path deviation D", num(result.deviation_um, 2, "µm")),
+        ("propulsion energy E", num(result.energy_j_mm2, 1, "J/mm²")),
+        ("path length S", num(result.path_um, 1, "µm")),
+        ("steps / overruns / stale frames",
+         f"{result.steps} / {result.overruns} / {result.stale_frames}"),
+        ("tick compute p50 / p99 / max", " / ".join(
+            f"{result.latency_ms.get(k, math.nan):.2f}" for k in ("p50", "p99", "max")) + " ms"),
+        ("laser and AOD", "off, read back" if safe and safe.confirmed else
+         f"NOT CONFIRMED OFF ({'; '.join(safe.errors) if safe else 'safe-off did not run'})"),
+        ("recording", result.record_dir or "-"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k.ljust(width)}  {v}" for k, v in rows)
+
+
+def _log_to(run_dir: Path) -> logging.Handler:
+    handler = logging.FileHandler(run_dir / "navctl.log")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    handler.setLevel(logging.INFO)
+    logging.getLogger().addHandler(handler)
+    logging.getLogger().setLevel(logging.INFO)
+    return handler
+
+
+def main(args: argparse.Namespace) -> int:
+    config = resolve(args)
+    status = StatusLine()
+    with SignalGuard() as guard:
+        rig = build_rig(config)  # PortError / ConfigError: exit 2, nothing was switched on
+        loop = build_loop(config, rig, Path(args.record) if args.record else None,
+                          on_step=status, guard=guard)
+        handler = _log_to(loop.recorder.path) if loop.recorder is not None else None
+        try:
+            result = loop.run()
+        finally:
+            status.finish()
+            if handler is not None:
+                logging.getLogger().removeHandler(handler)
+                handler.close()
+    print(summary_table(result, config), file=sys.stderr)
+    if args.json:
+        print_json(result.summary())
+    if result.usage_error is not None:
+        print(f"navctl: error: {result.usage_error}", file=sys.stderr)
+        return EXIT_USAGE
+    if result.signal is not None:
+        import signal
+
+        return EXIT_SIGTERM if result.signal == signal.SIGTERM else EXIT_SIGINT
+    return EXIT_OK if result.outcome in (RunState.REACHED, RunState.TIMEOUT) else EXIT_FAILED
+
+
+def show_config(args: argparse.Namespace) -> int:
+    config = resolve(args)
+    resolved = config.model_copy(update={"imaging": config.imaging_settings()})
+    print(to_toml(resolved), end="")
+    return EXIT_OK

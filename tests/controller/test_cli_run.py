@@ -1,0 +1,137 @@
+"""``navctl run``: the contract's JSON, exit codes, bad input, and signals in a subprocess."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tifffile
+
+from controller.cli import main
+from sim_camera.devices import PtyServer, SimCobolt
+
+SMALL = ["--config"]
+
+
+@pytest.fixture
+def small_rig(tmp_path) -> Path:
+    path = tmp_path / "rig.toml"
+    path.write_text("[sim]\nwidth_px = 256\nheight_px = 192\nstart_px = [60.0, 96.0]\n")
+    return path
+
+
+def run(capsys, *argv: str) -> tuple[int, dict | None, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    lines = [line for line in out.splitlines() if line.startswith("{")]
+    return code, json.loads(lines[-1]) if lines else None, err
+
+
+def test_navctl_strategy_is_navctl_run_and_prints_the_contract(capsys, small_rig):
+    code, summary, err = run(capsys, "--strategy", "onoff", "--config", str(small_rig),
+                             "--max-duration", "20", "--json")
+    assert code == 0 and summary["outcome"] == "timeout"
+    for key in ("outcome", "T_s", "D_um", "E_J_mm2", "S_um", "steps", "overruns", "latency_ms",
+                "record_dir"):
+        assert key in summary
+    assert set(summary["latency_ms"]) >= {"p50", "p99", "max"}
+    assert summary["safe_off"]["confirmed"] is True
+    assert "laser and AOD" in err and "off, read back" in err
+    code2, summary2, _ = run(capsys, "run", "--strategy", "onoff", "--config", str(small_rig),
+                             "--max-duration", "20", "--json")
+    assert code2 == 0 and summary2["steps"] == summary["steps"]  # same seed, same run
+
+
+def test_reaching_the_target_exits_0_with_t(capsys, small_rig):
+    code, summary, _ = run(capsys, "--strategy", "onoff", "--config", str(small_rig),
+                           "--distance", "10", "--seed", "4", "--json")
+    assert code == 0 and summary["outcome"] == "reached" and summary["T_s"] > 0
+
+
+def test_a_particle_that_is_never_seen_exits_1(capsys, tmp_path):
+    blank = tmp_path / "blank.tif"
+    tifffile.imwrite(blank, np.full((20, 96, 128), 200, np.uint8), photometric="minisblack")
+    code, summary, _ = run(capsys, "--strategy", "onoff", "--camera", str(blank), "--json")
+    assert code == 1 and summary["outcome"] == "lost"
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["--strategy", "fast"], "onoff"),
+    (["--strategy", "onoff", "--alpha0", "0"], "(0, 180]"),
+    (["--strategy", "onoff", "--alpha0", "200"], "(0, 180]"),
+    (["--strategy", "onoff", "--distance", "-5"], "distance"),
+    (["--strategy", "onoff", "--period", "0"], "> 0"),
+    (["--strategy", "onoff", "--period", "-1"], "> 0"),
+    (["--strategy", "onoff", "--max-duration", "0"], "> 0"),
+    (["--strategy", "onoff", "--config", "/no/such/rig.toml"], "does not exist"),
+    (["--strategy", "onoff", "--laser-port", "/dev/no-such-tty"], "/dev/no-such-tty"),
+    (["--strategy", "onoff", "--camera", "/no/such/video.avi"], "not sim, opencv:N"),
+    (["--strategy", "onoff", "--camera", "opencv:x"], "opencv:N"),
+])
+def test_bad_input_exits_2_with_one_line(capsys, argv, named):
+    code, summary, err = run(capsys, *argv)
+    assert code == 2 and summary is None
+    lines = [line for line in err.strip().splitlines() if line]
+    assert len(lines) == 1 and named in lines[0] and "Traceback" not in err
+
+
+def test_an_unknown_config_key_exits_2(capsys, tmp_path):
+    path = tmp_path / "rig.toml"
+    path.write_text("[loop]\nperiod = 0.5\n")
+    code, _, err = run(capsys, "--strategy", "onoff", "--config", str(path))
+    assert code == 2 and "unknown key 'loop.period'" in err
+
+
+def test_a_busy_port_exits_2(capsys):
+    server = PtyServer(SimCobolt())
+    from hardware.serial_port import SerialSettings, open_port
+
+    holder = open_port(SerialSettings(url=server.path))
+    try:
+        code, _, err = run(capsys, "--strategy", "onoff", "--laser-port", server.path)
+        assert code == 2 and "cannot open serial port" in err
+    finally:
+        holder.close()
+        server.stop()
+
+
+def test_a_target_outside_the_field_exits_2_after_a_safe_teardown(capsys, small_rig):
+    code, summary, err = run(capsys, "--strategy", "onoff", "--config", str(small_rig),
+                             "--distance", "300", "--json")
+    assert code == 2 and "outside the camera's field" in err
+    assert summary["safe_off"]["confirmed"]
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signals_end_the_run_safely(tmp_path, sig, code):
+    rig_toml = tmp_path / "rig.toml"
+    rig_toml.write_text("[sim]\nwidth_px = 256\nheight_px = 192\nstart_px = [60.0, 96.0]\n")
+    cmd = [sys.executable, "-m", "controller.cli", "--strategy", "always-on", "--realtime",
+           "--period", "0.1", "--config", str(rig_toml), "--record", str(tmp_path / "rec"),
+           "--json"]
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                          env=os.environ | {"PYTHONUNBUFFERED": "1"}) as proc:
+        deadline = time.monotonic() + 60
+        steps: list[Path] = []
+        while time.monotonic() < deadline:
+            steps = list((tmp_path / "rec").glob("*/steps.jsonl"))
+            if steps and len(steps[0].read_text().splitlines()) >= 3:
+                break
+            time.sleep(0.05)
+        assert steps, "the run did not start"
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=30)
+    assert proc.returncode == code, err[-500:]
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["outcome"] == "aborted" and summary["safe_off"]["confirmed"], summary
+    run_dir = steps[0].parent
+    assert json.loads((run_dir / "summary.json").read_text())["outcome"] == "aborted"
+    log = (run_dir / "navctl.log").read_text()
+    assert "safe-off: AOD RF off True, laser off True" in log
