@@ -37,7 +37,8 @@ def coverage(
                         continue
                     h = math.sqrt(r2max - r2)
                     in_plane = u * nx + v * ny
-                    k = (1 if in_plane + h * nz < 0.0 else 0) + (1 if in_plane - h * nz < 0.0 else 0)
+                    k = 1 if in_plane + h * nz < 0.0 else 0  # the top surface point capped?
+                    k += 1 if in_plane - h * nz < 0.0 else 0  # the bottom one?
                     total += levels[k]
             out[i, j] = total / (ss * ss)
     return out
