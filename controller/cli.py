@@ -223,6 +223,42 @@ def _add_config(sub: Any) -> None:
     p.set_defaults(command=run_cmd.show_config)
 
 
+def _add_replay(sub: Any) -> None:
+    from controller import replay_cmd
+
+    p = sub.add_parser(
+        "replay", help="re-detect a recording and rebuild its trajectory and figures of merit",
+        description="PATH is a navctl run directory, a multi-page TIFF, a folder of images or "
+        "a video. Re-detects every frame (with the recorded or the given imaging settings), "
+        "writes trajectory.csv and summary.json, and for a run directory redoes every "
+        "decision and compares it with the recorded one.")
+    p.add_argument("path", metavar="PATH")
+    p.add_argument("--pixel-size-um", type=positive, metavar="X",
+                   help="µm per pixel of a foreign recording (default: the config's)")
+    p.add_argument("--period", type=positive_seconds, metavar="S",
+                   help="frame interval of a foreign recording (default: the video's frame "
+                   "rate, else the config's period)")
+    _add_imaging_flags(p)
+    p.add_argument("--config", metavar="FILE", help="defaults for foreign recordings")
+    p.add_argument("--out", metavar="DIR", help="where to write (default: RUN/replay, or "
+                   "./NAME-replay for a foreign recording)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(command=replay_cmd.main)
+
+
+def _add_plot(sub: Any) -> None:
+    from controller import replay_cmd
+
+    p = sub.add_parser(
+        "plot", help="draw PNG figures of a run, a replay, or a simulate sweep",
+        description="PATH is a run directory (trajectory with the start, the direct path and "
+        "the target to scale; v and I over time), a replay's trajectory.csv, or a file of "
+        "navctl simulate --json lines (figure-of-merit curves, normalised fingerprint).")
+    p.add_argument("path", metavar="PATH")
+    p.add_argument("--out", metavar="DIR", help="where to write the PNGs")
+    p.set_defaults(command=replay_cmd.plot)
+
+
 def build_parser() -> _Parser:
     parser = _Parser(
         prog="navctl",
@@ -233,6 +269,8 @@ def build_parser() -> _Parser:
     _add_run(sub)
     _add_simulate(sub)
     _add_analyze(sub)
+    _add_replay(sub)
+    _add_plot(sub)
     _add_config(sub)
     return parser
 
@@ -279,17 +317,9 @@ def _fail(exc: BaseException, code: int) -> int:
 
 def print_json(obj: Any) -> None:
     """One JSON object on one line of stdout (NaN becomes null)."""
-    print(json.dumps(_finite(obj), separators=(", ", ": ")), flush=True)
+    from controller.recording import json_safe
 
-
-def _finite(obj: Any) -> Any:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    return obj
+    print(json.dumps(json_safe(obj), separators=(", ", ": ")), flush=True)
 
 
 if __name__ == "__main__":

@@ -133,6 +133,12 @@ class RigConfig(BaseModel):
             raise ValueError(
                 f"strategy.v_max_um_s {self.strategy.v_max_um_s} exceeds what the calibration's "
                 f"maximum intensity gives ({speed:.4g} µm/s)")
+        if self.recording.frames == "roi" and \
+                self.recording.roi_size_px < self.imaging.roi_size_px + 4:
+            raise ValueError(
+                f"recording.roi_size_px ({self.recording.roi_size_px}) must be at least "
+                f"imaging.roi_size_px + 4 ({self.imaging.roi_size_px + 4}), so that a recorded "
+                "crop holds the whole analysis window and replay can redo the detection exactly")
         if "pixel_size_um" in self.sim.model_fields_set and \
                 self.sim.pixel_size_um != self.camera.pixel_size_um:
             raise ValueError("set the pixel size as camera.pixel_size_um, not sim.pixel_size_um")

@@ -102,6 +102,44 @@ class _EndOfRun(Exception):  # noqa: N818 (control flow: how a run ends, not an 
         self.state, self.reason = state, reason
 
 
+@dataclass(frozen=True)
+class Decider:
+    """What the loop does with a detection, as one pure function of it (so replay can redo
+    exactly the loop's decisions from the recorded frames)."""
+
+    strategy: Strategy
+    params: StrategyParams
+    r0: np.ndarray
+    r_t: np.ndarray
+    pixel_size_um: float
+    in_plane_p_px: float
+    orientation_min_fraction: float
+    target_diameter_um: float
+
+    def decide(self, d: Detection | None) -> Decision:
+        """Speed (µm/s) and why: 0 when not found, arrived, or orientation unknown."""
+        if d is None or not d.found:
+            return Decision(False, None, None, 0.0, d.status.value if d else "no fresh frame")
+        r = np.array([d.x_px, d.y_px]) * self.pixel_size_um
+        p = np.array([d.px_px, d.py_px]) / self.in_plane_p_px
+        if np.hypot(*(r - self.r_t)) <= self.target_diameter_um / 2:
+            return Decision(True, r, p, 0.0, "reached", reached=True)
+        if float(np.hypot(*p)) < self.orientation_min_fraction:
+            return Decision(True, r, p, 0.0, "orientation unknown")
+        return Decision(True, r, p,
+                        self.strategy.speed_one(r, p, self.r0, self.r_t, self.params), "")
+
+
+@dataclass(frozen=True)
+class Decision:
+    found: bool
+    r_um: np.ndarray | None
+    p: np.ndarray | None
+    speed_um_s: float
+    note: str
+    reached: bool = False
+
+
 @dataclass
 class RunResult:
     """How a run ended, with its figures of merit (the contract's ``--json`` object)."""
@@ -303,6 +341,9 @@ class ControlLoop:
         if np.hypot(*(self.r_t - self.r0)) <= tc.diameter_um / 2:
             raise ConfigError("the target is where the particle already is")
         self.merit = MeritAccumulator(self.r0, self.r_t, self.config.period_s)
+        self.decider = Decider(self.strategy, self.params, self.r0, self.r_t, self.pixel_size_um,
+                               self.config.in_plane_p_px, self.config.orientation_min_fraction,
+                               self.target_config.diameter_um)
         self._last_seen_t = self.clock()
         if self.recorder is not None:
             self.recorder.update_header(start={"r0_um": self.r0.tolist(),
@@ -332,6 +373,9 @@ class ControlLoop:
 
     def _run_ticks(self) -> None:
         period = self.config.period_s
+        if self.recorder is not None:  # replay starts its tracker here
+            self.recorder.update_header(start=self.recorder.header["start"] | {
+                "tracker_px": list(self.tracker.last) if self.tracker.last else None})
         self._t0 = self.clock()
         k = 0
         while True:
@@ -378,31 +422,20 @@ class ControlLoop:
         detection = self.tracker.update(frame.image) if frame is not None else None
         window = self.tracker.window if frame is not None else None
         t_analysis = self.clock()
-        found = detection is not None and detection.found
+        decision = self.decider.decide(detection)
+        r, p, speed, note = decision.r_um, decision.p, decision.speed_um_s, decision.note
         end: _EndOfRun | None = None
-        note = ""
-        r = p = None
-        speed = 0.0
-        if found:
-            assert detection is not None
+        if decision.found:
+            assert r is not None
             self._last_seen_t = t_grab
-            r = np.array([detection.x_px, detection.y_px]) * self.pixel_size_um
-            p = np.array([detection.px_px, detection.py_px]) / self.config.in_plane_p_px
             if self._prev_r is not None:
                 self.merit.add_step(self._prev_r, r, 0.0)
             self._prev_r = r
-            if np.hypot(*(r - self.r_t)) <= self.target_config.diameter_um / 2:
-                note = "reached"
+            if decision.reached:
                 end = _EndOfRun(RunState.REACHED, "inside the target circle")
-            elif float(np.hypot(*p)) < self.config.orientation_min_fraction:
-                note = "orientation unknown"
-            else:
-                speed = self.strategy.speed_one(r, p, self.r0, self.r_t, self.params)
-        else:
-            note = detection.status.value if detection is not None else "no fresh frame"
-            if t_grab - self._last_seen_t >= self.config.lost_timeout_s:
-                end = _EndOfRun(RunState.LOST, f"particle not seen for "
-                                          f"{t_grab - self._last_seen_t:.1f} s ({note})")
+        elif t_grab - self._last_seen_t >= self.config.lost_timeout_s:
+            end = _EndOfRun(RunState.LOST, f"particle not seen for "
+                                           f"{t_grab - self._last_seen_t:.1f} s ({note})")
         intensity = float(self.calibration.intensity_w_mm2(speed))  # refuses NaN/negative
         t_decision = self.clock()
         commanded = self.illumination.set_intensity_w_mm2(intensity)

@@ -16,6 +16,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.patches import Circle
 
 Row = Mapping[str, Any]
 
@@ -134,3 +135,50 @@ def _save(fig: Any, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def trajectory(
+    x_um: Sequence[float], y_um: Sequence[float], path: Path, *,
+    start_um: Sequence[float] | None = None, target_um: Sequence[float] | None = None,
+    target_diameter_um: float = 4.2, title: str | None = None,
+) -> Path:
+    """The particle's path with the start, the direct path and the target circle to scale
+    (image axes: y grows downwards, as on the camera)."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    ax.plot(x_um, y_um, "-", lw=0.8, color="tab:blue", label="trajectory")
+    if start_um is not None:
+        ax.plot(*start_um, "o", color="tab:green", label="start")
+    if target_um is not None:
+        if start_um is not None:
+            ax.plot([start_um[0], target_um[0]], [start_um[1], target_um[1]], "-", color="0.3",
+                    lw=1.2, label="direct path")
+        ax.add_patch(Circle((float(target_um[0]), float(target_um[1])), target_diameter_um / 2,
+                            color="tab:red", alpha=0.6, label="target"))
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.invert_yaxis()
+    ax.set_xlabel("x (µm)")
+    ax.set_ylabel("y (µm)")
+    if title:
+        ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def speed_and_intensity(t_s: Sequence[float], v_um_s: Sequence[float],
+                        intensity_w_mm2: Sequence[float], path: Path,
+                        title: str | None = None) -> Path:
+    """Commanded speed and intensity over time."""
+    fig, (a, b) = plt.subplots(2, 1, figsize=(7, 4.2), sharex=True)
+    a.step(t_s, v_um_s, where="post", lw=0.8)
+    a.set_ylabel("v (µm/s)")
+    b.step(t_s, intensity_w_mm2, where="post", lw=0.8, color="tab:orange")
+    b.set_ylabel("I (W/mm²)")
+    b.set_xlabel("t (s)")
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+    if title:
+        a.set_title(title)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -42,6 +42,11 @@ from numpy.typing import NDArray
 log = logging.getLogger(__name__)
 
 
+def json_safe(obj: Any) -> Any:
+    """``obj`` with NaN and infinities replaced by None, so it is valid JSON."""
+    return _finite(obj)
+
+
 def _finite(obj: Any) -> Any:
     if isinstance(obj, float) and not math.isfinite(obj):
         return None

@@ -90,3 +90,9 @@ def test_the_particle_diameter_in_px_follows_the_pixel_size():
     assert config.imaging_settings().particle_diameter_px == pytest.approx(4.2 / 0.5)
     fixed = load_config(None, {"imaging": {"particle_diameter_px": 20.0}})
     assert fixed.imaging_settings().particle_diameter_px == 20.0
+
+
+def test_recorded_crops_must_hold_the_analysis_window():
+    with pytest.raises(ConfigError, match=r"recording.roi_size_px \(48\) must be at least"):
+        load_config(None, {"recording": {"roi_size_px": 48}})
+    assert load_config(None, {"recording": {"roi_size_px": 48, "frames": "full"}})

@@ -1,0 +1,254 @@
+"""Replay: re-detect every frame of a recording, rebuild the trajectory and its figures of merit,
+and, for a navctl run directory, redo every decision and compare it with the recorded one.
+
+Run directories: each recorded frame (an ROI crop, or the full frame) is put back on a canvas
+of the original frame size, at its recorded origin, and given to a :class:`~imaging.Tracker`
+in the order the loop saw them; the tracker's window lies inside the crop whenever the loop
+analysed a window, so that detection is exactly the loop's. The decision is then made by the
+same :class:`~controller.loop.Decider` the loop used, from the recorded start, target, strategy
+and settings. With unchanged settings every decision matches; with other imaging settings
+(``--threshold`` ...) the report lists the ticks whose decision changed, and how. Ticks on
+which the loop analysed the whole frame while only a crop was recorded cannot be reproduced
+exactly (the canvas around the crop is filled with its border's median); they are counted as
+``approximate``, and so are ticks whose window reaches beyond the crop (navctl's config keeps
+recorded crops larger than the window, so that does not happen with its own recordings).
+
+Other recordings (TIFF, folder, video): the particle is tracked through the frames; pixel size
+and frame interval come from the flags (or the config); D is measured against the line from the
+first to the last detected position, as there is no target; T and E are not known.
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tifffile
+from numpy.typing import NDArray
+
+from controller.config import RigConfig
+from controller.loop import Decider
+from controller.merit import MeritAccumulator
+from controller.recording import json_safe, read_steps
+from hardware.errors import InputFileError
+from hardware.files import iter_frames, video_fps
+from imaging import Detection, ImagingSettings, Tracker
+from strategies import StrategyParams, get_strategy
+
+
+@dataclass
+class Mismatch:
+    tick: int
+    recorded_v_um_s: float
+    replayed_v_um_s: float
+    recorded: str
+    replayed: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return self.__dict__.copy()
+
+
+@dataclass
+class ReplayResult:
+    frames: int = 0
+    found: int = 0
+    path_um: float = 0.0
+    deviation_um: float = math.nan
+    time_to_target_s: float | None = None
+    energy_j_mm2: float | None = None
+    trajectory: Path | None = None
+    compared: int | None = None
+    mismatches: list[Mismatch] = field(default_factory=list)
+    approximate: int = 0
+    missing_frames: int = 0
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "frames": self.frames, "found": self.found, "S_um": self.path_um,
+            "D_um": self.deviation_um, "T_s": self.time_to_target_s,
+            "E_J_mm2": self.energy_j_mm2,
+            "trajectory": str(self.trajectory) if self.trajectory else None,
+        }
+        if self.compared is not None:
+            out["decisions"] = {"compared": self.compared, "mismatched": len(self.mismatches),
+                                "approximate": self.approximate,
+                                "missing_frames": self.missing_frames,
+                                "differences": [m.as_dict() for m in self.mismatches[:20]]}
+        return out
+
+
+def is_run_dir(path: Path) -> bool:
+    return path.is_dir() and (path / "run.json").is_file() and (path / "steps.jsonl").is_file()
+
+
+def _write_trajectory(path: Path, rows: list[dict[str, Any]]) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fields: list[str] = ["frame", "t_s", "found", "status", "x_px", "y_px", "x_um", "y_um",
+                         "px_px", "py_px", "p_len_px", "phi_deg"]
+    extra: list[str] = [k for k in ("v_recorded_um_s", "v_replayed_um_s", "intensity_w_mm2")
+                        if rows and k in rows[0]]
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields + extra, extrasaction="ignore")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: ("" if isinstance(v, float) and not math.isfinite(v) else v)
+                             for k, v in row.items()})
+    return path
+
+
+def _row(frame: int, t_s: float, d: Detection, pixel_size_um: float) -> dict[str, Any]:
+    return {"frame": frame, "t_s": t_s, "found": d.found, "status": d.status.value,
+            "x_px": d.x_px, "y_px": d.y_px, "x_um": d.x_px * pixel_size_um,
+            "y_um": d.y_px * pixel_size_um, "px_px": d.px_px, "py_px": d.py_px,
+            "p_len_px": d.p_len_px, "phi_deg": d.phi_deg}
+
+
+def _figures(points_um: list[NDArray[np.float64]], r0: NDArray[np.float64],
+             r_t: NDArray[np.float64], dt_s: float) -> tuple[float, float]:
+    """(S, D) of the detected positions, with the loop's definitions."""
+    if len(points_um) < 2 or np.allclose(r0, r_t):
+        return 0.0, math.nan
+    acc = MeritAccumulator(r0, r_t, dt_s)
+    for before, after in itertools.pairwise(points_um):
+        acc.add_step(before, after, 0.0)
+    merit = acc.result()
+    return float(merit.path_um[0]), float(merit.deviation_um[0])
+
+
+def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) -> ReplayResult:
+    """Replay a navctl run directory (see the module docstring)."""
+    header = json.loads((run_dir / "run.json").read_text())
+    if "start" not in header:
+        raise InputFileError(f"{run_dir}: the run never started (no start in run.json)")
+    config = RigConfig.model_validate(header["config"])
+    recorded_imaging = ImagingSettings.model_validate(header["imaging"])
+    settings = imaging or recorded_imaging
+    start = header["start"]
+    shape = tuple(start["frame_shape"])
+    r0, r_t = np.array(start["r0_um"]), np.array(start["target_um"])
+    pixel = float(header["pixel_size_um"])
+    decider = Decider(
+        get_strategy(config.strategy.name),
+        StrategyParams(config.strategy.v_max_um_s, math.radians(config.strategy.alpha0_deg),
+                       config.target.diameter_um),
+        r0, r_t, pixel, config.loop.in_plane_p_px, config.loop.orientation_min_fraction,
+        config.target.diameter_um)
+    tracker = Tracker(settings)
+    if start.get("tracker_px") is not None:  # where the loop's tracker was when ticks began
+        tracker.follow(*start["tracker_px"])
+    result = ReplayResult(compared=0)
+    rows: list[dict[str, Any]] = []
+    points: list[NDArray[np.float64]] = []
+    steps = read_steps(run_dir)
+    prev_t: float | None = None
+    prev_intensity = energy = 0.0
+    for step in steps:
+        t_s = float(step["t_s"])
+        if prev_t is not None:
+            energy += prev_intensity * (t_s - prev_t)
+        prev_t, prev_intensity = t_s, float(step["intensity_w_mm2"])
+        if step.get("frame_index") is None:
+            continue  # no fresh frame that tick: nothing to redo
+        frame_file = run_dir / "frames" / f"{step['tick']:06d}.tif"
+        if not frame_file.is_file():
+            result.missing_frames += 1
+            continue
+        crop = tifffile.imread(frame_file)
+        x0, y0 = int(step.get("frame_x0_px", 0)), int(step.get("frame_y0_px", 0))
+        canvas = _canvas(crop, shape, x0, y0)
+        window = step.get("window")
+        inside = window is not None and (x0 <= window[0] and y0 <= window[1]
+                                         and window[2] <= x0 + crop.shape[1]
+                                         and window[3] <= y0 + crop.shape[0])
+        if crop.shape != shape and not inside:
+            result.approximate += 1  # the loop looked at pixels that were not recorded
+        detection = tracker.update(canvas)
+        decision = decider.decide(detection)
+        result.frames += 1
+        result.compared = (result.compared or 0) + 1
+        row = _row(step["tick"], t_s, detection, pixel) | {
+            "v_recorded_um_s": step["v_um_s"], "v_replayed_um_s": decision.speed_um_s,
+            "intensity_w_mm2": step["intensity_w_mm2"]}
+        rows.append(row)
+        if detection.found:
+            result.found += 1
+            points.append(np.array([detection.x_px, detection.y_px]) * pixel)
+        if decision.speed_um_s != step["v_um_s"]:
+            result.mismatches.append(Mismatch(
+                step["tick"], step["v_um_s"], decision.speed_um_s,
+                _describe(step.get("status"), step.get("x_px"), step.get("y_px"),
+                          _phi(step.get("px_px"), step.get("py_px")), step.get("note")),
+                _describe(detection.status.value, detection.x_px, detection.y_px,
+                          _phi(detection.px_px, detection.py_px), decision.note)))
+    result.path_um, result.deviation_um = _figures(points, r0, r_t, config.loop.period_s)
+    result.energy_j_mm2 = energy
+    summary_file = run_dir / "summary.json"
+    if summary_file.is_file():
+        recorded = json.loads(summary_file.read_text())
+        if recorded.get("outcome") == "reached":
+            result.time_to_target_s = recorded.get("T_s")
+    result.trajectory = _write_trajectory(out_dir / "trajectory.csv", rows)
+    (out_dir / "summary.json").write_text(json.dumps(json_safe(result.summary()), indent=2))
+    return result
+
+
+def _canvas(crop: NDArray[Any], shape: tuple[int, ...], x0: int, y0: int) -> NDArray[Any]:
+    if crop.shape == shape:
+        return crop
+    border = np.concatenate([crop[0], crop[-1], crop[:, 0], crop[:, -1]])
+    canvas = np.full(shape, np.median(border), dtype=crop.dtype)
+    canvas[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]] = crop
+    return canvas
+
+
+def _phi(px: Any, py: Any) -> float | None:
+    if isinstance(px, float) and isinstance(py, float) and math.isfinite(px + py):
+        return math.degrees(math.atan2(py, px))
+    return None
+
+
+def _describe(status: Any, x: Any, y: Any, phi: float | None, note: Any) -> str:
+    """How a tick looked: status, position (px), orientation (deg), the loop's note."""
+    where = f" at ({x:.2f}, {y:.2f}) px" if isinstance(x, float) and isinstance(y, float) \
+        and math.isfinite(x) and math.isfinite(y) else ""
+    heading = f", phi {phi:.1f}°" if phi is not None else ""
+    return f"{status}{where}{heading}{f' ({note})' if note else ''}"
+
+
+def replay_file(path: Path, imaging: ImagingSettings, pixel_size_um: float,
+                period_s: float | None, out_dir: Path) -> ReplayResult:
+    """Replay a foreign recording (image, TIFF, folder, video); see the module docstring."""
+    dt = period_s or _period_from(path) or 0.5
+    tracker = Tracker(imaging)
+    rows: list[dict[str, Any]] = []
+    points: list[NDArray[np.float64]] = []
+    result = ReplayResult()
+    frames: Iterator[NDArray[Any]] = iter_frames(path)
+    for index, frame in enumerate(frames):
+        detection = tracker.update(frame)
+        result.frames += 1
+        rows.append(_row(index, index * dt, detection, pixel_size_um))
+        if detection.found:
+            result.found += 1
+            points.append(np.array([detection.x_px, detection.y_px]) * pixel_size_um)
+    if len(points) >= 2 and not np.allclose(points[0], points[-1]):
+        result.path_um, result.deviation_um = _figures(points, points[0], points[-1], dt)
+    elif points:
+        result.path_um, result.deviation_um = 0.0, 0.0
+    result.trajectory = _write_trajectory(out_dir / "trajectory.csv", rows)
+    (out_dir / "summary.json").write_text(json.dumps(json_safe(result.summary()), indent=2))
+    return result
+
+
+def _period_from(path: Path) -> float | None:
+    fps = video_fps(path)
+    return 1.0 / fps if fps else None
+
+

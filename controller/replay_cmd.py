@@ -1,0 +1,173 @@
+"""``navctl replay PATH`` and ``navctl plot PATH``."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from controller import plots
+from controller.analyze_cmd import settings_from
+from controller.cli import EXIT_OK, UsageError, print_json
+from controller.config import load_config
+from controller.recording import read_steps
+from controller.replay import ReplayResult, is_run_dir, replay_file, replay_run
+from hardware.errors import InputFileError
+from imaging import ImagingSettings
+
+
+def _imaging_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if args.threshold is not None:
+        out["relative_threshold"] = args.threshold
+    if args.fixed_threshold is not None:
+        out |= {"threshold_mode": "fixed", "fixed_threshold": args.fixed_threshold}
+    if args.diameter_px is not None:
+        out["particle_diameter_px"] = args.diameter_px
+    return out
+
+
+def main(args: argparse.Namespace) -> int:
+    path = Path(args.path)
+    if not path.exists():
+        raise InputFileError(f"{path}: no such file or folder")
+    changes = _imaging_overrides(args)
+    if is_run_dir(path):
+        out = Path(args.out) if args.out else path / "replay"
+        recorded = ImagingSettings.model_validate(
+            json.loads((path / "run.json").read_text())["imaging"])
+        try:
+            imaging = recorded.model_validate(recorded.model_dump() | changes) if changes \
+                else None
+        except ValueError as exc:
+            raise UsageError(f"navctl replay: {exc}") from None
+        result = replay_run(path, imaging, out)
+    else:
+        config = load_config(Path(args.config) if args.config else None)
+        pixel = args.pixel_size_um or config.camera.pixel_size_um
+        base = config.imaging_settings()
+        if "particle_diameter_px" not in config.imaging.model_fields_set:
+            base = base.model_copy(update={"particle_diameter_px":
+                                           config.sim.diameter_um / pixel})
+        imaging = settings_from(args) if changes else base
+        if changes and "particle_diameter_px" not in changes:
+            imaging = imaging.model_copy(update={"particle_diameter_px":
+                                                 base.particle_diameter_px})
+        out = Path(args.out) if args.out else Path.cwd() / f"{path.stem}-replay"
+        result = replay_file(path, imaging, pixel, args.period, out)
+    if args.json:
+        print_json(result.summary())
+    else:
+        print(_report(result))
+    return EXIT_OK
+
+
+def _report(result: ReplayResult) -> str:
+    def num(v: float | None, unit: str, digits: int = 2) -> str:
+        return "-" if v is None or not math.isfinite(v) else f"{v:.{digits}f} {unit}"
+
+    lines = [f"frames {result.frames}, particle found in {result.found}",
+             f"S {num(result.path_um, 'µm', 1)}, D {num(result.deviation_um, 'µm')}, "
+             f"T {num(result.time_to_target_s, 's', 1)}, E {num(result.energy_j_mm2, 'J/mm²', 1)}",
+             f"trajectory: {result.trajectory}"]
+    if result.compared is not None:
+        lines.append(f"decisions: {result.compared} compared, {len(result.mismatches)} differ"
+                     + (f", {result.approximate} approximate (whole-frame analysis, ROI crop "
+                        "recorded)" if result.approximate else "")
+                     + (f", {result.missing_frames} frames missing" if result.missing_frames
+                        else ""))
+        for m in result.mismatches[:10]:
+            lines.append(f"  tick {m.tick}: recorded v {m.recorded_v_um_s:.4f} ({m.recorded}), "
+                         f"replayed v {m.replayed_v_um_s:.4f} ({m.replayed})")
+        if len(result.mismatches) > 10:
+            lines.append(f"  ... and {len(result.mismatches) - 10} more (see --json)")
+    return "\n".join(lines)
+
+
+# -- navctl plot -----------------------------------------------------------------------------------
+
+def plot(args: argparse.Namespace) -> int:
+    path = Path(args.path)
+    if not path.exists():
+        raise InputFileError(f"{path}: no such file or folder")
+    if is_run_dir(path):
+        written = _plot_run(path, Path(args.out) if args.out else path / "plots")
+    elif path.is_file() and path.suffix == ".csv":
+        written = _plot_trajectory_csv(path, Path(args.out) if args.out else path.parent)
+    elif path.is_file():
+        written = _plot_rows(path, Path(args.out) if args.out else
+                             path.with_name(f"{path.stem}-plots"))
+    else:
+        raise InputFileError(f"{path}: navctl plots a run directory, a replay's "
+                             "trajectory.csv, or the JSON lines of navctl simulate")
+    for p in written:
+        print(p)
+    return EXIT_OK
+
+
+def _plot_run(run_dir: Path, out: Path) -> list[Path]:
+    header = json.loads((run_dir / "run.json").read_text())
+    steps = [s for s in read_steps(run_dir)]
+    if not steps:
+        raise InputFileError(f"{run_dir}: the run has no steps")
+    seen = [s for s in steps if s.get("x_um") is not None]
+    start = header.get("start", {})
+    name = header["config"]["strategy"]["name"]
+    return [
+        plots.trajectory([s["x_um"] for s in seen], [s["y_um"] for s in seen],
+                         out / "trajectory.png", start_um=start.get("r0_um"),
+                         target_um=start.get("target_um"),
+                         target_diameter_um=header["config"]["target"]["diameter_um"],
+                         title=f"{name}: {run_dir.name}"),
+        plots.speed_and_intensity([s["t_s"] for s in steps], [s["v_um_s"] for s in steps],
+                                  [s["intensity_w_mm2"] for s in steps],
+                                  out / "speed_intensity.png", title=name),
+    ]
+
+
+def _plot_trajectory_csv(path: Path, out: Path) -> list[Path]:
+    with open(path) as fh:
+        rows = [r for r in csv.DictReader(fh) if r.get("x_um")]
+    if not rows:
+        raise InputFileError(f"{path}: no detected positions to plot")
+    x, y = [float(r["x_um"]) for r in rows], [float(r["y_um"]) for r in rows]
+    return [plots.trajectory(x, y, out / "trajectory.png", start_um=(x[0], y[0]),
+                             title=path.parent.name)]
+
+
+def _plot_rows(path: Path, out: Path) -> list[Path]:
+    """The JSON lines of ``navctl simulate``: figure-of-merit curves, fingerprint bars."""
+    rows = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        if line.strip():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                raise InputFileError(f"{path}: line {number} is not JSON; navctl plot reads "
+                                     "the output of navctl simulate --json") from None
+    if not rows or not all("T_s" in r and "strategy" in r for r in rows):
+        raise InputFileError(f"{path}: not the output of navctl simulate --json")
+    written = []
+    for key, label in (("alpha0_deg", "alpha0 (°)"), ("distance_um", "l (µm)")):
+        if len({r[key] for r in rows}) > 1:
+            series: dict[str, list[dict[str, Any]]] = {}
+            other = "distance_um" if key == "alpha0_deg" else "alpha0_deg"
+            for r in rows:
+                series.setdefault(f"{r['strategy']}, {other.split('_')[0]} {r[other]:g}",
+                                  []).append(r)
+            written.append(plots.merit_curves(series, key, list(plots.FIGURES),
+                                              out / f"merit_vs_{key.split('_')[0]}.png",
+                                              x_label=label))
+    if len(rows) > 1:
+        labels = [f"{r['strategy']} {r['alpha0_deg']:g}° l={r['distance_um']:g}" for r in rows]
+        written.append(plots.fingerprint(rows, labels, out / "fingerprint.png",
+                                         "figures of merit / mean over the conditions"))
+    if not written:
+        raise InputFileError(f"{path}: one condition only; nothing to compare")
+    return written
+
+
+
