@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -139,10 +140,14 @@ def main(args: argparse.Namespace) -> int:
         print_json(result.summary())
     if result.usage_error is not None:
         print(f"navctl: error: {result.usage_error}", file=sys.stderr)
+    return exit_code(result)
+
+
+def exit_code(result: RunResult) -> int:
+    """The contract's exit code for how a run ended."""
+    if result.usage_error is not None:
         return EXIT_USAGE
     if result.signal is not None:
-        import signal
-
         return EXIT_SIGTERM if result.signal == signal.SIGTERM else EXIT_SIGINT
     return EXIT_OK if result.outcome in (RunState.REACHED, RunState.TIMEOUT) else EXIT_FAILED
 

@@ -81,21 +81,36 @@ class MPDSDeflector:
             raise DeviceReplyError(f"AOD: channel {channel} power reads "
                                    f"{status[channel].power_dbm} dBm, set {power_dbm:.2f}")
 
+    @property
+    def replies_trusted(self) -> bool:
+        """False once a reply timed out or came out of step: read-backs are then unknown."""
+        return self.io.trusted
+
+    def ping(self) -> None:
+        """Ask for the product id and compare it with the one given at connect: a driver
+        whose replies fell out of step answers something else."""
+        self._targets(None)
+        reply = self.io.query("q")
+        if reply != self.product:
+            self.io.mark_suspect()
+            raise DeviceReplyError(f"AOD: q answered {reply!r}, expected {self.product!r} "
+                                   "(replies out of step?)")
+
     def status(self) -> dict[int, ChannelStatus]:
         """Every channel's frequency, power and RF state, from ``S``."""
         return self._apply([])
 
     def close(self) -> None:
-        """RF off on every channel (each guarded), then release the port. Idempotent."""
+        """RF off on every channel (guarded), then release the port. Idempotent."""
         if self._closed:
             return
-        self._closed = True
-        for channel in self._channels:
-            try:
-                self._apply([f"L{channel}O0"])
-            except HardwareError:
-                log.exception("AOD: switching channel %d off while closing failed", channel)
-        self.io.close()
+        try:
+            self.set_rf(False)
+        except (HardwareError, ValueError):
+            log.exception("AOD: switching RF off while closing failed")
+        finally:
+            self._closed = True
+            self.io.close()
 
     def __enter__(self) -> Self:
         return self
@@ -133,6 +148,7 @@ class MPDSDeflector:
             while not set(self._channels) <= status.keys():
                 line = self.io.read_line(" ".join(commands))
                 if line == "?":
+                    self.io.mark_suspect()
                     raise DeviceReplyError(f"AOD refused one of {commands} (answered '?')")
                 match = _STATUS.match(line)
                 if match:
@@ -141,6 +157,7 @@ class MPDSDeflector:
                                                     float(match.group(3)),
                                                     match.group(4).upper() == "ON")
                 elif line and line not in settings:  # neither an echo nor an empty line
+                    self.io.mark_suspect()
                     raise DeviceReplyError(f"AOD: unexpected reply {line!r} to {commands}")
             return "ok"
 

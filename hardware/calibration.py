@@ -34,7 +34,9 @@ def intensity_for_speed(speed: Any, threshold: Any, slope: Any, max_intensity: A
     Numbers or arrays, no validation (see :meth:`PropulsionCalibration.intensity_w_mm2`);
     arithmetic only, so the ensemble kernel compiles it with numba.
     """
-    return np.minimum(threshold + speed / slope, max_intensity) * (speed > 0.0)
+    # clamp the speed first: min(th + v / k, max) without overflow for a huge v
+    clamped = np.minimum(speed, (max_intensity - threshold) * slope)
+    return (threshold + clamped / slope) * (speed > 0.0)
 
 
 class PropulsionCalibration(BaseModel):

@@ -117,15 +117,25 @@ class Illumination:
         return intensity
 
     def check(self) -> None:
-        """While armed, confirm the laser still emits (one query). A laser that stopped by
-        itself (fault, interlock, power) raises DeviceFaultError saying why; a silent one
-        raises the device's own error. Otherwise a failure would only show when a setting
-        next changes, which with a steady intensity may be never."""
-        if self.armed and not self.laser.emission():
+        """While armed, confirm both devices are as commanded (one query each): the laser
+        still emits and every AOD channel's RF is as last set. Otherwise a failure would
+        only show when a setting next changes, which with a steady intensity may be never.
+        A laser that stopped by itself (fault, interlock) raises DeviceFaultError saying why;
+        RF in the wrong state raises DeviceFaultError; a device that no longer answers
+        raises its own error."""
+        if not self.armed:
+            return
+        if not self.laser.emission():
             explain = getattr(self.laser, "_explain_refusal", None)
             if explain is not None:
                 explain()
             raise DeviceFaultError("the laser stopped emitting by itself")
+        self.deflector.ping()
+        if self._rf_on is not None:
+            wrong = [s.channel for s in self.deflector.status().values() if s.on != self._rf_on]
+            if wrong:
+                raise DeviceFaultError(f"AOD channel(s) {wrong} are not "
+                                       f"{'on' if self._rf_on else 'off'} as set")
 
     def blank(self) -> None:
         """RF off on every AOD channel: no light reaches the sample."""
@@ -164,15 +174,21 @@ class Illumination:
                 log.exception("safe-off: %s failed", what)
         self._rf_on = None
         try:
-            report.aod_rf_off = not any(s.on for s in self.deflector.status().values())
+            rf_off = not any(s.on for s in self.deflector.status().values())
+            report.aod_rf_off = rf_off if self.deflector.replies_trusted else None
         except (HardwareError, ValueError) as exc:
             report.errors.append(f"AOD read-back: {exc}")
             log.exception("safe-off: reading the AOD back failed")
         try:
-            report.laser_off = not self.laser.emission()
+            laser_off = not self.laser.emission()
+            report.laser_off = laser_off if self.laser.replies_trusted else None
         except (HardwareError, ValueError) as exc:
             report.errors.append(f"laser read-back: {exc}")
             log.exception("safe-off: reading the laser back failed")
+        for name, device in (("AOD", self.deflector), ("laser", self.laser)):
+            if not device.replies_trusted:
+                report.errors.append(f"{name}: replies timed out or out of step earlier; "
+                                     "its read-back is not a confirmation")
         level = logging.INFO if report.confirmed else logging.ERROR
         log.log(level, "safe-off: AOD RF off %s, laser off %s%s", report.aod_rf_off,
                 report.laser_off, f" ({'; '.join(report.errors)})" if report.errors else "")

@@ -155,12 +155,14 @@ class CoboltLaser(LaserBase):
     def _reply(self, command: str) -> str:
         reply = self.io.query(command)
         if reply.lower().startswith("syntax error") or not reply:
+            self.io.mark_suspect()
             raise DeviceReplyError(f"laser refused {command!r}: {reply!r}")
         return reply
 
     def _ok(self, command: str) -> None:
         reply = self._reply(command)
         if reply != "OK":
+            self.io.mark_suspect()
             raise DeviceReplyError(f"laser: expected OK to {command!r}, got {reply!r}")
 
     def _float(self, command: str) -> float:
@@ -168,6 +170,7 @@ class CoboltLaser(LaserBase):
         try:
             value = float(reply)
         except ValueError:
+            self.io.mark_suspect()
             raise DeviceReplyError(f"laser: expected a number for {command!r}, "
                                    f"got {reply!r}") from None
         if not math.isfinite(value):
@@ -179,6 +182,7 @@ class CoboltLaser(LaserBase):
         try:
             return int(reply)
         except ValueError:
+            self.io.mark_suspect()
             raise DeviceReplyError(f"laser: expected an integer for {command!r}, "
                                    f"got {reply!r}") from None
 
@@ -208,6 +212,11 @@ class CoboltLaser(LaserBase):
         code = self._int("f?")
         if code != 0:
             raise DeviceFaultError(f"laser will not emit: it reports fault code {code}")
+
+    @property
+    def replies_trusted(self) -> bool:
+        """False once a reply timed out or came out of step: read-backs are then unknown."""
+        return self.io.trusted
 
     def measured_power_w(self) -> float:
         """The output power the laser measures (W)."""

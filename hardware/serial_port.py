@@ -78,6 +78,13 @@ class SerialTransport:
     with ``eol_in`` within the port's timeout is a :class:`DeviceTimeoutError` naming the
     command and the bytes received; timeouts are retried ``retries`` times (navctl's commands
     are absolute settings and queries, so a repeat is harmless), never more.
+
+    After a timeout (or a reply of the wrong shape, reported by the driver with
+    :meth:`mark_suspect`) late replies may still arrive and be read as the answer to a later
+    command. The transport is then *suspect* for the rest of the session: it drains what
+    arrives before every further transaction (and no longer retries), and its answers are no
+    longer taken as confirmations (``trusted`` is False). A transaction with a failed device
+    therefore costs at most (retries + 1) x timeout, or 2 x timeout once it is suspect.
     """
 
     def __init__(self, port: Port, *, name: str, eol_out: bytes, eol_in: bytes,
@@ -88,17 +95,37 @@ class SerialTransport:
         self.eol_in = eol_in
         self.retries = retries
         self.lock = threading.RLock()
+        self.suspect = False
+
+    @property
+    def trusted(self) -> bool:
+        """False once a reply timed out or was out of step (see the class docstring)."""
+        return not self.suspect
+
+    def mark_suspect(self) -> None:
+        self.suspect = True
+
+    def _drain(self) -> None:
+        """Read and drop whatever arrives until the line is quiet for one timeout."""
+        for _ in range(20):
+            if not self._io(lambda: self.port.read_until(self.eol_in)):
+                return
 
     def transaction(self, command: str, read: Callable[[], str]) -> str:
         """Clear the input, send ``command``, then ``read()`` (which uses :meth:`read_line`)."""
         with self.lock:
-            for attempt in range(self.retries + 1):
+            retries = self.retries
+            if self.suspect:  # it failed before: no retries, but drop late replies first
+                self._drain()
+                retries = 0
+            for attempt in range(retries + 1):
                 try:
                     self._io(self.port.reset_input_buffer)
                     self.write(command)
                     return read()
                 except DeviceTimeoutError:
-                    if attempt == self.retries:
+                    if attempt == retries:
+                        self.suspect = True
                         raise
                     log.warning("%s: no reply to %r, retrying (%d of %d)", self.name, command,
                                 attempt + 1, self.retries)

@@ -27,7 +27,8 @@ class ImagingSettings(BaseModel):
     min_area_fraction: float = Field(
         0.3, gt=0.0, description="smallest accepted blob area, as a fraction of the particle's")
     max_area_fraction: float = Field(
-        2.5, gt=1.0, description="largest accepted blob area, as a multiple of the particle's")
+        1.5, gt=1.0, description="largest accepted blob area, as a multiple of the particle's "
+        "(a sphere's silhouette is a disc at any tilt; two touching particles are about 2)")
     roi_size_px: int = Field(
         48, ge=16, description="side of the square window analysed around the last position")
     max_jump_px: float = Field(

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from enum import StrEnum
 from types import TracebackType
 from typing import Self
 
@@ -26,7 +27,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from hardware.calibration import PropulsionCalibration
-from hardware.errors import CameraError
+from hardware.errors import CameraError, CameraTimeoutError
 from hardware.illumination import OpticalCalibration
 from hardware.protocols import Frame
 from sim_camera.devices import Fault, SimCobolt, SimMPDS, SimSerial
@@ -172,14 +173,40 @@ class SimRig:
         return SimCamera(self, timeout_s)
 
 
+class CameraFault(StrEnum):
+    """Faults the simulated camera can be given (:meth:`SimCamera.set_fault`)."""
+
+    NONE = "none"
+    TIMEOUT = "timeout"  # no frame: every grab waits its timeout and fails
+    BLANK = "blank"  # frames of background only
+    SATURATED = "saturated"  # over-exposed: the background clips at the sensor's maximum
+    LATE = "late"  # frames arrive a few periods after they were taken
+    OUT_OF_ORDER = "out_of_order"  # every other frame is an older one
+    SECOND_PARTICLE = "second_particle"  # another particle drifts in towards this one
+    LEAVE = "leave"  # the particle is carried out of the field
+
+
 class SimCamera:
-    """Renders the rig's particle at every grab (a frame is taken when asked for)."""
+    """Renders the rig's particle at every grab (a frame is taken when asked for), with the
+    camera faults of :class:`CameraFault` on request."""
 
     def __init__(self, rig: SimRig, timeout_s: float = 1.0) -> None:
         self.rig = rig
         self.timeout_s = timeout_s
         self._index = -1
         self._open = False
+        self.fault = CameraFault.NONE
+        self._held: Frame | None = None
+        self._intruder: list[float] | None = None
+
+    def set_fault(self, fault: CameraFault | str) -> None:
+        """Inject (or, with ``none``, clear) a camera fault from the next grab on."""
+        self.fault = CameraFault(fault)
+        if self.fault is CameraFault.LEAVE:  # carried off beyond the left edge
+            self.rig.state.r_um[0, 0] = -10.0 * self.rig.settings.diameter_um
+        if self.fault is CameraFault.SECOND_PARTICLE:
+            x, y = self.rig.position_px
+            self._intruder = [x + 40.0, y + 40.0]
 
     @property
     def dropped_frames(self) -> int:
@@ -191,10 +218,34 @@ class SimCamera:
     def grab(self, timeout_s: float | None = None) -> Frame:
         if not self._open:
             raise CameraError("the simulated camera is not open")
+        wait = self.timeout_s if timeout_s is None else timeout_s
+        if self.fault is CameraFault.TIMEOUT:
+            self.rig.sleep(wait)
+            raise CameraTimeoutError(f"simulated camera: no new frame within {wait} s")
         self.rig.sync()
         self._index += 1
-        image = self.rig.renderer.render([self.rig.view()])
-        return Frame(image, self._index, self.rig.clock())
+        views = [self.rig.view()]
+        if self.fault is CameraFault.BLANK:
+            views = []
+        if self.fault is CameraFault.SECOND_PARTICLE and self._intruder is not None:
+            x, y = self.rig.position_px  # drifts in 1 px a frame, to 18 px from the first one
+            gap = math.hypot(self._intruder[0] - x, self._intruder[1] - y)
+            keep = max(gap - 1.0, 18.0) / gap
+            self._intruder = [x + (self._intruder[0] - x) * keep,
+                              y + (self._intruder[1] - y) * keep]
+            views.append(ParticleView(self._intruder[0], self._intruder[1], phi_rad=2.0))
+        image = self.rig.renderer.render(views)
+        if self.fault is CameraFault.SATURATED:
+            top = self.rig.renderer.camera.max_value
+            image = np.clip(image.astype(np.int32) * 2, 0, top).astype(image.dtype)
+        frame = Frame(image, self._index, self.rig.clock())
+        if self.fault is CameraFault.LATE:
+            return Frame(image, self._index, self.rig.clock() - 3.0)
+        if self.fault is CameraFault.OUT_OF_ORDER:
+            held, self._held = self._held, frame
+            if held is not None and self._index % 2 == 0:
+                return held  # an older frame, arriving after a newer one
+        return frame
 
     def close(self) -> None:
         self._open = False

@@ -121,7 +121,9 @@ def test_safe_off_still_switches_the_laser_off_when_the_aod_is_silent(rig):
     aod_dev.set_fault(Fault.SILENCE)
     report = light.safe_off()
     assert not laser_dev.emitting and report.laser_off is True
-    assert report.aod_rf_off is None and len(report.errors) == 2
+    assert report.aod_rf_off is None and len(report.errors) == 3
+    assert [e.split(":")[0] for e in report.errors] == ["AOD RF off", "AOD read-back", "AOD"]
+    assert "not a confirmation" in report.errors[2]
 
 
 def test_a_maximum_intensity_the_laser_cannot_deliver_is_refused():

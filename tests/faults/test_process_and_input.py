@@ -1,0 +1,152 @@
+"""Process faults (SIGKILL) and the bad-input table of the fault matrix.
+
+SIGINT and SIGTERM (exit 130 and 143, safe-off confirmed and logged) are in
+tests/controller/test_cli_run.py::test_signals_end_the_run_safely.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from controller.cli import main
+from controller.loop import RunState
+from controller.recording import read_steps
+from sim_camera.devices import PtyServer, SimCobolt
+from sim_camera.render import ParticleView
+from tests.controller.helpers import make_loop
+
+SMALL_RIG = "[sim]\nwidth_px = 256\nheight_px = 192\nstart_px = [60.0, 96.0]\n"
+
+
+def test_sigkill_leaves_a_recording_readable_up_to_the_last_full_tick(tmp_path):
+    rig = tmp_path / "rig.toml"
+    rig.write_text(SMALL_RIG)
+    cmd = [sys.executable, "-m", "controller.cli", "--strategy", "onoff", "--realtime",
+           "--period", "0.05", "--config", str(rig), "--record", str(tmp_path / "rec")]
+    with subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                          env=os.environ | {"PYTHONUNBUFFERED": "1"}) as proc:
+        deadline = time.monotonic() + 60
+        steps_file = None
+        while time.monotonic() < deadline:
+            found = list((tmp_path / "rec").glob("*/steps.jsonl"))
+            if found and len(found[0].read_text().splitlines()) >= 40:
+                steps_file = found[0]
+                break
+            time.sleep(0.02)
+        assert steps_file is not None, "the run did not start"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    run_dir = steps_file.parent
+    header = json.loads((run_dir / "run.json").read_text())  # complete: written atomically
+    assert header["config"]["strategy"]["name"] == "onoff"
+    steps = read_steps(run_dir)  # a torn last line, if any, is skipped
+    assert len(steps) >= 40 and [s["tick"] for s in steps] == list(range(len(steps)))
+    frames = {p.name for p in (run_dir / "frames").glob("*.tif")}
+    missing = [s["tick"] for s in steps if f"{s['tick']:06d}.tif" not in frames]
+    assert missing in ([], [steps[-1]["tick"]])  # at most the tick in flight
+    assert not (run_dir / "summary.json").exists()
+    # The crashed run still replays, decision for decision.
+    assert main(["replay", str(run_dir), "--json"]) == 0
+
+
+def test_two_touching_particles_are_blanked_not_steered_as_one():
+    loop, rig = make_loop(strategy={"name": "always-on"}, loop={"lost_timeout_s": 3.0})
+    original = rig.camera.grab
+    count = {"n": 0}
+
+    def with_a_neighbour_touching(timeout_s=None):
+        frame = original(timeout_s)
+        count["n"] += 1
+        if count["n"] <= 12:
+            return frame
+        x, y = rig.sim.position_px  # a second particle right beside it: one blob of two
+        views = [rig.sim.view(), ParticleView(x + 13.0, y, 1.0)]
+        return type(frame)(rig.sim.renderer.render(views), frame.index, frame.timestamp_s)
+
+    loop.camera.grab = with_a_neighbour_touching
+    steps: list[dict] = []
+    loop.on_step = steps.append
+    result = loop.run()
+    assert result.outcome is RunState.LOST
+    touching = steps[11:]
+    assert touching and all(s["intensity_w_mm2"] == 0.0 for s in touching)
+    assert not rig.sim.laser.emitting and not any(rig.sim.aod.rf_on.values())
+
+
+@pytest.fixture
+def junk(tmp_path) -> Path:
+    path = tmp_path / "junk.tif"
+    path.write_text("not an image")
+    return path
+
+
+BAD_INPUT = [
+    (["--strategy", "fast"], "unknown strategy 'fast'; choose one of: onoff"),
+    (["--strategy", "onoff", "--alpha0", "0"], "alpha0 must be in (0, 180]"),
+    (["--strategy", "onoff", "--alpha0", "180.5"], "alpha0 must be in (0, 180]"),
+    (["--strategy", "onoff", "--distance", "-30"], "distance must be a number of µm > 0"),
+    (["--strategy", "onoff", "--period", "0"], "must be a number of seconds > 0"),
+    (["--strategy", "onoff", "--period", "-0.5"], "must be a number of seconds > 0"),
+    (["simulate", "--strategy", "onoff", "--runs", "0"], "must be a whole number >= 1"),
+    (["--strategy", "onoff", "--config", "{tmp}/missing.toml"], "does not exist"),
+    (["--strategy", "onoff", "--config", "{tmp}"], "cannot be read"),
+    (["--strategy", "onoff", "--config", "{typo}"], "unknown key 'loop.perod_s'"),
+    (["--strategy", "onoff", "--laser-port", "/dev/ttyNOPE0"], "'/dev/ttyNOPE0'"),
+    (["--strategy", "onoff", "--aod-port", "/dev/ttyNOPE1"], "'/dev/ttyNOPE1'"),
+    (["analyze", "{junk}"], "not a TIFF image"),
+    (["replay", "{junk}"], "not a TIFF image"),
+]
+
+
+@pytest.mark.parametrize("argv, message", BAD_INPUT, ids=[" ".join(a) for a, _ in BAD_INPUT])
+def test_bad_input_exits_2_with_one_line_naming_the_value(capsys, tmp_path, junk, argv,
+                                                         message):
+    typo = tmp_path / "typo.toml"
+    typo.write_text("[loop]\nperod_s = 0.5\n")
+    argv = [a.format(tmp=tmp_path, typo=typo, junk=junk) for a in argv]
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], err
+    assert "Traceback" not in err and not out.startswith("{")
+
+
+def test_a_busy_port_exits_2_and_names_it(capsys):
+    from hardware.serial_port import SerialSettings, open_port
+
+    server = PtyServer(SimCobolt())
+    holder = open_port(SerialSettings(url=server.path))
+    try:
+        assert main(["--strategy", "onoff", "--laser-port", server.path]) == 2
+        err = capsys.readouterr().err
+        assert server.path in err and "cannot open serial port" in err
+    finally:
+        holder.close()
+        server.stop()
+
+
+def test_when_one_port_is_bad_the_device_already_opened_is_left_off_and_released(capsys):
+    """The laser opens (and is switched off at connect, though it woke up emitting); the AOD
+    port does not exist: exit 2, the laser is off and its port free again."""
+    from hardware.serial_port import SerialSettings, open_port
+
+    laser = SimCobolt(sim_fault="emitting")
+    server = PtyServer(laser)
+    try:
+        assert laser.emitting
+        code = main(["--strategy", "onoff", "--laser-port", server.path,
+                     "--aod-port", "/dev/ttyNOPE1"])
+        assert code == 2 and "/dev/ttyNOPE1" in capsys.readouterr().err
+        assert not laser.emitting
+        assert [c for _, c in laser.commands][:3] == ["@cobas 0", "l0", "p 0"]
+        open_port(SerialSettings(url=server.path)).close()  # released: opens again
+    finally:
+        server.stop()
