@@ -383,7 +383,11 @@ class ControlLoop:
             now = self.clock()
             if now < deadline:
                 self.sleep(deadline - now)
-            self._tick(k, deadline)
+            ended = self._tick(k, deadline)
+            if ended is not None:
+                # raised here, not kept in a variable: an exception held by a frame on its
+                # own traceback is a reference cycle that keeps the whole run in memory
+                raise _EndOfRun(*ended)
             k += 1
             now = self.clock()
             if now > self._t0 + k * period:
@@ -411,7 +415,8 @@ class ControlLoop:
         self._frame_shape = frame.image.shape
         return frame
 
-    def _tick(self, k: int, deadline: float) -> None:
+    def _tick(self, k: int, deadline: float) -> tuple[RunState, str] | None:
+        """One tick; how the run ends, if it ends with this tick."""
         assert self.r0 is not None and self.r_t is not None and self.merit is not None
         start = self.perf()
         t_start = self.clock()
@@ -424,7 +429,7 @@ class ControlLoop:
         t_analysis = self.clock()
         decision = self.decider.decide(detection)
         r, p, speed, note = decision.r_um, decision.p, decision.speed_um_s, decision.note
-        end: _EndOfRun | None = None
+        end: tuple[RunState, str] | None = None
         if decision.found:
             assert r is not None
             self._last_seen_t = t_grab
@@ -432,10 +437,10 @@ class ControlLoop:
                 self.merit.add_step(self._prev_r, r, 0.0)
             self._prev_r = r
             if decision.reached:
-                end = _EndOfRun(RunState.REACHED, "inside the target circle")
+                end = (RunState.REACHED, "inside the target circle")
         elif t_grab - self._last_seen_t >= self.config.lost_timeout_s:
-            end = _EndOfRun(RunState.LOST, f"particle not seen for "
-                                           f"{t_grab - self._last_seen_t:.1f} s ({note})")
+            end = (RunState.LOST, f"particle not seen for "
+                                  f"{t_grab - self._last_seen_t:.1f} s ({note})")
         intensity = float(self.calibration.intensity_w_mm2(speed))  # refuses NaN/negative
         t_decision = self.clock()
         commanded = self.illumination.set_intensity_w_mm2(intensity)
@@ -446,11 +451,10 @@ class ControlLoop:
         self.steps += 1
         elapsed = t_grab - self._t0
         if end is None and elapsed >= self.config.max_duration_s:
-            end = _EndOfRun(RunState.TIMEOUT, f"time limit of {self.config.max_duration_s:g} s")
+            end = (RunState.TIMEOUT, f"time limit of {self.config.max_duration_s:g} s")
         self._record(k, frame, detection, window, r, p, speed, commanded, note,
                      (deadline, t_start, t_grab, t_analysis, t_decision, t_actuation))
-        if end is not None:
-            raise end
+        return end
 
     def _record(self, k: int, frame: Frame | None, d: Detection | None,
                 window: tuple[int, int, int, int] | None, r: np.ndarray | None,

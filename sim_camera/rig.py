@@ -172,6 +172,12 @@ class SimRig:
     def camera(self, timeout_s: float = 1.0) -> SimCamera:
         return SimCamera(self, timeout_s)
 
+    def close(self) -> None:
+        """Break the rig <-> device callbacks, so the rig (and its frame buffers) is freed as
+        soon as it is dropped, not at some later garbage collection."""
+        self.laser.on_change = self.aod.on_change = None
+        self.commanded_intensity = None
+
 
 class CameraFault(StrEnum):
     """Faults the simulated camera can be given (:meth:`SimCamera.set_fault`)."""
