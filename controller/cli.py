@@ -259,6 +259,43 @@ def _add_plot(sub: Any) -> None:
     p.set_defaults(command=replay_cmd.plot)
 
 
+def _add_calibrate(sub: Any) -> None:
+    from controller import calibrate_cmd
+    from controller.calibrate import DEFAULT_DWELL_S, DEFAULT_INTENSITIES
+
+    p = sub.add_parser("calibrate", help="measure the rig's propulsion v(I) or orientation |p|",
+                       description="Calibration workflows whose results navctl run uses.")
+    kinds = p.add_subparsers(title="what", metavar="WHAT", parser_class=_Parser)
+    prop = kinds.add_parser(
+        "propulsion", help="step the intensity, measure the speed, fit v = k (I - I_th)",
+        description="Steps the intensity through a list of levels, tracks the particle at each "
+        "for DWELL seconds, estimates its speed from the displacement along p, and fits "
+        "v = k (I - I_th). Writes a calibration file that navctl run reads "
+        "(propulsion_calibration = FILE in rig.toml).")
+    prop.add_argument("--intensities", type=nonnegative, nargs="+", metavar="W_MM2",
+                      default=list(DEFAULT_INTENSITIES), help="levels in W/mm² (default "
+                      f"{' '.join(f'{i:g}' for i in DEFAULT_INTENSITIES)})")
+    prop.add_argument("--dwell", type=positive_seconds, default=DEFAULT_DWELL_S, metavar="S",
+                      help=f"time at each level, after 5 s to settle (default {DEFAULT_DWELL_S:g})")
+    prop.add_argument("--out", metavar="FILE", default="propulsion-calibration.json",
+                      help="the calibration file to write (default ./propulsion-calibration.json)")
+    _add_run_flags(prop, for_run=False)
+    prop.add_argument("--json", action="store_true", help="print one JSON object")
+    prop.set_defaults(command=calibrate_cmd.propulsion)
+    orient = kinds.add_parser(
+        "orientation", help="in-plane |p|, speed versus |p|, p against the motion",
+        description="From a run directory (or a recording): the |p| in px of an in-plane "
+        "particle (loop.in_plane_p_px), the speed along p against |p|, and the angle between "
+        "p and the displacement for active and passive steps.")
+    orient.add_argument("path", metavar="RUN_DIR|VIDEO")
+    orient.add_argument("--pixel-size-um", type=positive, metavar="X")
+    orient.add_argument("--period", type=positive_seconds, metavar="S")
+    orient.add_argument("--config", metavar="FILE")
+    orient.add_argument("--out", metavar="FILE", default="orientation-calibration.json")
+    orient.add_argument("--json", action="store_true", help="print one JSON object")
+    orient.set_defaults(command=calibrate_cmd.orientation)
+
+
 def build_parser() -> _Parser:
     parser = _Parser(
         prog="navctl",
@@ -271,6 +308,7 @@ def build_parser() -> _Parser:
     _add_analyze(sub)
     _add_replay(sub)
     _add_plot(sub)
+    _add_calibrate(sub)
     _add_config(sub)
     return parser
 

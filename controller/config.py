@@ -114,6 +114,10 @@ class RigConfig(BaseModel):
     model_config = _STRICT
     seed: int = Field(0, ge=0)
     realtime: bool = Field(False, description="pace the simulated rig at the period")
+    propulsion_calibration: str | None = Field(
+        None, description="a file from navctl calibrate propulsion; replaces [calibration]")
+    orientation_calibration: str | None = Field(
+        None, description="a file from navctl calibrate orientation; sets loop.in_plane_p_px")
     laser: LaserConfig = Field(default_factory=LaserConfig)
     aod: AodConfig = Field(default_factory=AodConfig)
     camera: CameraConfig = Field(default_factory=CameraConfig)
@@ -143,6 +147,10 @@ class RigConfig(BaseModel):
                 self.sim.pixel_size_um != self.camera.pixel_size_um:
             raise ValueError("set the pixel size as camera.pixel_size_um, not sim.pixel_size_um")
         return self
+
+    @property
+    def all_simulated_devices(self) -> bool:
+        return self.simulated_camera and not self.laser.port and not self.aod.port
 
     @property
     def simulated_camera(self) -> bool:
@@ -219,10 +227,31 @@ def load_config(path: Path | None = None, overrides: Mapping[str, Any] | None = 
     try:
         if path is not None:
             RigConfig.model_validate(data)  # report the file's own mistakes as the file's
-        return RigConfig.model_validate(_merge(data, overrides or {}))
+        merged = _merge(data, overrides or {})
+        return RigConfig.model_validate(_with_calibration_files(merged, path))
     except ValidationError as exc:
         raise ConfigError(_describe(exc, source if not overrides else
                                     f"{source} with the command line")) from None
+
+
+def _with_calibration_files(data: dict[str, Any], config_path: Path | None) -> dict[str, Any]:
+    """Put the values of the calibration files named in ``data`` where they belong (paths
+    are relative to the config file)."""
+    from controller.calibrate import read_calibration
+
+    base = config_path.parent if config_path is not None else Path.cwd()
+    for kind in ("propulsion", "orientation"):
+        if data.get(f"{kind}_calibration"):  # from here on, an absolute path
+            data = data | {f"{kind}_calibration": str(
+                (base / data[f"{kind}_calibration"]).resolve())}
+    if data.get("propulsion_calibration"):
+        fit = read_calibration(Path(data["propulsion_calibration"]), "propulsion")
+        data = _merge(data, {"calibration": {k: fit[k] for k in (
+            "threshold_w_mm2", "slope_um_s_per_w_mm2", "max_intensity_w_mm2")}})
+    if data.get("orientation_calibration"):
+        orient = read_calibration(Path(data["orientation_calibration"]), "orientation")
+        data = _merge(data, {"loop": {"in_plane_p_px": orient["in_plane_p_px"]}})
+    return data
 
 
 def to_toml(config: BaseModel) -> str:

@@ -130,6 +130,11 @@ def xy_lines(
     return _save(fig, path)
 
 
+def _num(value: Any) -> float:
+    """A JSON number (null, as navctl writes NaN, becomes NaN)."""
+    return math.nan if value is None else float(value)
+
+
 def _save(fig: Any, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -182,3 +187,53 @@ def speed_and_intensity(t_s: Sequence[float], v_um_s: Sequence[float],
         a.set_title(title)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def propulsion_fit(data: Mapping[str, Any], path: Path) -> Path:
+    """Speed against intensity with the fitted v = k (I - I_th) (the paper's Fig. 1b)."""
+    levels = data["levels"]
+    x = [_num(lv["intensity_w_mm2"]) for lv in levels]
+    y = [_num(lv["speed_um_s"]) for lv in levels]
+    err = [_num(lv["speed_se_um_s"]) for lv in levels]
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    ax.errorbar(x, y, yerr=err, fmt="o", ms=4, capsize=2, label="measured (± SE)")
+    threshold, slope = data["threshold_w_mm2"], data["slope_um_s_per_w_mm2"]
+    grid = [min(x), threshold, max(x)]
+    ax.plot(grid, [max(g - threshold, 0.0) * slope for g in grid], "-",
+            label=f"v = {slope:.3f} (I - {threshold:.3f})")
+    ax.set_xlabel("I (W/mm²)")
+    ax.set_ylabel("v (µm/s)")
+    ax.set_title(f"propulsion calibration, {data.get('created_utc', '')[:10]}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def orientation_figures(data: Mapping[str, Any], speed_path: Path,
+                        angle_path: Path) -> list[Path]:
+    """Speed along p against |p| (Fig. 2d) and the angle between p and the motion (Fig. 2c)."""
+    sv = data["speed_vs_p"]
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    ax.errorbar(sv["p"], [_num(v) for v in sv["speed_um_s"]],
+                yerr=[_num(v) for v in sv["se_um_s"]], fmt="o", ms=4, capsize=2)
+    if sv.get("slope_um_s") is not None and sv["p"]:
+        grid = [0.0, max(sv["p"])]
+        ax.plot(grid, [sv["intercept_um_s"] + sv["slope_um_s"] * g for g in grid], "-",
+                label="linear fit")
+        ax.legend(fontsize=8)
+    ax.set_xlabel(f"|p| / in-plane |p| ({data['in_plane_p_px']:.2f} px)")
+    ax.set_ylabel("speed along p (µm/s)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    first = _save(fig, speed_path)
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    bins = list(range(-180, 181, 15))
+    for kind, values in data["angles_deg"].items():
+        if values:
+            ax.hist(values, bins, density=True, alpha=0.6, label=f"{kind} ({len(values)})")
+    ax.set_xlabel(f"angle between p and the displacement over {data['lag_s']:g} s (°)")
+    ax.set_ylabel("probability density")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return [first, _save(fig, angle_path)]

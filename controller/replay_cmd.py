@@ -87,7 +87,7 @@ def _report(result: ReplayResult) -> str:
     return "\n".join(lines)
 
 
-# -- navctl plot -----------------------------------------------------------------------------------
+# -- navctl plot ---------------------------------------------------------------------------
 
 def plot(args: argparse.Namespace) -> int:
     path = Path(args.path)
@@ -97,6 +97,8 @@ def plot(args: argparse.Namespace) -> int:
         written = _plot_run(path, Path(args.out) if args.out else path / "plots")
     elif path.is_file() and path.suffix == ".csv":
         written = _plot_trajectory_csv(path, Path(args.out) if args.out else path.parent)
+    elif path.is_file() and _calibration_kind(path):
+        written = _plot_calibration(path, Path(args.out) if args.out else path.parent)
     elif path.is_file():
         written = _plot_rows(path, Path(args.out) if args.out else
                              path.with_name(f"{path.stem}-plots"))
@@ -136,6 +138,23 @@ def _plot_trajectory_csv(path: Path, out: Path) -> list[Path]:
     x, y = [float(r["x_um"]) for r in rows], [float(r["y_um"]) for r in rows]
     return [plots.trajectory(x, y, out / "trajectory.png", start_um=(x[0], y[0]),
                              title=path.parent.name)]
+
+
+def _calibration_kind(path: Path) -> str | None:
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        return None
+    return data.get("kind") if isinstance(data, dict) and str(
+        data.get("format", "")).startswith("navctl-calibration") else None
+
+
+def _plot_calibration(path: Path, out: Path) -> list[Path]:
+    data = json.loads(path.read_text())
+    if data["kind"] == "propulsion":  # the paper's Fig. 1b
+        return [plots.propulsion_fit(data, out / f"{path.stem}.png")]
+    return plots.orientation_figures(data, out / f"{path.stem}-speed_vs_p.png",
+                                     out / f"{path.stem}-angles.png")
 
 
 def _plot_rows(path: Path, out: Path) -> list[Path]:

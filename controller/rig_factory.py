@@ -55,6 +55,8 @@ class Rig:
                 close()
             except Exception:
                 log.exception("closing a device failed")
+        if self.sim is not None:
+            self.sim.close()
 
 
 def _camera(config: RigConfig, sim: SimRig | None, clock: Callable[[], float],
@@ -125,6 +127,18 @@ def build_rig(config: RigConfig) -> Rig:
     return Rig(camera, laser, aod, illumination, clock, sleep, sim, closers)
 
 
+def calibration_files(config: RigConfig) -> dict[str, Any]:
+    """The calibration files a run uses, whole (with their dates, rig and versions)."""
+    from controller.calibrate import read_calibration
+
+    files: dict[str, Any] = {}
+    for kind in ("propulsion", "orientation"):
+        path = getattr(config, f"{kind}_calibration")
+        if path:
+            files[kind] = {"path": str(Path(path).resolve())} | read_calibration(Path(path), kind)
+    return files
+
+
 def build_loop(config: RigConfig, rig: Rig, record_root: Path | None = None,
                on_step: Callable[[dict[str, Any]], None] | None = None,
                guard: SignalGuard | None = None) -> ControlLoop:
@@ -139,6 +153,7 @@ def build_loop(config: RigConfig, rig: Rig, record_root: Path | None = None,
             "config": config.model_dump(mode="json"),
             "imaging": config.imaging_settings().model_dump(mode="json"),
             "calibration": config.calibration.model_dump(mode="json"),
+            "calibration_files": calibration_files(config),
             "pixel_size_um": config.camera.pixel_size_um,
             "period_s": config.loop.period_s,
             "simulated": {"camera": config.simulated_camera, "laser": not config.laser.port,

@@ -76,8 +76,9 @@ class Illumination:
         needed = optics.power_w(max_intensity_w_mm2)
         if needed > laser.max_power_w * (1 + 1e-9):
             raise ConfigError(
-                f"the maximum intensity {max_intensity_w_mm2} W/mm² needs {needed:.4f} W of "
-                f"laser power, more than the laser's configured maximum {laser.max_power_w} W")
+                f"the maximum intensity {max_intensity_w_mm2} W/mm² (of the calibration) needs "
+                f"{needed:.4f} W of laser power, more than the laser's maximum "
+                f"{laser.max_power_w} W; lower calibration.max_intensity_w_mm2")
         self.laser = laser
         self.deflector = deflector
         self.optics = optics

@@ -1,0 +1,330 @@
+"""Calibration workflows: propulsion v(I) and orientation |p| (the paper's Figs. 1b, 2c, 2d).
+
+Propulsion: the intensity steps through a list of levels; at each level, after it settles, the
+particle is tracked every period for ``dwell_s``. Its speed at the level is estimated from the
+displacement along p: per step, the displacement projected on the measured direction p̂ is
+sqrt(2) v dt |p| plus diffusion, which has zero mean along any direction, so regressing the
+projections on |p| (in units of the in-plane |p|) through the origin gives v without a
+diffusion bias (the paper's speed-versus-|p| relation, its Fig. 2d). A mean-squared-displacement
+fit, MSD(tau) = 4 D_T tau + v^2 tau^2 over short lags, is reported beside it as a cross-check
+that does not use the orientation at all, with the translational diffusion D_T it implies.
+Then v = k (I - I_th) above the threshold, 0 below, is fitted by weighted least squares (exact
+in k for each I_th, the hinge I_th refined on a grid); uncertainties come from the fit's
+Jacobian and the scatter of the residuals.
+
+Orientation: from a run directory (or a recording): the in-plane |p| in px (a high quantile of
+|p|, as in :func:`imaging.in_plane_p_len_px`), the mean speed along p in bins of |p| with its
+linear fit (Fig. 2d), and the distribution of the angle between p and the displacement, active
+(light on) versus passive (Fig. 2c).
+
+Calibration files are JSON, versioned: ``format``, ``kind``, ``created_utc``, ``rig``,
+``navctl_version``, the values and what they were measured from. ``navctl run`` reads them with
+``propulsion_calibration = "FILE"`` / ``orientation_calibration = "FILE"`` in rig.toml and
+records them in the run's run.json.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.recording import json_safe, read_steps, versions
+from hardware.calibration import PropulsionCalibration
+from hardware.errors import CameraTimeoutError, ConfigError, InputFileError
+from hardware.illumination import Illumination
+from hardware.protocols import Camera
+from imaging import Tracker, in_plane_p_len_px
+
+FloatArray = NDArray[np.float64]
+FORMAT = "navctl-calibration/1"
+
+#: Default levels (W/mm²): two below the paper's threshold (0.28) to show that nothing moves
+#: there, eight above it, up to the paper's maximum, where the slope and the hinge are decided.
+DEFAULT_INTENSITIES = (0.10, 0.20, 0.30, 0.36, 0.42, 0.48, 0.54, 0.60, 0.64, 0.68)
+#: Default time per level: the speed's error at a level is about sqrt(D_T / dwell), 0.004 µm/s
+#: for 30 min with the paper's D_T, which brings the fit to a few percent.
+DEFAULT_DWELL_S = 1800.0
+
+
+@dataclass(frozen=True)
+class Track:
+    """Detected positions r (µm) and orientations p (in-plane units) at successive periods;
+    NaN where the particle was not found."""
+
+    r_um: FloatArray
+    p: FloatArray
+    dt_s: float
+
+
+def speed_along_p(track: Track) -> tuple[float, float, int]:
+    """(v, standard error, steps used): the regression of the displacement along p̂ on |p|."""
+    r, p = track.r_um, track.p
+    ok = np.isfinite(r[:-1, 0]) & np.isfinite(r[1:, 0]) & np.isfinite(p[:-1, 0])
+    step = (r[1:] - r[:-1])[ok]
+    length = np.hypot(p[:-1, 0], p[:-1, 1])[ok]
+    usable = length > 1e-9
+    step, length, direction = step[usable], np.minimum(length[usable], 1.0), p[:-1][ok][usable]
+    if len(length) < 3:
+        return math.nan, math.nan, len(length)
+    projection = np.sum(step * direction / np.hypot(direction[:, 0], direction[:, 1])[:, None],
+                        axis=1)
+    scale = math.sqrt(2.0) * track.dt_s
+    slope = float(np.sum(projection * length) / np.sum(length**2))
+    residual = projection - slope * length
+    se = float(np.sqrt(np.sum(residual**2) / (len(length) - 1) / np.sum(length**2)))
+    return slope / scale, se / scale, len(length)
+
+
+def msd_fit(track: Track, max_lag: int = 20) -> tuple[float, float]:
+    """(v, D_T) from MSD(tau) = 4 D_T tau + v^2 tau^2 over lags 1..max_lag (found frames)."""
+    r = track.r_um
+    lags = np.arange(1, max_lag + 1)
+    msd, used = [], []
+    for lag in lags:
+        d = r[lag:] - r[:-lag]
+        d = d[np.isfinite(d[:, 0])]
+        if len(d) > 10:
+            msd.append(float(np.mean(np.sum(d * d, axis=1))))
+            used.append(lag)
+    if len(used) < 3:
+        return math.nan, math.nan
+    tau = np.asarray(used) * track.dt_s
+    (four_d, v2), *_ = np.linalg.lstsq(np.vstack([4 * tau, tau**2]).T, np.asarray(msd),
+                                       rcond=None)
+    return math.sqrt(max(float(v2), 0.0)), float(four_d)
+
+
+@dataclass
+class Level:
+    intensity_w_mm2: float
+    speed_um_s: float
+    speed_se_um_s: float
+    steps: int
+    frames: int
+    found: int
+    msd_speed_um_s: float
+    msd_d_t_um2_s: float
+
+
+@dataclass
+class PropulsionFit:
+    threshold_w_mm2: float
+    slope_um_s_per_w_mm2: float
+    threshold_se_w_mm2: float
+    slope_se_um_s_per_w_mm2: float
+    max_intensity_w_mm2: float
+    levels: list[Level] = field(default_factory=list)
+
+    def calibration(self) -> PropulsionCalibration:
+        return PropulsionCalibration(threshold_w_mm2=self.threshold_w_mm2,
+                                     slope_um_s_per_w_mm2=self.slope_um_s_per_w_mm2,
+                                     max_intensity_w_mm2=self.max_intensity_w_mm2)
+
+
+def fit_hinge(intensity: Sequence[float], speed: Sequence[float],
+              se: Sequence[float]) -> tuple[float, float, float, float]:
+    """(I_th, k, se(I_th), se(k)) of v = k max(I - I_th, 0), weighted by 1/se^2."""
+    x, y = np.asarray(intensity, float), np.asarray(speed, float)
+    w = 1.0 / np.maximum(np.asarray(se, float), 1e-6) ** 2
+    keep = np.isfinite(x) & np.isfinite(y) & np.isfinite(w)
+    x, y, w = x[keep], y[keep], w[keep]
+    if np.sum(y > 0.2 * np.max(y, initial=0.0)) < 2:
+        raise ValueError("fewer than two levels above the threshold: cannot fit a slope; "
+                         "use higher intensities")
+
+    def best_k(threshold: float) -> tuple[float, float]:
+        h = np.maximum(x - threshold, 0.0)
+        denom = float(np.sum(w * h * h))
+        k = float(np.sum(w * h * y) / denom) if denom > 0 else 0.0
+        return k, float(np.sum(w * (y - k * h) ** 2))
+
+    grid = np.linspace(float(x.min()) - 0.5 * np.ptp(x), float(x.max()), 2001)
+    for _ in range(3):  # refine around the best point of the grid
+        costs = [best_k(t)[1] for t in grid]
+        i = int(np.argmin(costs))
+        lo, hi = grid[max(i - 2, 0)], grid[min(i + 2, len(grid) - 1)]
+        grid = np.linspace(lo, hi, 401)
+    threshold = float(grid[int(np.argmin([best_k(t)[1] for t in grid]))])
+    k, cost = best_k(threshold)
+    on = x > threshold
+    jac = np.column_stack([-k * on, np.maximum(x - threshold, 0.0)])  # d v / d (I_th, k)
+    dof = max(len(x) - 2, 1)
+    cov = np.linalg.pinv(jac.T @ (w[:, None] * jac)) * max(cost / dof, 1.0)
+    return threshold, k, float(math.sqrt(cov[0, 0])), float(math.sqrt(cov[1, 1]))
+
+
+def measure_levels(
+    camera: Camera, illumination: Illumination, tracker: Tracker,
+    intensities: Sequence[float], dwell_s: float, period_s: float, pixel_size_um: float,
+    in_plane_p_px: float, clock: Callable[[], float], sleep: Callable[[float], None],
+    settle_s: float = 5.0, progress: Callable[[int, int], None] | None = None,
+) -> list[Level]:
+    """Hold each intensity for ``settle_s`` + ``dwell_s`` and estimate the speed there."""
+    levels = []
+    for n, intensity in enumerate(intensities):
+        illumination.set_intensity_w_mm2(intensity)
+        frames = round((settle_s + dwell_s) / period_s) + 1
+        skip = round(settle_s / period_s)
+        r = np.full((frames, 2), np.nan)
+        p = np.full((frames, 2), np.nan)
+        found = 0
+        start = clock()
+        for k in range(frames):
+            deadline = start + k * period_s
+            if clock() < deadline:
+                sleep(deadline - clock())
+            try:
+                frame = camera.grab()
+            except CameraTimeoutError:
+                continue
+            d = tracker.update(frame.image)
+            illumination.check()
+            if d.found:
+                found += k >= skip
+                r[k] = (d.x_px * pixel_size_um, d.y_px * pixel_size_um)
+                p[k] = (d.px_px / in_plane_p_px, d.py_px / in_plane_p_px)
+        track = Track(r[skip:], p[skip:], period_s)
+        v, se, steps = speed_along_p(track)
+        v_msd, d_t = msd_fit(track)
+        levels.append(Level(float(intensity), v, se, steps, frames - skip, found, v_msd, d_t))
+        if progress is not None:
+            progress(n + 1, len(intensities))
+    return levels
+
+
+def fit_levels(levels: Sequence[Level]) -> PropulsionFit:
+    threshold, k, threshold_se, k_se = fit_hinge(
+        [lv.intensity_w_mm2 for lv in levels], [lv.speed_um_s for lv in levels],
+        [lv.speed_se_um_s for lv in levels])
+    top = max(lv.intensity_w_mm2 for lv in levels)
+    if top <= threshold:
+        raise ValueError(f"every level is below the fitted threshold {threshold:.3f} W/mm²")
+    return PropulsionFit(threshold, k, threshold_se, k_se, top, list(levels))
+
+
+# -- files --------------------------------------------------------------------------------
+
+def _meta(kind: str, rig: str) -> dict[str, Any]:
+    return {"format": FORMAT, "kind": kind, "created_utc": datetime.now(UTC).isoformat(),
+            "rig": rig, "navctl_version": versions().get("navctl", "unknown")}
+
+
+def write_propulsion(fit: PropulsionFit, path: Path, rig: str, dwell_s: float) -> Path:
+    data = _meta("propulsion", rig) | {
+        "threshold_w_mm2": fit.threshold_w_mm2,
+        "slope_um_s_per_w_mm2": fit.slope_um_s_per_w_mm2,
+        "threshold_se_w_mm2": fit.threshold_se_w_mm2,
+        "slope_se_um_s_per_w_mm2": fit.slope_se_um_s_per_w_mm2,
+        "max_intensity_w_mm2": fit.max_intensity_w_mm2,
+        "dwell_s": dwell_s, "levels": [asdict(lv) for lv in fit.levels]}
+    path.write_text(json.dumps(json_safe(data), indent=2))
+    return path
+
+
+def read_calibration(path: Path, kind: str) -> dict[str, Any]:
+    """A calibration file of ``kind``; ConfigError for a missing, foreign or wrong file."""
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"calibration file {str(path)!r} does not exist") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"calibration file {str(path)!r} cannot be read: {exc}") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise ConfigError(f"{path}: not a navctl calibration file (format {FORMAT})")
+    if data.get("kind") != kind:
+        raise ConfigError(f"{path}: a {data.get('kind')} calibration, expected {kind}")
+    return data
+
+
+# -- orientation --------------------------------------------------------------------------
+
+def orientation_from_run(run_dir: Path, lag: int = 10, bins: int = 8) -> dict[str, Any]:
+    """The in-plane |p|, speed versus |p| (Fig. 2d) and the angle between p and the motion,
+    active versus passive (Fig. 2c), from a recorded run."""
+    header = json.loads((run_dir / "run.json").read_text())
+    pixel = float(header["pixel_size_um"])
+    dt = float(header["period_s"])
+    steps = read_steps(run_dir)
+    if len(steps) < 20:
+        raise InputFileError(f"{run_dir}: {len(steps)} steps are too few to calibrate")
+    x = np.array([s["x_px"] if s.get("status") == "found" else np.nan for s in steps], float)
+    y = np.array([s["y_px"] if s.get("status") == "found" else np.nan for s in steps], float)
+    px = np.array([s["px_px"] if s.get("status") == "found" else np.nan for s in steps], float)
+    py = np.array([s["py_px"] if s.get("status") == "found" else np.nan for s in steps], float)
+    light = np.array([s["intensity_w_mm2"] for s in steps], float)
+    return _orientation(x * pixel, y * pixel, px, py, light, dt, lag, bins,
+                        threshold=float(header["calibration"]["threshold_w_mm2"]))
+
+
+def orientation_from_frames(x_um: FloatArray, y_um: FloatArray, px: FloatArray, py: FloatArray,
+                            dt: float, lag: int = 10, bins: int = 8) -> dict[str, Any]:
+    """As :func:`orientation_from_run` for a recording without known light: every step is
+    taken as active (only the in-plane |p| and the speed-versus-|p| relation are meaningful)."""
+    return _orientation(x_um, y_um, px, py, np.ones(len(x_um)), dt, lag, bins, threshold=0.0)
+
+
+def _orientation(x: FloatArray, y: FloatArray, px: FloatArray, py: FloatArray,
+                 light: FloatArray, dt: float, lag: int, bins: int,
+                 threshold: float) -> dict[str, Any]:
+    length = np.hypot(px, py)
+    in_plane = in_plane_p_len_px(length[np.isfinite(length)])
+    active_step = light[:-1] > threshold
+    r = np.column_stack([x, y])
+    p = np.column_stack([px, py]) / in_plane
+    # speed along p, per |p| bin, active steps only (Fig. 2d)
+    step = r[1:] - r[:-1]
+    norm = np.hypot(p[:-1, 0], p[:-1, 1])
+    ok = active_step & np.isfinite(step[:, 0]) & np.isfinite(norm) & (norm > 1e-9)
+    along = np.sum(step[ok] * p[:-1][ok] / norm[ok][:, None], axis=1) / dt
+    edges = np.linspace(0.0, max(1.0, float(np.nanmax(norm[ok], initial=1.0))), bins + 1)
+    which = np.clip(np.digitize(norm[ok], edges) - 1, 0, bins - 1)
+    centres, speeds, errors = [], [], []
+    for b in range(bins):
+        values = along[which == b]
+        if len(values) >= 5:
+            centres.append(float((edges[b] + edges[b + 1]) / 2))
+            speeds.append(float(values.mean()))
+            errors.append(float(values.std(ddof=1) / math.sqrt(len(values))))
+    slope = intercept = math.nan
+    if len(centres) >= 2:
+        slope, intercept = (float(v) for v in np.polyfit(centres, speeds, 1))
+    # angle between p and the displacement over `lag` steps (Fig. 2c)
+    angles: dict[str, list[float]] = {"active": [], "passive": []}
+    for k in range(0, len(x) - lag, lag):
+        a, b = r[k], r[k + lag]
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.isfinite(p[k, 0])):
+            continue
+        if np.hypot(*p[k]) < 0.3:
+            continue  # orientation unknown
+        lit = light[k:k + lag]
+        kind = "active" if np.all(lit > threshold) else "passive" if np.all(lit == 0) else ""
+        if kind:
+            move = math.atan2(b[1] - a[1], b[0] - a[0])
+            heading = math.atan2(p[k, 1], p[k, 0])
+            angles[kind].append(math.degrees((move - heading + math.pi) % (2 * math.pi)
+                                             - math.pi))
+    return {
+        "in_plane_p_px": in_plane, "lag_s": lag * dt,
+        "speed_vs_p": {"p": centres, "speed_um_s": speeds, "se_um_s": errors,
+                       "slope_um_s": slope, "intercept_um_s": intercept},
+        "angles_deg": angles,
+        "angle_median_abs_deg": {k: (float(np.median(np.abs(v))) if v else None)
+                                 for k, v in angles.items()},
+    }
+
+
+def write_orientation(result: dict[str, Any], path: Path, rig: str, source: str) -> Path:
+    data = _meta("orientation", rig) | {"source": source} | result
+    path.write_text(json.dumps(json_safe(data), indent=2))
+    return path
+
+
+

@@ -1,0 +1,121 @@
+"""``navctl calibrate propulsion`` and ``navctl calibrate orientation``."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controller.calibrate import (
+    fit_levels,
+    measure_levels,
+    orientation_from_frames,
+    orientation_from_run,
+    write_orientation,
+    write_propulsion,
+)
+from controller.cli import EXIT_OK, print_json
+from controller.loop import SignalGuard
+from controller.progress import Progress
+from controller.replay import is_run_dir
+from controller.rig_factory import build_rig
+from controller.run_cmd import resolve
+from hardware.errors import InputFileError
+from hardware.files import iter_frames, video_fps
+from imaging import Tracker
+
+
+def propulsion(args: argparse.Namespace) -> int:
+    intensities = args.intensities
+    config = resolve(args)
+    if config.simulated_camera and config.sim.start_px is None:  # the middle of the field:
+        width, height = config.sim.width_px, config.sim.height_px  # room to move for hours
+        config = config.model_copy(update={"sim": config.sim.model_copy(
+            update={"start_px": (width / 2, height / 2)})})
+    top = max(intensities)
+    if top > config.calibration.max_intensity_w_mm2:  # let the rig's own limit decide
+        config = config.model_copy(update={"calibration": config.calibration.model_copy(
+            update={"max_intensity_w_mm2": top})})
+    with SignalGuard() as guard:
+        rig = build_rig(config)
+        try:
+            rig.camera.open()
+            rig.illumination.arm()
+            levels = measure_levels(
+                rig.camera, rig.illumination, Tracker(config.imaging_settings()), intensities,
+                args.dwell, config.loop.period_s, config.camera.pixel_size_um,
+                config.loop.in_plane_p_px, rig.clock, rig.sleep,
+                progress=Progress("calibrate: levels"))
+        finally:
+            guard.shielded = True
+            report = rig.illumination.safe_off()
+            rig.camera.close()
+            rig.close()
+    try:
+        fit = fit_levels(levels)
+    except ValueError as exc:
+        raise InputFileError(f"navctl calibrate propulsion: {exc}") from None
+    out = Path(args.out)
+    write_propulsion(fit, out, rig="simulated" if config.all_simulated_devices else "rig",
+                     dwell_s=args.dwell)
+    summary = {
+        "threshold_w_mm2": fit.threshold_w_mm2, "threshold_se_w_mm2": fit.threshold_se_w_mm2,
+        "slope_um_s_per_w_mm2": fit.slope_um_s_per_w_mm2,
+        "slope_se_um_s_per_w_mm2": fit.slope_se_um_s_per_w_mm2,
+        "max_intensity_w_mm2": fit.max_intensity_w_mm2, "file": str(out),
+        "levels": [{"intensity_w_mm2": lv.intensity_w_mm2, "speed_um_s": lv.speed_um_s,
+                    "speed_se_um_s": lv.speed_se_um_s, "found": lv.found, "frames": lv.frames}
+                   for lv in levels],
+        "safe_off": report.as_dict(),
+    }
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"threshold {fit.threshold_w_mm2:.4f} ± {fit.threshold_se_w_mm2:.4f} W/mm², "
+              f"slope {fit.slope_um_s_per_w_mm2:.4f} ± {fit.slope_se_um_s_per_w_mm2:.4f} "
+              f"µm/s per W/mm²; written to {out}")
+        for lv in levels:
+            print(f"  I {lv.intensity_w_mm2:.3f} W/mm²: v {lv.speed_um_s:.4f} ± "
+                  f"{lv.speed_se_um_s:.4f} µm/s ({lv.found}/{lv.frames} frames)")
+    return EXIT_OK
+
+
+def orientation(args: argparse.Namespace) -> int:
+    path = Path(args.path)
+    if is_run_dir(path):
+        result = orientation_from_run(path)
+    elif path.exists():
+        config = resolve(args)
+        pixel = args.pixel_size_um or config.camera.pixel_size_um
+        dt = args.period or (1.0 / fps if (fps := video_fps(path)) else config.loop.period_s)
+        tracker = Tracker(config.imaging_settings())
+        rows: list[tuple[float, ...]] = []
+        for frame in iter_frames(path):
+            d = tracker.update(frame)
+            rows.append((d.x_px * pixel, d.y_px * pixel, d.px_px, d.py_px) if d.found
+                        else (math.nan,) * 4)
+        x, y, px, py = (np.array(c, float) for c in zip(*rows, strict=True))
+        result = orientation_from_frames(x, y, px, py, dt)
+    else:
+        raise InputFileError(f"{path}: no such file or folder")
+    out = Path(args.out)
+    write_orientation(result, out, rig="unknown", source=str(path))
+    summary: dict[str, Any] = {
+        "in_plane_p_px": result["in_plane_p_px"],
+        "speed_vs_p": {k: result["speed_vs_p"][k] for k in ("slope_um_s", "intercept_um_s")},
+        "angle_median_abs_deg": result["angle_median_abs_deg"], "file": str(out)}
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"in-plane |p| {result['in_plane_p_px']:.3f} px (loop.in_plane_p_px); written "
+              f"to {out}")
+        for kind, value in result["angle_median_abs_deg"].items():
+            print(f"  {kind}: median |angle between p and the motion| "
+                  f"{'-' if value is None else f'{value:.0f}°'}")
+    return EXIT_OK
+
+
+
