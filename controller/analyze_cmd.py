@@ -10,8 +10,8 @@ from hardware.files import iter_frames
 from imaging import Detection, ImagingSettings, Tracker, analyze
 
 
-def settings_from(args: argparse.Namespace) -> ImagingSettings:
-    """Imaging settings from the defaults and the command line's overrides."""
+def imaging_overrides(args: argparse.Namespace) -> dict[str, object]:
+    """The imaging settings the flags --threshold, --fixed-threshold, --diameter-px set."""
     overrides: dict[str, object] = {}
     if args.threshold is not None:
         overrides["relative_threshold"] = args.threshold
@@ -19,10 +19,17 @@ def settings_from(args: argparse.Namespace) -> ImagingSettings:
         overrides |= {"threshold_mode": "fixed", "fixed_threshold": args.fixed_threshold}
     if args.diameter_px is not None:
         overrides["particle_diameter_px"] = args.diameter_px
+    return overrides
+
+
+def settings_from(args: argparse.Namespace, base: ImagingSettings | None = None,
+                  command: str = "analyze") -> ImagingSettings:
+    """``base`` (default: the defaults) with the command line's imaging flags applied."""
+    base = base or ImagingSettings()
     try:
-        return ImagingSettings.model_validate(overrides)
+        return ImagingSettings.model_validate(base.model_dump() | imaging_overrides(args))
     except ValueError as exc:
-        raise UsageError(f"navctl analyze: {exc}") from None
+        raise UsageError(f"navctl {command}: {exc}") from None
 
 
 def main(args: argparse.Namespace) -> int:

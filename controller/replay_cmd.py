@@ -10,8 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from controller import plots
-from controller.analyze_cmd import settings_from
-from controller.cli import EXIT_OK, UsageError, print_json
+from controller.analyze_cmd import imaging_overrides, settings_from
+from controller.cli import EXIT_OK, print_json
 from controller.config import load_config
 from controller.recording import read_steps
 from controller.replay import ReplayResult, is_run_dir, replay_file, replay_run
@@ -19,45 +19,26 @@ from hardware.errors import InputFileError
 from imaging import ImagingSettings
 
 
-def _imaging_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    if args.threshold is not None:
-        out["relative_threshold"] = args.threshold
-    if args.fixed_threshold is not None:
-        out |= {"threshold_mode": "fixed", "fixed_threshold": args.fixed_threshold}
-    if args.diameter_px is not None:
-        out["particle_diameter_px"] = args.diameter_px
-    return out
-
-
 def main(args: argparse.Namespace) -> int:
     path = Path(args.path)
     if not path.exists():
         raise InputFileError(f"{path}: no such file or folder")
-    changes = _imaging_overrides(args)
     if is_run_dir(path):
         out = Path(args.out) if args.out else path / "replay"
         recorded = ImagingSettings.model_validate(
             json.loads((path / "run.json").read_text())["imaging"])
-        try:
-            imaging = recorded.model_validate(recorded.model_dump() | changes) if changes \
-                else None
-        except ValueError as exc:
-            raise UsageError(f"navctl replay: {exc}") from None
-        result = replay_run(path, imaging, out)
+        changed = imaging_overrides(args)
+        result = replay_run(path, settings_from(args, recorded, "replay") if changed else None,
+                            out)
     else:
         config = load_config(Path(args.config) if args.config else None)
         pixel = args.pixel_size_um or config.camera.pixel_size_um
         base = config.imaging_settings()
-        if "particle_diameter_px" not in config.imaging.model_fields_set:
+        if "particle_diameter_px" not in config.imaging.model_fields_set:  # follow the pixels
             base = base.model_copy(update={"particle_diameter_px":
                                            config.sim.diameter_um / pixel})
-        imaging = settings_from(args) if changes else base
-        if changes and "particle_diameter_px" not in changes:
-            imaging = imaging.model_copy(update={"particle_diameter_px":
-                                                 base.particle_diameter_px})
         out = Path(args.out) if args.out else Path.cwd() / f"{path.stem}-replay"
-        result = replay_file(path, imaging, pixel, args.period, out)
+        result = replay_file(path, settings_from(args, base, "replay"), pixel, args.period, out)
     if args.json:
         print_json(result.summary())
     else:

@@ -127,10 +127,9 @@ class Illumination:
         if not self.armed:
             return
         if not self.laser.emission():
-            explain = getattr(self.laser, "_explain_refusal", None)
-            if explain is not None:
-                explain()
-            raise DeviceFaultError("the laser stopped emitting by itself")
+            reason = self.laser.why_not_emitting()
+            raise DeviceFaultError(f"laser will not emit: {reason}" if reason else
+                                   "the laser stopped emitting by itself")
         self.deflector.ping()
         if self._rf_on is not None:
             wrong = [s.channel for s in self.deflector.status().values() if s.on != self._rf_on]

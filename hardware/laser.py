@@ -56,9 +56,9 @@ class LaserBase(ABC):
         self._check_open()
         self._do_set_emission(on)
         if self._do_emission() != on:
-            if on:
-                self._explain_refusal()
-            raise DeviceFaultError(f"laser emission did not switch {'on' if on else 'off'}")
+            reason = self.why_not_emitting() if on else None
+            raise DeviceFaultError(f"laser will not emit: {reason}" if reason else
+                                   f"laser emission did not switch {'on' if on else 'off'}")
 
     def emission(self) -> bool:
         self._check_open()
@@ -85,9 +85,9 @@ class LaserBase(ABC):
         if self._closed:
             raise HardwareError("the laser is closed")
 
-    def _explain_refusal(self) -> None:
-        """Raise a DeviceFaultError that says why emission did not start, if the laser can
-        tell (a hook: the default cannot)."""
+    def why_not_emitting(self) -> str | None:
+        """Why the laser does not emit (an open interlock, a fault code), if it can tell;
+        None otherwise (a hook: the base class cannot)."""
         return None
 
     def __enter__(self) -> Self:
@@ -206,12 +206,11 @@ class CoboltLaser(LaserBase):
     def _do_power_w(self) -> float:
         return self._float("p?")
 
-    def _explain_refusal(self) -> None:
+    def why_not_emitting(self) -> str | None:
         if self._int("ilk?") != 0:
-            raise DeviceFaultError("laser will not emit: the interlock is open")
+            return "the interlock is open"
         code = self._int("f?")
-        if code != 0:
-            raise DeviceFaultError(f"laser will not emit: it reports fault code {code}")
+        return f"it reports fault code {code}" if code != 0 else None
 
     @property
     def replies_trusted(self) -> bool:

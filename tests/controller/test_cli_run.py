@@ -15,9 +15,6 @@ import pytest
 import tifffile
 
 from controller.cli import main
-from sim_camera.devices import PtyServer, SimCobolt
-
-SMALL = ["--config"]
 
 
 @pytest.fixture
@@ -63,43 +60,16 @@ def test_a_particle_that_is_never_seen_exits_1(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("argv, named", [
-    (["--strategy", "fast"], "onoff"),
-    (["--strategy", "onoff", "--alpha0", "0"], "(0, 180]"),
-    (["--strategy", "onoff", "--alpha0", "200"], "(0, 180]"),
-    (["--strategy", "onoff", "--distance", "-5"], "distance"),
-    (["--strategy", "onoff", "--period", "0"], "> 0"),
-    (["--strategy", "onoff", "--period", "-1"], "> 0"),
     (["--strategy", "onoff", "--max-duration", "0"], "> 0"),
-    (["--strategy", "onoff", "--config", "/no/such/rig.toml"], "does not exist"),
-    (["--strategy", "onoff", "--laser-port", "/dev/no-such-tty"], "/dev/no-such-tty"),
     (["--strategy", "onoff", "--camera", "/no/such/video.avi"], "not sim, opencv:N"),
     (["--strategy", "onoff", "--camera", "opencv:x"], "opencv:N"),
 ])
-def test_bad_input_exits_2_with_one_line(capsys, argv, named):
+def test_bad_run_flags_exit_2_with_one_line(capsys, argv, named):
+    """The run's own flags; the common bad-input table is tests/faults/test_process_and_input."""
     code, summary, err = run(capsys, *argv)
     assert code == 2 and summary is None
     lines = [line for line in err.strip().splitlines() if line]
     assert len(lines) == 1 and named in lines[0] and "Traceback" not in err
-
-
-def test_an_unknown_config_key_exits_2(capsys, tmp_path):
-    path = tmp_path / "rig.toml"
-    path.write_text("[loop]\nperiod = 0.5\n")
-    code, _, err = run(capsys, "--strategy", "onoff", "--config", str(path))
-    assert code == 2 and "unknown key 'loop.period'" in err
-
-
-def test_a_busy_port_exits_2(capsys):
-    server = PtyServer(SimCobolt())
-    from hardware.serial_port import SerialSettings, open_port
-
-    holder = open_port(SerialSettings(url=server.path))
-    try:
-        code, _, err = run(capsys, "--strategy", "onoff", "--laser-port", server.path)
-        assert code == 2 and "cannot open serial port" in err
-    finally:
-        holder.close()
-        server.stop()
 
 
 def test_a_target_outside_the_field_exits_2_after_a_safe_teardown(capsys, small_rig):
