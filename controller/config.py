@@ -7,6 +7,7 @@ A port left empty means that device is simulated; a camera ``sim`` means the sim
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from collections.abc import Mapping
@@ -34,6 +35,8 @@ class LaserConfig(BaseModel):
     timeout_s: float = Field(0.5, gt=0.0)
     write_timeout_s: float = Field(0.5, gt=0.0)
     retries: int = Field(1, ge=0, le=5)
+    command_terminator: str = Field("\r", min_length=1, description="ends every command")
+    reply_terminator: str = Field("\r\n", min_length=1, description="ends every reply line")
     max_power_w: float = Field(0.25, gt=0.0, description="the most navctl will ever set")
 
 
@@ -46,6 +49,8 @@ class AodConfig(BaseModel):
     timeout_s: float = Field(0.5, gt=0.0)
     write_timeout_s: float = Field(0.5, gt=0.0)
     retries: int = Field(1, ge=0, le=5)
+    command_terminator: str = Field("\r", min_length=1, description="ends every command")
+    reply_terminator: str = Field("\n\r", min_length=1, description="ends every reply line")
     channels: tuple[int, ...] = Field((1, 2), min_length=1)
     rf_power_dbm: float | None = Field(None, ge=0.0, le=22.0,
                                        description="set on every channel at connect")
@@ -265,7 +270,7 @@ def to_toml(config: BaseModel) -> str:
         if isinstance(v, int | float):
             return repr(v) if not (isinstance(v, float) and math.isinf(v)) else "inf"
         if isinstance(v, str):
-            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+            return json.dumps(v)  # a JSON string is a valid TOML basic string, escapes and all
         if isinstance(v, list | tuple):
             return "[" + ", ".join(value(x) for x in v) + "]"
         raise TypeError(v)

@@ -96,7 +96,8 @@ def build_rig(config: RigConfig) -> Rig:
         if lc.port:
             laser = CoboltLaser.open(SerialSettings(
                 url=lc.port, baudrate=lc.baudrate, timeout_s=lc.timeout_s,
-                write_timeout_s=lc.write_timeout_s, retries=lc.retries), lc.max_power_w)
+                write_timeout_s=lc.write_timeout_s, retries=lc.retries), lc.max_power_w,
+                lc.command_terminator.encode(), lc.reply_terminator.encode())
         else:
             device = sim.laser if sim is not None else SimCobolt(clock)
             laser = CoboltLaser(SimSerial(device, clock, sleep, lc.timeout_s, lc.write_timeout_s),
@@ -106,7 +107,7 @@ def build_rig(config: RigConfig) -> Rig:
             aod = MPDSDeflector.open(SerialSettings(
                 url=ac.port, baudrate=ac.baudrate, timeout_s=ac.timeout_s,
                 write_timeout_s=ac.write_timeout_s, retries=ac.retries), ac.channels,
-                ac.rf_power_dbm)
+                ac.rf_power_dbm, ac.command_terminator.encode(), ac.reply_terminator.encode())
         else:
             aod_device = sim.aod if sim is not None else SimMPDS(clock)
             aod = MPDSDeflector(SimSerial(aod_device, clock, sleep, ac.timeout_s,

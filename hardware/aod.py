@@ -32,11 +32,12 @@ class MPDSDeflector:
     """An MPDS-compatible RF driver; channel 1 drives the x deflector, channel 2 the y one."""
 
     def __init__(self, port: Port, channels: Sequence[int] = (1, 2), retries: int = 1,
-                 rf_power_dbm: float | None = None, name: str = "AOD") -> None:
+                 rf_power_dbm: float | None = None, name: str = "AOD",
+                 eol_out: bytes = b"\r", eol_in: bytes = b"\n\r") -> None:
         if not channels or any(c < 1 for c in channels):
             raise ValueError(f"AOD channels must be numbers >= 1, got {list(channels)!r}")
         self._channels = tuple(channels)
-        self.io = SerialTransport(port, name=name, eol_out=b"\r", eol_in=b"\n\r",
+        self.io = SerialTransport(port, name=name, eol_out=eol_out, eol_in=eol_in,
                                   retries=retries)
         self._closed = False
         try:
@@ -53,8 +54,10 @@ class MPDSDeflector:
 
     @classmethod
     def open(cls, settings: SerialSettings, channels: Sequence[int] = (1, 2),
-             rf_power_dbm: float | None = None) -> MPDSDeflector:
-        return cls(open_port(settings), channels, settings.retries, rf_power_dbm)
+             rf_power_dbm: float | None = None, eol_out: bytes = b"\r",
+             eol_in: bytes = b"\n\r") -> MPDSDeflector:
+        return cls(open_port(settings), channels, settings.retries, rf_power_dbm,
+                   eol_out=eol_out, eol_in=eol_in)
 
     @property
     def channels(self) -> tuple[int, ...]:

@@ -119,10 +119,10 @@ class CoboltLaser(LaserBase):
     ``max_power_w`` is the configured limit; it may not exceed ``gmlp?`` (the laser's own).
     """
 
-    def __init__(self, port: Port, max_power_w: float, retries: int = 1,
-                 name: str = "laser") -> None:
+    def __init__(self, port: Port, max_power_w: float, retries: int = 1, name: str = "laser",
+                 eol_out: bytes = b"\r", eol_in: bytes = b"\r\n") -> None:
         super().__init__(max_power_w)
-        self.io = SerialTransport(port, name=name, eol_out=b"\r", eol_in=b"\r\n", retries=retries)
+        self.io = SerialTransport(port, name=name, eol_out=eol_out, eol_in=eol_in, retries=retries)
         try:
             self._connect()
         except BaseException:
@@ -131,9 +131,11 @@ class CoboltLaser(LaserBase):
             raise
 
     @classmethod
-    def open(cls, settings: SerialSettings, max_power_w: float) -> CoboltLaser:
+    def open(cls, settings: SerialSettings, max_power_w: float, eol_out: bytes = b"\r",
+             eol_in: bytes = b"\r\n") -> CoboltLaser:
         """Open the port described by ``settings`` and connect."""
-        return cls(open_port(settings), max_power_w, retries=settings.retries)
+        return cls(open_port(settings), max_power_w, retries=settings.retries, eol_out=eol_out,
+                   eol_in=eol_in)
 
     def _connect(self) -> None:
         # Off before anything else, whatever state the laser woke up in.
