@@ -12,7 +12,7 @@ import argparse
 import json
 import math
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, NoReturn
 
 from hardware.errors import ConfigError, HardwareError, InputFileError, NavctlError, PortError
@@ -102,9 +102,6 @@ def seed_value(text: str) -> int:
 
 
 # -- sub-commands ----------------------------------------------------------------------------
-
-Command = Callable[[argparse.Namespace], int]
-
 
 def _add_simulate(sub: Any) -> None:
     from controller import simulate_cmd

@@ -221,7 +221,6 @@ class ControlLoop:
         self._prev_r: np.ndarray | None = None
         self._prev: tuple[float, float] | None = None  # (grab time, intensity) of the last tick
         self._t0 = 0.0
-        self._frame_shape: tuple[int, ...] | None = None
 
     # -- the run -----------------------------------------------------------------------------
 
@@ -412,7 +411,6 @@ class ControlLoop:
             self._last_index = frame.index
             return None
         self._last_index, self._last_frame_t = frame.index, frame.timestamp_s
-        self._frame_shape = frame.image.shape
         return frame
 
     def _tick(self, k: int, deadline: float) -> tuple[RunState, str] | None:

@@ -21,7 +21,6 @@ first to the last detected position, as there is no target; T and E are not know
 from __future__ import annotations
 
 import csv
-import itertools
 import json
 import math
 from collections.abc import Iterator
@@ -35,7 +34,7 @@ from numpy.typing import NDArray
 
 from controller.config import RigConfig
 from controller.loop import Decider
-from controller.merit import MeritAccumulator
+from controller.merit import from_trajectory
 from controller.recording import json_safe, read_steps
 from hardware.errors import InputFileError
 from hardware.files import iter_frames, video_fps
@@ -115,10 +114,7 @@ def _figures(points_um: list[NDArray[np.float64]], r0: NDArray[np.float64],
     """(S, D) of the detected positions, with the loop's definitions."""
     if len(points_um) < 2 or np.allclose(r0, r_t):
         return 0.0, math.nan
-    acc = MeritAccumulator(r0, r_t, dt_s)
-    for before, after in itertools.pairwise(points_um):
-        acc.add_step(before, after, 0.0)
-    merit = acc.result()
+    merit = from_trajectory(np.array(points_um), r0, r_t, dt_s)
     return float(merit.path_um[0]), float(merit.deviation_um[0])
 
 

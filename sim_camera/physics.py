@@ -78,10 +78,6 @@ class ParticleState:
         """p = (cos phi, sin phi) cos psi, shape (N, 2)."""
         return orientation(self.phi_rad, self.psi_rad)
 
-    def subset(self, keep: NDArray[np.bool_] | NDArray[np.intp]) -> ParticleState:
-        """A copy holding only the particles selected by ``keep`` (mask or indices)."""
-        return ParticleState(self.r_um[keep], self.phi_rad[keep], self.psi_rad[keep])
-
 
 def orientation(phi_rad: ArrayLike, psi_rad: ArrayLike) -> FloatArray:
     """In-plane orientation p = (cos phi, sin phi) cos psi with shape (..., 2)."""

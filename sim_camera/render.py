@@ -162,10 +162,6 @@ class Renderer:
         frame[y0:y1, x0:x1] = self._noisy(clean)
         return frame
 
-    def clean_value_dn(self, transmission: float) -> float:
-        """The noiseless grey level (in this camera's DN) at a given transmission."""
-        return transmission * self.look.background_dn * self._scale
-
     # -- patches ------------------------------------------------------------------------------
 
     def _pad(self) -> int:
