@@ -44,7 +44,7 @@ from hardware.calibration import PropulsionCalibration
 from hardware.errors import CameraTimeoutError, ConfigError, HardwareError
 from hardware.illumination import Illumination, SafeOffReport
 from hardware.protocols import Camera, Frame
-from imaging import Detection, ImagingSettings, Tracker
+from imaging import Detection, ImagingSettings, Tracker, warm_up
 from strategies import Strategy, StrategyParams
 
 log = logging.getLogger(__name__)
@@ -228,6 +228,7 @@ class ControlLoop:
         outcome, reason, usage = RunState.FAULT, "not started", None
         aborted: int | None = None
         try:
+            warm_up()  # compiled kernels ready before any light is on
             self.camera.open()
             self._acquire()
             if self.target_config.wait_for_alignment:

@@ -7,11 +7,11 @@ to its intensity centroid, i.e. away from the cap.
 
 from imaging.calibration import in_plane_p_len_px, normalised_p
 from imaging.detection import Detection, Status
-from imaging.pipeline import analyze, analyze_roi, check_frame
+from imaging.pipeline import analyze, analyze_roi, check_frame, warm_up
 from imaging.settings import ImagingSettings
 from imaging.tracker import Tracker
 
 __all__ = [
     "Detection", "ImagingSettings", "Status", "Tracker", "analyze", "analyze_roi", "check_frame",
-    "in_plane_p_len_px", "normalised_p",
+    "in_plane_p_len_px", "normalised_p", "warm_up",
 ]

@@ -59,6 +59,18 @@ def check_frame(frame: Any) -> NDArray[Any]:
     return frame
 
 
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel the pipeline uses, for 8- and 16-bit
+    frames, so that the first real frame is as fast as the rest. A second is a long time in a
+    0.5 s loop; the loop calls this before it switches the light on."""
+    yy, xx = np.mgrid[0:48, 0:48]
+    disc = np.hypot(xx - 24, yy - 24) < 7
+    for dtype, scale in ((np.uint8, 1), (np.uint16, 256)):
+        frame = np.where(disc, 90 * scale, 200 * scale).astype(dtype)
+        analyze(frame)
+        analyze_roi(frame, (4, 4, 44, 44), near=(24.0, 24.0))
+
+
 def analyze(
     frame: NDArray[Any],
     settings: ImagingSettings = DEFAULT_SETTINGS,

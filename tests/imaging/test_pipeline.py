@@ -180,3 +180,12 @@ def test_bad_settings_are_refused():
         ImagingSettings(relative_threshold=1.5)
     with pytest.raises(ValueError):
         ImagingSettings(threshhold_mode="fixed")  # a typo
+
+
+def test_warm_up_compiles_every_kernel_for_both_bit_depths():
+    from imaging import _kernel, warm_up
+
+    warm_up()
+    for kernel in (_kernel.measure, _kernel.border_median):
+        kinds = {str(sig[0].dtype) for sig in kernel.signatures}
+        assert {"uint8", "uint16"} <= kinds, (kernel, kinds)
