@@ -19,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from hardware.calibration import PropulsionCalibration
 from hardware.errors import ConfigError
 from hardware.illumination import OpticalCalibration
+from hardware.serial_port import SerialSettings
 from imaging import ImagingSettings
 from sim_camera.rig import SimRigSettings
 from strategies import PARTICLE_DIAMETER_UM, STRATEGIES
@@ -26,8 +27,8 @@ from strategies import PARTICLE_DIAMETER_UM, STRATEGIES
 _STRICT = ConfigDict(frozen=True, extra="forbid")
 
 
-class LaserConfig(BaseModel):
-    """The Cobolt-compatible laser. ``port`` empty: simulated."""
+class SerialDeviceConfig(BaseModel):
+    """How to reach a serial device; ``port`` empty: the device is simulated."""
 
     model_config = _STRICT
     port: str | None = Field(None, description="device path or pyserial URL")
@@ -37,19 +38,29 @@ class LaserConfig(BaseModel):
     retries: int = Field(1, ge=0, le=5)
     command_terminator: str = Field("\r", min_length=1, description="ends every command")
     reply_terminator: str = Field("\r\n", min_length=1, description="ends every reply line")
+
+    def serial_settings(self) -> SerialSettings:
+        """The port's settings (only for a real device: ``port`` must be set)."""
+        assert self.port is not None
+        return SerialSettings(url=self.port, baudrate=self.baudrate, timeout_s=self.timeout_s,
+                              write_timeout_s=self.write_timeout_s, retries=self.retries)
+
+    @property
+    def terminators(self) -> tuple[bytes, bytes]:
+        """(command, reply) terminators as bytes."""
+        return self.command_terminator.encode(), self.reply_terminator.encode()
+
+
+class LaserConfig(SerialDeviceConfig):
+    """The Cobolt-compatible laser (115200 baud, CR out, CR LF back)."""
+
     max_power_w: float = Field(0.25, gt=0.0, description="the most navctl will ever set")
 
 
-class AodConfig(BaseModel):
-    """The MPDS-compatible AOD RF driver. ``port`` empty: simulated."""
+class AodConfig(SerialDeviceConfig):
+    """The MPDS-compatible AOD RF driver (57600 baud, CR out, LF CR back)."""
 
-    model_config = _STRICT
-    port: str | None = None
     baudrate: int = Field(57600, gt=0)
-    timeout_s: float = Field(0.5, gt=0.0)
-    write_timeout_s: float = Field(0.5, gt=0.0)
-    retries: int = Field(1, ge=0, le=5)
-    command_terminator: str = Field("\r", min_length=1, description="ends every command")
     reply_terminator: str = Field("\n\r", min_length=1, description="ends every reply line")
     channels: tuple[int, ...] = Field((1, 2), min_length=1)
     rf_power_dbm: float | None = Field(None, ge=0.0, le=22.0,

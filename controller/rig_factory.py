@@ -27,7 +27,6 @@ from hardware.errors import ConfigError
 from hardware.illumination import Illumination
 from hardware.laser import CoboltLaser
 from hardware.protocols import Camera
-from hardware.serial_port import SerialSettings
 from sim_camera.clock import VirtualClock
 from sim_camera.devices import SimCobolt, SimMPDS, SimSerial
 from sim_camera.rig import SimRig
@@ -94,20 +93,15 @@ def build_rig(config: RigConfig) -> Rig:
     try:
         lc, ac = config.laser, config.aod
         if lc.port:
-            laser = CoboltLaser.open(SerialSettings(
-                url=lc.port, baudrate=lc.baudrate, timeout_s=lc.timeout_s,
-                write_timeout_s=lc.write_timeout_s, retries=lc.retries), lc.max_power_w,
-                lc.command_terminator.encode(), lc.reply_terminator.encode())
+            laser = CoboltLaser.open(lc.serial_settings(), lc.max_power_w, *lc.terminators)
         else:
             device = sim.laser if sim is not None else SimCobolt(clock)
             laser = CoboltLaser(SimSerial(device, clock, sleep, lc.timeout_s, lc.write_timeout_s),
                                 lc.max_power_w, lc.retries)
         closers.append(laser.close)
         if ac.port:
-            aod = MPDSDeflector.open(SerialSettings(
-                url=ac.port, baudrate=ac.baudrate, timeout_s=ac.timeout_s,
-                write_timeout_s=ac.write_timeout_s, retries=ac.retries), ac.channels,
-                ac.rf_power_dbm, ac.command_terminator.encode(), ac.reply_terminator.encode())
+            aod = MPDSDeflector.open(ac.serial_settings(), ac.channels, ac.rf_power_dbm,
+                                     *ac.terminators)
         else:
             aod_device = sim.aod if sim is not None else SimMPDS(clock)
             aod = MPDSDeflector(SimSerial(aod_device, clock, sleep, ac.timeout_s,
