@@ -5,10 +5,14 @@ strategy laws (:mod:`strategies.laws`), the physics step (:func:`sim_camera.phys
 the speed-to-intensity model (:func:`hardware.calibration.intensity_for_speed`) and the merit
 terms (:func:`controller.merit.step_terms`). Nothing here restates a formula.
 
-Parallelism and determinism: runs are grouped in blocks, each block owns one
-``numpy.random.Generator`` and consumes it run after run, and ``prange`` spreads the blocks over
-the cores. A run's random numbers therefore depend only on its block's seed and its place in the
-block, never on the number of threads.
+Parallelism and determinism: runs are grouped in blocks, each block owns one random stream
+(xoshiro256** seeded with four 64-bit words from a ``numpy.random.SeedSequence``, normal
+deviates by Marsaglia's polar method) and consumes it run after run, and ``prange`` spreads the
+blocks over the cores. A run's random numbers therefore depend only on its block's seed and its
+place in the block, never on the number of threads. The generator lives in the kernel, not in a
+``numpy.random.Generator`` passed in, because handing numba a list of Generators costs about
+0.65 s of compilation in every process (``numba.typed.List`` is not cached), ten times the
+work of a 600-run condition.
 """
 
 from __future__ import annotations
@@ -59,6 +63,40 @@ if [s.code for s in STRATEGIES.values()] != [0, 1, 2, 3, 4] or len(STRATEGIES) !
     raise ImportError("controller._kernel dispatches on strategy codes 0..4: extend _speed()")
 
 
+_U53 = 1.0 / 9007199254740992.0  # 2**-53: a uniform double from the top 53 bits
+
+
+@_jit
+def _rotl(x, k):  # type: ignore[no-untyped-def]
+    return (x << np.uint64(k)) | (x >> np.uint64(64 - k))
+
+
+@_jit
+def _next_u64(s):  # type: ignore[no-untyped-def]
+    """xoshiro256** (Blackman and Vigna): the next 64-bit word of the state ``s`` (4 x uint64)."""
+    result = _rotl(s[1] * np.uint64(5), 7) * np.uint64(9)
+    t = s[1] << np.uint64(17)
+    s[2] ^= s[0]
+    s[3] ^= s[1]
+    s[1] ^= s[2]
+    s[0] ^= s[3]
+    s[2] ^= t
+    s[3] = _rotl(s[3], 45)
+    return result
+
+
+@_jit
+def _normal_pair(s):  # type: ignore[no-untyped-def]
+    """Two independent standard normal deviates (Marsaglia's polar method)."""
+    while True:
+        u = 2.0 * (_next_u64(s) >> np.uint64(11)) * _U53 - 1.0
+        v = 2.0 * (_next_u64(s) >> np.uint64(11)) * _U53 - 1.0
+        q = u * u + v * v
+        if 0.0 < q < 1.0:
+            f = math.sqrt(-2.0 * math.log(q) / q)
+            return u * f, v * f
+
+
 @_jit
 def _speed(code, x, y, px, py, xt, yt, v_max, alpha0, sigma_t):  # type: ignore[no-untyped-def]
     if code == 0:
@@ -74,11 +112,12 @@ def _speed(code, x, y, px, py, xt, yt, v_max, alpha0, sigma_t):  # type: ignore[
 
 @_jit
 def _run_block(  # type: ignore[no-untyped-def]
-    gen, lo, hi, code, xt, yt, alpha0, v_max, sigma_t, dt, d_t, d_r, epsilon,
+    seed, lo, hi, code, xt, yt, alpha0, v_max, sigma_t, dt, d_t, d_r, epsilon,
     threshold, slope, max_intensity, max_steps,
     steps, arrived, sum_y2, energy, path,
 ):
     radius2 = 0.25 * sigma_t * sigma_t
+    state = seed.copy()
     for i in range(lo, hi):
         length = math.hypot(xt[i], yt[i])
         nx, ny = -yt[i] / length, xt[i] / length
@@ -89,12 +128,10 @@ def _run_block(  # type: ignore[no-untyped-def]
             px, py = math.cos(phi) * c, math.sin(phi) * c
             v = _speed(code, x, y, px, py, xt[i], yt[i], v_max, alpha0[i], sigma_t)
             intensity = _intensity(v, threshold, slope, max_intensity)
-            x1, y1, phi, psi = _advance(
-                x, y, phi, psi, px, py, v,
-                gen.standard_normal(), gen.standard_normal(),
-                gen.standard_normal(), gen.standard_normal(),
-                dt, d_t, d_r, epsilon,
-            )
+            zx, zy = _normal_pair(state)
+            zphi, zpsi = _normal_pair(state)
+            x1, y1, phi, psi = _advance(x, y, phi, psi, px, py, v, zx, zy, zphi, zpsi,
+                                        dt, d_t, d_r, epsilon)
             t_y2, t_e, t_path = _step_terms(x, y, x1, y1, 0.0, 0.0, nx, ny, intensity, dt)
             s_y2 += t_y2
             s_e += t_e
@@ -110,18 +147,19 @@ def _run_block(  # type: ignore[no-untyped-def]
 
 @numba.njit(parallel=True, cache=True, error_model="numpy")
 def run_blocks(  # type: ignore[no-untyped-def]
-    generators, bounds, code, xt, yt, alpha0, v_max, sigma_t, dt, d_t, d_r, epsilon,
+    seeds, bounds, code, xt, yt, alpha0, v_max, sigma_t, dt, d_t, d_r, epsilon,
     threshold, slope, max_intensity, max_steps,
     steps, arrived, sum_y2, energy, path,
 ):
-    """Run the runs bounds[b]:bounds[b+1] with generators[b], for every block b, in parallel.
+    """Run the runs bounds[b]:bounds[b+1] with the stream seeded by seeds[b] (4 x uint64), for
+    every block b, in parallel.
 
     Every run starts at (0, 0), in the plane, pointing at its target (xt[i], yt[i]) (µm).
     Results go to the output arrays (steps, arrived, sum of y^2, energy, path length).
     """
     for b in numba.prange(bounds.shape[0] - 1):
         block = np.int64(b)  # prange counts in uint64; index in int64 (no unsafe casts)
-        _run_block(generators[block], bounds[block], bounds[block + 1], code, xt, yt, alpha0, v_max,
+        _run_block(seeds[block], bounds[block], bounds[block + 1], code, xt, yt, alpha0, v_max,
                    sigma_t, dt, d_t, d_r, epsilon, threshold, slope, max_intensity, max_steps,
                    steps, arrived, sum_y2, energy, path)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 
-from controller.cli import EXIT_OK, UsageError, print_json
+from controller.output import EXIT_OK, UsageError, print_json
 from hardware.files import iter_frames
 from imaging import Detection, ImagingSettings, Tracker, analyze
 

@@ -36,22 +36,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.recording import json_safe, read_steps, versions
+from controller.calibration_files import FORMAT
+from controller.output import json_safe
+from controller.recording import read_steps, versions
 from hardware.calibration import PropulsionCalibration
-from hardware.errors import CameraTimeoutError, ConfigError, InputFileError
+from hardware.errors import CameraTimeoutError, InputFileError
 from hardware.illumination import Illumination
 from hardware.protocols import Camera
 from imaging import Tracker, in_plane_p_len_px
 
 FloatArray = NDArray[np.float64]
-FORMAT = "navctl-calibration/1"
-
-#: Default levels (W/mm²): two below the paper's threshold (0.28) to show that nothing moves
-#: there, eight above it, up to the paper's maximum, where the slope and the hinge are decided.
-DEFAULT_INTENSITIES = (0.10, 0.20, 0.30, 0.36, 0.42, 0.48, 0.54, 0.60, 0.64, 0.68)
-#: Default time per level: the speed's error at a level is about sqrt(D_T / dwell), 0.004 µm/s
-#: for 30 min with the paper's D_T, which brings the fit to a few percent.
-DEFAULT_DWELL_S = 1800.0
 
 
 @dataclass(frozen=True)
@@ -227,21 +221,6 @@ def write_propulsion(fit: PropulsionFit, path: Path, rig: str, dwell_s: float) -
         "dwell_s": dwell_s, "levels": [asdict(lv) for lv in fit.levels]}
     path.write_text(json.dumps(json_safe(data), indent=2))
     return path
-
-
-def read_calibration(path: Path, kind: str) -> dict[str, Any]:
-    """A calibration file of ``kind``; ConfigError for a missing, foreign or wrong file."""
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"calibration file {str(path)!r} does not exist") from None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"calibration file {str(path)!r} cannot be read: {exc}") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT:
-        raise ConfigError(f"{path}: not a navctl calibration file (format {FORMAT})")
-    if data.get("kind") != kind:
-        raise ConfigError(f"{path}: a {data.get('kind')} calibration, expected {kind}")
-    return data
 
 
 # -- orientation --------------------------------------------------------------------------

@@ -1,28 +1,27 @@
 """The ``navctl`` command line.
 
-``navctl --strategy S ...`` is ``navctl run --strategy S ...``. Exit codes (DESIGN.md): 0 success
-(or a run that ended reached/timeout), 1 a run that ended in fault or lost, 2 bad usage or bad
-input (one line on stderr naming the value and what is allowed, no traceback), 130 SIGINT,
-143 SIGTERM.
+``navctl --strategy S ...`` is ``navctl run --strategy S ...``. Exit codes are in
+:mod:`controller.output`. Each command's module is imported only when that command runs (the
+parser names it as ``"module:function"``), so ``navctl --help`` and the argument checks load
+no OpenCV, numba, matplotlib or pydantic.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import logging
 import math
 import sys
 from collections.abc import Sequence
+from importlib import import_module
 from typing import Any, NoReturn
 
+from controller.logs import Console, write_traceback
+from controller.output import EXIT_FAILED, EXIT_OK, EXIT_SIGINT, EXIT_USAGE, UsageError
 from hardware.errors import ConfigError, HardwareError, InputFileError, NavctlError, PortError
-from strategies import STRATEGIES
+from strategies import NAMES
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 2, 130, 143
-
-
-class UsageError(ConfigError):
-    """A command-line value is not allowed (exit 2)."""
+log = logging.getLogger("navctl")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -45,9 +44,9 @@ def _number(text: str, what: str) -> float:
 
 
 def strategy_name(text: str) -> str:
-    if text not in STRATEGIES:
+    if text not in NAMES:
         raise argparse.ArgumentTypeError(
-            f"unknown strategy {text!r}; choose one of: {', '.join(STRATEGIES)}"
+            f"unknown strategy {text!r}; choose one of: {', '.join(NAMES)}"
         )
     return text
 
@@ -104,15 +103,13 @@ def seed_value(text: str) -> int:
 # -- sub-commands ----------------------------------------------------------------------------
 
 def _add_simulate(sub: Any) -> None:
-    from controller import simulate_cmd
-
     p = sub.add_parser(
         "simulate", help="run the vectorised ensemble (the paper's simulation study)",
         description="Simulate many independent runs per condition. Lists given to --alpha0 and "
         "--distance make a sweep: one condition per (alpha0, distance) pair.",
     )
     p.add_argument("--strategy", type=strategy_name, required=True,
-                   help=f"one of: {', '.join(STRATEGIES)}")
+                   help=f"one of: {', '.join(NAMES)}")
     p.add_argument("--alpha0", type=alpha0_deg, nargs="+", default=[63.0], metavar="DEG",
                    help="OnOff/LinScl cone half-angle in degrees, (0, 180] (default 63)")
     p.add_argument("--distance", type=distance_um, nargs="+", default=[30.0], metavar="UM",
@@ -126,7 +123,7 @@ def _add_simulate(sub: Any) -> None:
     p.add_argument("--max-duration", type=positive_seconds, default=6 * 3600.0, metavar="S",
                    help="time limit of a run in s (default 21600, six hours)")
     p.add_argument("--json", action="store_true", help="print one JSON line per condition")
-    p.set_defaults(command=simulate_cmd.main)
+    p.set_defaults(command="controller.simulate_cmd:main")
 
 
 def fraction(text: str) -> float:
@@ -153,8 +150,6 @@ def _add_imaging_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _add_analyze(sub: Any) -> None:
-    from controller import analyze_cmd
-
     p = sub.add_parser(
         "analyze", help="detect the particle in every frame of an image, TIFF, folder or video",
         description="Find the particle and its orientation in every frame of PATH (an image, "
@@ -167,12 +162,12 @@ def _add_analyze(sub: Any) -> None:
                    help="follow one particle from frame to frame (a window around the last "
                    "position; the nearest particle when there are several)")
     p.add_argument("--json", action="store_true", help="print one JSON line per frame")
-    p.set_defaults(command=analyze_cmd.main)
+    p.set_defaults(command="controller.analyze_cmd:main")
 
 
 def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True) -> None:
     p.add_argument("--config", metavar="FILE", help="a rig.toml (see rig.example.toml)")
-    p.add_argument("--strategy", type=strategy_name, help=f"one of: {', '.join(STRATEGIES)}")
+    p.add_argument("--strategy", type=strategy_name, help=f"one of: {', '.join(NAMES)}")
     p.add_argument("--alpha0", type=alpha0_deg, metavar="DEG",
                    help="cone half-angle in degrees, (0, 180]; MinDev uses it for its OnOff "
                    "case, off and always-on ignore it (default 63)")
@@ -198,31 +193,25 @@ def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True) -> None:
 
 
 def _add_run(sub: Any) -> None:
-    from controller import run_cmd
-
     p = sub.add_parser(
         "run", help="steer the particle to the target (the default command)",
         description="Run the closed loop: every period grab a frame, find the particle and its "
         "orientation, ask the strategy for the speed and set the laser intensity. With no "
         "hardware configured it runs the simulated rig in virtual time.")
     _add_run_flags(p)
-    p.set_defaults(command=run_cmd.main)
+    p.set_defaults(command="controller.run_cmd:main")
 
 
 def _add_config(sub: Any) -> None:
-    from controller import run_cmd
-
     p = sub.add_parser("config", help="print the resolved configuration",
                        description="Print the configuration a run would use (defaults, then "
                        "--config FILE, then the flags) as TOML.")
     p.add_argument("--show", action="store_true", help="print the resolved config (default)")
     _add_run_flags(p, for_run=False)
-    p.set_defaults(command=run_cmd.show_config)
+    p.set_defaults(command="controller.config_cmd:show_config")
 
 
 def _add_replay(sub: Any) -> None:
-    from controller import replay_cmd
-
     p = sub.add_parser(
         "replay", help="re-detect a recording and rebuild its trajectory and figures of merit",
         description="PATH is a navctl run directory, a multi-page TIFF, a folder of images or "
@@ -240,12 +229,10 @@ def _add_replay(sub: Any) -> None:
     p.add_argument("--out", metavar="DIR", help="where to write (default: RUN/replay, or "
                    "./NAME-replay for a foreign recording)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(command=replay_cmd.main)
+    p.set_defaults(command="controller.replay_cmd:main")
 
 
 def _add_plot(sub: Any) -> None:
-    from controller import replay_cmd
-
     p = sub.add_parser(
         "plot", help="draw PNG figures of a run, a replay, or a simulate sweep",
         description="PATH is a run directory (trajectory with the start, the direct path and "
@@ -253,12 +240,11 @@ def _add_plot(sub: Any) -> None:
         "navctl simulate --json lines (figure-of-merit curves, normalised fingerprint).")
     p.add_argument("path", metavar="PATH")
     p.add_argument("--out", metavar="DIR", help="where to write the PNGs")
-    p.set_defaults(command=replay_cmd.plot)
+    p.set_defaults(command="controller.replay_cmd:plot")
 
 
 def _add_calibrate(sub: Any) -> None:
-    from controller import calibrate_cmd
-    from controller.calibrate import DEFAULT_DWELL_S, DEFAULT_INTENSITIES
+    from controller.calibration_files import DEFAULT_DWELL_S, DEFAULT_INTENSITIES
 
     p = sub.add_parser("calibrate", help="measure the rig's propulsion v(I) or orientation |p|",
                        description="Calibration workflows whose results navctl run uses.")
@@ -278,7 +264,7 @@ def _add_calibrate(sub: Any) -> None:
                       help="the calibration file to write (default ./propulsion-calibration.json)")
     _add_run_flags(prop, for_run=False)
     prop.add_argument("--json", action="store_true", help="print one JSON object")
-    prop.set_defaults(command=calibrate_cmd.propulsion)
+    prop.set_defaults(command="controller.calibrate_cmd:propulsion")
     orient = kinds.add_parser(
         "orientation", help="in-plane |p|, speed versus |p|, p against the motion",
         description="From a run directory (or a recording): the |p| in px of an in-plane "
@@ -290,7 +276,35 @@ def _add_calibrate(sub: Any) -> None:
     orient.add_argument("--config", metavar="FILE")
     orient.add_argument("--out", metavar="FILE", default="orientation-calibration.json")
     orient.add_argument("--json", action="store_true", help="print one JSON object")
-    orient.set_defaults(command=calibrate_cmd.orientation)
+    orient.set_defaults(command="controller.calibrate_cmd:orientation")
+
+
+def _add_warmup(sub: Any) -> None:
+    p = sub.add_parser(
+        "warmup", help="compile navctl's kernels now (the first command otherwise does it)",
+        description="Compile, or load from numba's cache, the ensemble kernel, the imaging "
+        "kernels and the renderer's kernel, so that the first run or simulation starts at once. "
+        "The compiled code is cached beside the installed sources.")
+    p.set_defaults(command="controller.warmup:main")
+
+
+class _Version(argparse.Action):
+    """``--version``: the installed version, looked up only when asked for."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS,
+                         help="print navctl's version and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: Any) -> None:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            text = version("navctl")
+        except PackageNotFoundError:
+            text = "unknown (not installed)"
+        print(f"navctl {text}")
+        parser.exit()
 
 
 def build_parser() -> _Parser:
@@ -299,6 +313,9 @@ def build_parser() -> _Parser:
         description="Closed-loop navigation of a light-driven Janus microswimmer. "
         "`navctl --strategy S` is `navctl run --strategy S`.",
     )
+    parser.add_argument("--version", action=_Version)
+    parser.add_argument("--debug", action="store_true",
+                        help="log everything, tracebacks included, to stderr (any command)")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
     _add_run(sub)
     _add_simulate(sub)
@@ -307,6 +324,7 @@ def build_parser() -> _Parser:
     _add_plot(sub)
     _add_calibrate(sub)
     _add_config(sub)
+    _add_warmup(sub)
     return parser
 
 
@@ -320,41 +338,49 @@ def _commands(parser: _Parser) -> set[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``navctl`` console script; returns the exit code."""
     args_list = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
-    if args_list and args_list[0] not in _commands(parser) and args_list[0] not in ("-h", "--help"):
-        args_list.insert(0, "run")
+    debug = "--debug" in args_list  # before parsing: a bad flag's error is logged too
+    args_list = [a for a in args_list if a != "--debug"]
+    console = Console(debug)
     try:
+        parser = build_parser()
+        if args_list and args_list[0] not in _commands(parser) and args_list[0] not in (
+                "-h", "--help", "--version"):
+            args_list.insert(0, "run")
         args = parser.parse_args(args_list)
         if not hasattr(args, "command"):
             parser.print_help()
             return EXIT_OK
-        return int(args.command(args))
-    except PortError as exc:
-        return _fail(exc, EXIT_USAGE)
-    except (ConfigError, InputFileError) as exc:
-        return _fail(exc, EXIT_USAGE)
-    except HardwareError as exc:
-        return _fail(exc, EXIT_FAILED)
-    except NavctlError as exc:
-        return _fail(exc, EXIT_FAILED)
+        args.console = console
+        module, function = args.command.split(":")
+        return int(getattr(import_module(module), function)(args))
+    except (ConfigError, InputFileError, PortError) as exc:
+        return _fail(exc, EXIT_USAGE, debug)
+    except (HardwareError, NavctlError) as exc:
+        return _fail(exc, EXIT_FAILED, debug)
     except KeyboardInterrupt:
         print("navctl: interrupted", file=sys.stderr)
         return EXIT_SIGINT
-    except SystemExit as exc:  # --help
+    except SystemExit as exc:  # --help, --version
         return int(exc.code or 0) if not isinstance(exc.code, str) else EXIT_USAGE
+    except Exception as exc:  # a bug: one line, and where its traceback went
+        if debug:
+            log.exception("internal error")
+            where = "above"
+        else:
+            where = str(write_traceback(exc))
+        print(f"navctl: internal error (a bug): {type(exc).__name__}: {exc} "
+              f"(the traceback is {'above' if debug else 'in ' + where})", file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        console.close()
 
 
-def _fail(exc: BaseException, code: int) -> int:
-    print(f"navctl: error: {exc}" if not str(exc).startswith("navctl") else str(exc),
-          file=sys.stderr)
+def _fail(exc: BaseException, code: int, debug: bool = False) -> int:
+    if debug:
+        log.error("%s", exc, exc_info=exc)
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    print(text if text.startswith("navctl") else f"navctl: error: {text}", file=sys.stderr)
     return code
-
-
-def print_json(obj: Any) -> None:
-    """One JSON object on one line of stdout (NaN becomes null)."""
-    from controller.recording import json_safe
-
-    print(json.dumps(json_safe(obj), separators=(", ", ": ")), flush=True)
 
 
 if __name__ == "__main__":

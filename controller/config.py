@@ -21,8 +21,8 @@ from hardware.errors import ConfigError
 from hardware.illumination import OpticalCalibration
 from hardware.serial_port import SerialSettings
 from imaging import ImagingSettings
-from sim_camera.rig import SimRigSettings
-from strategies import PARTICLE_DIAMETER_UM, STRATEGIES
+from sim_camera.settings import SimRigSettings
+from strategies import NAMES, PARTICLE_DIAMETER_UM
 
 _STRICT = ConfigDict(frozen=True, extra="forbid")
 
@@ -82,9 +82,9 @@ class StrategyConfig(BaseModel):
 
     @model_validator(mode="after")
     def _known(self) -> StrategyConfig:
-        if self.name not in STRATEGIES:
+        if self.name not in NAMES:
             raise ValueError(f"unknown strategy {self.name!r}; choose one of: "
-                             f"{', '.join(STRATEGIES)}")
+                             f"{', '.join(NAMES)}")
         return self
 
 
@@ -253,7 +253,7 @@ def load_config(path: Path | None = None, overrides: Mapping[str, Any] | None = 
 def _with_calibration_files(data: dict[str, Any], config_path: Path | None) -> dict[str, Any]:
     """Put the values of the calibration files named in ``data`` where they belong (paths
     are relative to the config file)."""
-    from controller.calibrate import read_calibration
+    from controller.calibration_files import read_calibration
 
     base = config_path.parent if config_path is not None else Path.cwd()
     for kind in ("propulsion", "orientation"):

@@ -9,8 +9,8 @@ have not arrived by ``max_duration_s`` count as not arrived and are left out of 
 
 The runs execute in a compiled kernel (:mod:`controller._kernel`) that calls the same strategy,
 physics and merit functions as the rest of navctl. Seeding: the runs of a condition are split
-into blocks of ``RUNS_PER_STREAM``, and each block gets its own Generator spawned from
-SeedSequence(seed, condition). A condition's numbers therefore depend only on the seed and the
+into blocks of ``RUNS_PER_STREAM``, and each block gets its own random stream, seeded from a
+child of SeedSequence(seed, condition). A condition's numbers therefore depend only on the seed and the
 condition itself, not on the other conditions of a sweep or on the number of cores.
 """
 
@@ -22,7 +22,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -144,14 +143,13 @@ def simulate(
     done = 0
     for code, indices in _by_strategy(conditions).items():
         rows = np.concatenate([np.arange(i * runs, (i + 1) * runs) for i in indices])
-        xt, yt, alpha0, generators, bounds = _batch_inputs(
+        xt, yt, alpha0, seeds, bounds = _batch_inputs(
             [conditions[i] for i in indices], settings, seed
         )
         out = _kernel.empty_outputs(len(rows))
-        for first in range(0, len(generators), _BLOCKS_PER_CALL):
-            chunk = slice(first, first + _BLOCKS_PER_CALL)
+        for first in range(0, len(seeds), _BLOCKS_PER_CALL):
             _kernel.run_blocks(
-                numba.typed.List(generators[chunk]),
+                seeds[first:first + _BLOCKS_PER_CALL],
                 bounds[first:first + _BLOCKS_PER_CALL + 1],
                 code, xt, yt, alpha0, settings.v_max_um_s, settings.target_diameter_um,
                 settings.dt_s, settings.diffusion.translational_um2_s,
@@ -159,7 +157,7 @@ def simulate(
                 settings.calibration.threshold_w_mm2, settings.calibration.slope_um_s_per_w_mm2,
                 settings.calibration.max_intensity_w_mm2, settings.max_steps, *out,
             )
-            done += int(bounds[min(first + _BLOCKS_PER_CALL, len(generators))] - bounds[first])
+            done += int(bounds[min(first + _BLOCKS_PER_CALL, len(seeds))] - bounds[first])
             if progress is not None:
                 progress(done, n)
         for target, source in zip((steps, arrived, sum_y2, energy, path), out, strict=True):
@@ -208,18 +206,21 @@ def condition_seed(seed: int, cond: Condition) -> np.random.SeedSequence:
 
 def _batch_inputs(
     batch: Sequence[Condition], settings: EnsembleSettings, seed: int
-) -> tuple[FloatArray, FloatArray, FloatArray, list[np.random.Generator], NDArray[np.int64]]:
-    """Per-run targets and alpha0, and the block generators and bounds, for one strategy."""
+) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.uint64], NDArray[np.int64]]:
+    """Per-run targets and alpha0, and the block seeds (blocks x 4 words) and bounds, for one
+    strategy."""
     runs = settings.runs
     theta = settings.target_direction_rad
     distance = np.repeat([c.distance_um for c in batch], runs)
     alpha0 = np.repeat([math.radians(c.alpha0_deg) for c in batch], runs)
-    generators: list[np.random.Generator] = []
+    seeds: list[NDArray[np.uint64]] = []
     bounds = [0]
     for j, cond in enumerate(batch):
         blocks = -(-runs // RUNS_PER_STREAM)
         for k, child in enumerate(condition_seed(seed, cond).spawn(blocks)):
-            generators.append(np.random.Generator(np.random.PCG64(child)))
+            words = child.generate_state(4, np.uint64)
+            words[0] |= np.uint64(words.sum() == 0)  # xoshiro's one forbidden state
+            seeds.append(words)
             bounds.append(j * runs + min((k + 1) * RUNS_PER_STREAM, runs))
-    return (distance * math.cos(theta), distance * math.sin(theta), alpha0, generators,
-            np.asarray(bounds, dtype=np.int64))
+    return (distance * math.cos(theta), distance * math.sin(theta), alpha0,
+            np.asarray(seeds, dtype=np.uint64), np.asarray(bounds, dtype=np.int64))

@@ -39,24 +39,9 @@ import numpy as np
 import tifffile
 from numpy.typing import NDArray
 
+from controller.output import json_safe
+
 log = logging.getLogger(__name__)
-
-
-def json_safe(obj: Any) -> Any:
-    """``obj`` with NaN and infinities replaced by None, so it is valid JSON."""
-    return _finite(obj)
-
-
-def _finite(obj: Any) -> Any:
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return _finite(obj.item())
-    return obj
 
 
 def dumps(obj: Any) -> str:
@@ -64,7 +49,7 @@ def dumps(obj: Any) -> str:
     try:
         return json.dumps(obj, separators=(",", ":"), allow_nan=False)
     except ValueError:
-        return json.dumps(_finite(obj), separators=(",", ":"))
+        return json.dumps(json_safe(obj), separators=(",", ":"))
 
 
 def write_atomic(path: Path, text: str) -> None:
@@ -136,7 +121,7 @@ class Recorder:
         self.roi_size_px = roi_size_px
         self.header = {"format": "navctl-run/1", "started_utc": datetime.now(UTC).isoformat(),
                        "versions": versions()} | header
-        write_atomic(path / "run.json", json.dumps(_finite(self.header), indent=2))
+        write_atomic(path / "run.json", json.dumps(json_safe(self.header), indent=2))
         if frames != "none":
             (path / "frames").mkdir()
         self._steps = open(path / "steps.jsonl", "a", buffering=1)  # noqa: SIM115
@@ -145,7 +130,7 @@ class Recorder:
     def update_header(self, **fields: Any) -> None:
         """Add fields to run.json (atomically)."""
         self.header |= fields
-        write_atomic(self.path / "run.json", json.dumps(_finite(self.header), indent=2))
+        write_atomic(self.path / "run.json", json.dumps(json_safe(self.header), indent=2))
 
     def frame_origin(self, shape: tuple[int, ...], centre_px: tuple[float, float] | None
                      ) -> tuple[int, int] | None:
@@ -182,7 +167,7 @@ class Recorder:
         if not self._steps.closed:
             self._steps.close()
         if summary is not None:
-            write_atomic(self.path / "summary.json", json.dumps(_finite(summary), indent=2))
+            write_atomic(self.path / "summary.json", json.dumps(json_safe(summary), indent=2))
 
 
 def read_steps(run_dir: Path) -> list[dict[str, Any]]:

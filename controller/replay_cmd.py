@@ -11,7 +11,7 @@ from typing import Any
 
 from controller import plots
 from controller.analyze_cmd import imaging_overrides, settings_from
-from controller.cli import EXIT_OK, print_json
+from controller.output import EXIT_OK, print_json
 from controller.config import load_config
 from controller.recording import read_steps
 from controller.replay import ReplayResult, is_run_dir, replay_file, replay_run

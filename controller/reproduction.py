@@ -72,9 +72,11 @@ def optimum(rows: Sequence[Row], key: str) -> tuple[float, float, tuple[float, f
     mean = np.array([_mean(r, key) for r in ordered])
     sem = np.array([_sem(r, key) for r in ordered])
     best = int(np.nanargmin(mean))
-    near = np.abs(alpha - alpha[best]) <= 20
-    a, b, _ = np.polyfit(alpha[near], mean[near], 2)
-    vertex = float(-b / (2 * a)) if a > 0 else float(alpha[best])
+    near = (np.abs(alpha - alpha[best]) <= 20) & np.isfinite(mean)  # NaN: none arrived
+    vertex = float(alpha[best])
+    if np.count_nonzero(near) >= 3:
+        a, b, _ = np.polyfit(alpha[near], mean[near], 2)
+        vertex = float(-b / (2 * a)) if a > 0 else vertex
     tied = alpha[mean - 2 * np.hypot(sem, sem[best]) <= mean[best]]
     return float(alpha[best]), vertex, (float(tied.min()), float(tied.max()))
 

@@ -124,7 +124,7 @@ def build_rig(config: RigConfig) -> Rig:
 
 def calibration_files(config: RigConfig) -> dict[str, Any]:
     """The calibration files a run uses, whole (with their dates, rig and versions)."""
-    from controller.calibrate import read_calibration
+    from controller.calibration_files import read_calibration
 
     files: dict[str, Any] = {}
     for kind in ("propulsion", "orientation"):

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from controller.cli import (
+from controller.output import (
     EXIT_FAILED,
     EXIT_OK,
     EXIT_SIGINT,
@@ -19,42 +19,12 @@ from controller.cli import (
     EXIT_USAGE,
     print_json,
 )
-from controller.config import RigConfig, load_config, to_toml
+from controller.config import RigConfig
+from controller.config_cmd import resolve
 from controller.loop import RunResult, RunState, SignalGuard
 from controller.rig_factory import build_loop, build_rig
 
 log = logging.getLogger("navctl")
-
-
-def overrides(args: argparse.Namespace) -> dict[str, Any]:
-    """The config values the command line sets (as a nested dict)."""
-    out: dict[str, Any] = {}
-
-    def put(path: str, value: Any) -> None:
-        if value is None:
-            return
-        *sections, key = path.split(".")
-        node = out
-        for section in sections:
-            node = node.setdefault(section, {})
-        node[key] = value
-
-    put("strategy.name", args.strategy)
-    put("strategy.alpha0_deg", args.alpha0)
-    put("target.distance_um", args.distance)
-    put("laser.port", args.laser_port)
-    put("aod.port", args.aod_port)
-    put("camera.source", args.camera)
-    put("loop.max_duration_s", args.max_duration)
-    put("loop.period_s", args.period)
-    put("seed", args.seed)
-    if args.realtime:
-        put("realtime", True)
-    return out
-
-
-def resolve(args: argparse.Namespace) -> RigConfig:
-    return load_config(Path(args.config) if args.config else None, overrides(args))
 
 
 class StatusLine:
@@ -150,10 +120,3 @@ def exit_code(result: RunResult) -> int:
     if result.signal is not None:
         return EXIT_SIGTERM if result.signal == signal.SIGTERM else EXIT_SIGINT
     return EXIT_OK if result.outcome in (RunState.REACHED, RunState.TIMEOUT) else EXIT_FAILED
-
-
-def show_config(args: argparse.Namespace) -> int:
-    config = resolve(args)
-    resolved = config.model_copy(update={"imaging": config.imaging_settings()})
-    print(to_toml(resolved), end="")
-    return EXIT_OK

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import itertools
 
-from controller.cli import EXIT_OK, UsageError, print_json
+from controller.output import EXIT_OK, UsageError, print_json
 from controller.ensemble import Condition, ConditionResult, EnsembleSettings, simulate
 from controller.progress import Progress
 from sim_camera.physics import DiffusionParams

@@ -3,15 +3,33 @@
 Pure functions plus a small ROI tracker; numpy and OpenCV only. Image axes: x = column,
 y = row, origin at the centre of pixel (0, 0), y down; p points from the particle's barycenter
 to its intensity centroid, i.e. away from the cap.
+
+The names below are loaded on first use, so that importing :mod:`imaging.settings` (the
+configuration) does not load OpenCV and the compiled kernels.
 """
 
-from imaging.calibration import in_plane_p_len_px, normalised_p
-from imaging.detection import Detection, Status
-from imaging.pipeline import analyze, analyze_roi, check_frame, warm_up
-from imaging.settings import ImagingSettings
-from imaging.tracker import Tracker
+from __future__ import annotations
 
-__all__ = [
-    "Detection", "ImagingSettings", "Status", "Tracker", "analyze", "analyze_roi", "check_frame",
-    "in_plane_p_len_px", "normalised_p", "warm_up",
-]
+from importlib import import_module
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from imaging.calibration import in_plane_p_len_px, normalised_p
+    from imaging.detection import Detection, Status
+    from imaging.pipeline import analyze, analyze_roi, check_frame, warm_up
+    from imaging.settings import ImagingSettings
+    from imaging.tracker import Tracker
+
+_WHERE = {
+    "in_plane_p_len_px": "calibration", "normalised_p": "calibration",
+    "Detection": "detection", "Status": "detection",
+    "analyze": "pipeline", "analyze_roi": "pipeline", "check_frame": "pipeline",
+    "warm_up": "pipeline", "ImagingSettings": "settings", "Tracker": "tracker",
+}
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _WHERE:
+        return getattr(import_module(f"imaging.{_WHERE[name]}"), name)
+    raise AttributeError(f"module 'imaging' has no attribute {name!r}")

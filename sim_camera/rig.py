@@ -24,60 +24,16 @@ from types import TracebackType
 from typing import Self
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from hardware.calibration import PropulsionCalibration
 from hardware.errors import CameraError, CameraTimeoutError
-from hardware.illumination import OpticalCalibration
 from hardware.protocols import Frame
 from sim_camera.devices import Fault, SimCobolt, SimMPDS, SimSerial
-from sim_camera.physics import (
-    PAPER_D_R_1_S,
-    PAPER_D_T_UM2_S,
-    DiffusionParams,
-    ParticleState,
-    advance,
-)
-from sim_camera.render import Appearance, CameraModel, ParticleView, Renderer
-from strategies import PARTICLE_DIAMETER_UM
+from sim_camera.physics import DiffusionParams, ParticleState, advance
+from sim_camera.render import ParticleView, Renderer
+from sim_camera.settings import SimRigSettings
 
-
-class SimRigSettings(BaseModel):
-    """The simulated rig: camera, particle truth, optics and devices (keys of ``[sim]``)."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    width_px: int = Field(1280, ge=64)
-    height_px: int = Field(1024, ge=64)
-    pixel_size_um: float = Field(0.305, gt=0.0)
-    bit_depth: int = Field(8, description="8 or 16")
-    noise_dn: float = Field(5.0, ge=0.0, description="noise sigma on the background (8-bit DN)")
-    start_px: tuple[float, float] | None = Field(
-        None, description="where the particle starts; default: a quarter in from the left")
-    start_phi_deg: float = Field(0.0, description="initial azimuth of p (0 = +x)")
-    start_psi_deg: float = Field(0.0, description="initial tilt of the cap axis")
-    threshold_w_mm2: float = Field(0.28, ge=0.0, description="the particle's true threshold")
-    slope_um_s_per_w_mm2: float = Field(0.5, gt=0.0, description="its true slope")
-    d_t_um2_s: float = Field(PAPER_D_T_UM2_S, ge=0.0)
-    d_r_1_s: float = Field(PAPER_D_R_1_S, ge=0.0)
-    diameter_um: float = Field(PARTICLE_DIAMETER_UM, gt=0.0)
-    optics: OpticalCalibration = Field(default_factory=OpticalCalibration,
-                                       description="the true optics of the simulated rig")
-    laser_max_power_w: float = Field(0.3, gt=0.0, description="what the laser allows (gmlp?)")
-    max_step_s: float = Field(0.5, gt=0.0, description="longest physics step")
-
-    def camera_model(self) -> CameraModel:
-        return CameraModel(self.width_px, self.height_px, self.pixel_size_um, self.bit_depth)
-
-    def appearance(self) -> Appearance:
-        """Read and shot noise adding up to ``noise_dn`` on the background (shot noise at the
-        renderer's default gain while it fits, read noise alone below that)."""
-        gain = Appearance().electrons_per_dn
-        shot_var = Appearance().background_dn / gain
-        if self.noise_dn**2 >= shot_var:
-            return Appearance(read_noise_dn=math.sqrt(self.noise_dn**2 - shot_var),
-                              electrons_per_dn=gain)
-        return Appearance(read_noise_dn=self.noise_dn, electrons_per_dn=0.0)
+__all__ = ["CameraFault", "SimCamera", "SimRig", "SimRigSettings"]
 
 
 class SimRig:

@@ -10,7 +10,27 @@ kernel (numba-compiled component laws, :mod:`strategies.laws`) run the same sour
     0.2
 """
 
-from strategies.params import PARTICLE_DIAMETER_UM, StrategyParams
-from strategies.registry import STRATEGIES, Strategy, get_strategy
 
-__all__ = ["PARTICLE_DIAMETER_UM", "STRATEGIES", "Strategy", "StrategyParams", "get_strategy"]
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from strategies.params import PARTICLE_DIAMETER_UM, StrategyParams
+
+if TYPE_CHECKING:
+    from strategies.registry import STRATEGIES, Strategy, get_strategy
+
+#: The strategies' names, in the registry's order (without importing numpy: the command line's
+#: help and the config's check use it).
+NAMES = ("onoff", "linscl", "mindev", "always-on", "off")
+
+__all__ = ["NAMES", "PARTICLE_DIAMETER_UM", "STRATEGIES", "Strategy", "StrategyParams",
+           "get_strategy"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("STRATEGIES", "Strategy", "get_strategy"):
+        from strategies import registry
+
+        return getattr(registry, name)
+    raise AttributeError(f"module 'strategies' has no attribute {name!r}")

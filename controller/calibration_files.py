@@ -1,0 +1,37 @@
+"""Calibration files: their format, reading them back, and the propulsion procedure's defaults.
+
+A light module (json only), so that reading a config that names calibration files, and the
+command line's defaults, import nothing heavy. The procedures are in :mod:`controller.calibrate`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from hardware.errors import ConfigError
+
+FORMAT = "navctl-calibration/1"
+
+#: Default levels (W/mm²): two below the paper's threshold (0.28) to show that nothing moves
+#: there, eight above it, up to the paper's maximum, where the slope and the hinge are decided.
+DEFAULT_INTENSITIES = (0.10, 0.20, 0.30, 0.36, 0.42, 0.48, 0.54, 0.60, 0.64, 0.68)
+#: Default time per level: the speed's error at a level is about sqrt(D_T / dwell), 0.004 µm/s
+#: for 30 min with the paper's D_T, which brings the fit to a few percent.
+DEFAULT_DWELL_S = 1800.0
+
+
+def read_calibration(path: Path, kind: str) -> dict[str, Any]:
+    """A calibration file of ``kind``; ConfigError for a missing, foreign or wrong file."""
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"calibration file {str(path)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"calibration file {str(path)!r} cannot be read: {exc}") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise ConfigError(f"{path}: not a navctl calibration file (format {FORMAT})")
+    if data.get("kind") != kind:
+        raise ConfigError(f"{path}: a {data.get('kind')} calibration, expected {kind}")
+    return data
