@@ -17,12 +17,12 @@ from controller.calibrate import (
     write_orientation,
     write_propulsion,
 )
-from controller.output import EXIT_OK, print_json
+from controller.config_cmd import resolve
 from controller.loop import SignalGuard
+from controller.output import EXIT_OK, print_json
 from controller.progress import Progress
 from controller.replay import is_run_dir
 from controller.rig_factory import build_rig
-from controller.config_cmd import resolve
 from hardware.errors import InputFileError
 from hardware.files import iter_frames, video_fps
 from imaging import Tracker

@@ -10,8 +10,8 @@ have not arrived by ``max_duration_s`` count as not arrived and are left out of 
 The runs execute in a compiled kernel (:mod:`controller._kernel`) that calls the same strategy,
 physics and merit functions as the rest of navctl. Seeding: the runs of a condition are split
 into blocks of ``RUNS_PER_STREAM``, and each block gets its own random stream, seeded from a
-child of SeedSequence(seed, condition). A condition's numbers therefore depend only on the seed and the
-condition itself, not on the other conditions of a sweep or on the number of cores.
+child of SeedSequence(seed, condition). A condition's numbers therefore depend only on the seed
+and the condition itself, not on the other conditions of a sweep or on the number of cores.
 """
 
 from __future__ import annotations
@@ -218,7 +218,7 @@ def _batch_inputs(
     for j, cond in enumerate(batch):
         blocks = -(-runs // RUNS_PER_STREAM)
         for k, child in enumerate(condition_seed(seed, cond).spawn(blocks)):
-            words = child.generate_state(4, np.uint64)
+            words = np.asarray(child.generate_state(4, np.uint64), dtype=np.uint64)
             words[0] |= np.uint64(words.sum() == 0)  # xoshiro's one forbidden state
             seeds.append(words)
             bounds.append(j * runs + min((k + 1) * RUNS_PER_STREAM, runs))

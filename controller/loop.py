@@ -249,7 +249,7 @@ class ControlLoop:
             log.error("device error: %s", exc)
             outcome, reason = RunState.FAULT, f"device error: {exc}"
         except Exception as exc:
-            log.exception("the run failed")
+            log.exception("the run failed: %s: %s", type(exc).__name__, exc)
             outcome, reason = RunState.FAULT, f"{type(exc).__name__}: {exc}"
         finally:
             self.state = outcome
@@ -269,13 +269,13 @@ class ControlLoop:
             log.exception("teardown: safe-off raised")
         try:
             self.camera.close()
-        except BaseException:
-            log.exception("teardown: closing the camera failed")
+        except BaseException as exc:
+            log.warning("teardown: closing the camera failed: %s", exc, exc_info=True)
         if self.clean_up is not None:
             try:
                 self.clean_up()
-            except BaseException:
-                log.exception("teardown: closing the devices failed")
+            except BaseException as exc:
+                log.warning("teardown: closing the devices failed: %s", exc, exc_info=True)
         return report
 
     def _result(self, outcome: RunState, reason: str, report: SafeOffReport | None,

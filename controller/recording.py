@@ -11,7 +11,8 @@
                         name and renamed, so every frame file present is complete. Frames
                         are written by a background thread (a full 1280 x 1024 TIFF takes
                         about 2 ms, which the tick should not wait for).
-        summary.json    the outcome and the figures of merit, at the end
+        summary.json    the outcome and the figures of merit, at the end (no absolute paths:
+                        ``record_dir`` is the run directory's own name)
 
 Files are written to a temporary name and renamed (``os.replace``), so a crash never leaves a
 half-written ``run.json``, frame or summary; ``steps.jsonl`` is appended and flushed every tick,
@@ -166,7 +167,8 @@ class Recorder:
             self.writer.stop()
         if not self._steps.closed:
             self._steps.close()
-        if summary is not None:
+        if summary is not None:  # the run's own folder by name: a recording may be moved
+            summary = summary | {"record_dir": self.path.name}
             write_atomic(self.path / "summary.json", json.dumps(json_safe(summary), indent=2))
 
 

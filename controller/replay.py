@@ -35,7 +35,8 @@ from numpy.typing import NDArray
 from controller.config import RigConfig
 from controller.loop import Decider
 from controller.merit import from_trajectory
-from controller.recording import json_safe, read_steps
+from controller.output import json_safe
+from controller.recording import read_steps
 from hardware.errors import InputFileError
 from hardware.files import iter_frames, video_fps
 from imaging import Detection, ImagingSettings, Tracker
@@ -191,8 +192,15 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
         if recorded.get("outcome") == "reached":
             result.time_to_target_s = recorded.get("T_s")
     result.trajectory = _write_trajectory(out_dir / "trajectory.csv", rows)
-    (out_dir / "summary.json").write_text(json.dumps(json_safe(result.summary()), indent=2))
+    _write_summary(out_dir, result)
     return result
+
+
+def _write_summary(out_dir: Path, result: ReplayResult) -> None:
+    """summary.json beside trajectory.csv, which it names relative to itself (no absolute
+    path: the folder may be moved or shared)."""
+    summary = result.summary() | {"trajectory": "trajectory.csv"}
+    (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
 
 
 def _canvas(crop: NDArray[Any], shape: tuple[int, ...], x0: int, y0: int) -> NDArray[Any]:
@@ -239,7 +247,7 @@ def replay_file(path: Path, imaging: ImagingSettings, pixel_size_um: float,
     elif points:
         result.path_um, result.deviation_um = 0.0, 0.0
     result.trajectory = _write_trajectory(out_dir / "trajectory.csv", rows)
-    (out_dir / "summary.json").write_text(json.dumps(json_safe(result.summary()), indent=2))
+    _write_summary(out_dir, result)
     return result
 
 

@@ -11,8 +11,8 @@ from typing import Any
 
 from controller import plots
 from controller.analyze_cmd import imaging_overrides, settings_from
-from controller.output import EXIT_OK, print_json
 from controller.config import load_config
+from controller.output import EXIT_OK, print_json
 from controller.recording import read_steps
 from controller.replay import ReplayResult, is_run_dir, replay_file, replay_run
 from hardware.errors import InputFileError

@@ -52,8 +52,8 @@ class Rig:
         for close in self.closers:
             try:
                 close()
-            except Exception:
-                log.exception("closing a device failed")
+            except Exception as exc:
+                log.warning("closing a device failed: %s", exc, exc_info=True)
         if self.sim is not None:
             self.sim.close()
 

@@ -11,6 +11,10 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
+from controller import logs
+from controller.config import RigConfig
+from controller.config_cmd import resolve
+from controller.loop import RunResult, RunState, SignalGuard
 from controller.output import (
     EXIT_FAILED,
     EXIT_OK,
@@ -19,9 +23,6 @@ from controller.output import (
     EXIT_USAGE,
     print_json,
 )
-from controller.config import RigConfig
-from controller.config_cmd import resolve
-from controller.loop import RunResult, RunState, SignalGuard
 from controller.rig_factory import build_loop, build_rig
 
 log = logging.getLogger("navctl")
@@ -81,15 +82,6 @@ def summary_table(result: RunResult, config: RigConfig) -> str:
     return "\n".join(f"{k.ljust(width)}  {v}" for k, v in rows)
 
 
-def _log_to(run_dir: Path) -> logging.Handler:
-    handler = logging.FileHandler(run_dir / "navctl.log")
-    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    handler.setLevel(logging.INFO)
-    logging.getLogger().addHandler(handler)
-    logging.getLogger().setLevel(logging.INFO)
-    return handler
-
-
 def main(args: argparse.Namespace) -> int:
     config = resolve(args)
     status = StatusLine()
@@ -97,14 +89,15 @@ def main(args: argparse.Namespace) -> int:
         rig = build_rig(config)  # PortError / ConfigError: exit 2, nothing was switched on
         loop = build_loop(config, rig, Path(args.record) if args.record else None,
                           on_step=status, guard=guard)
-        handler = _log_to(loop.recorder.path) if loop.recorder is not None else None
+        console = getattr(args, "console", None)
+        handler = (logs.run_log(loop.recorder.path / "navctl.log", console)
+                   if loop.recorder is not None else None)
         try:
             result = loop.run()
         finally:
             status.finish()
             if handler is not None:
-                logging.getLogger().removeHandler(handler)
-                handler.close()
+                logs.close_run_log(handler, console)
     print(summary_table(result, config), file=sys.stderr)
     if args.json:
         print_json(result.summary())

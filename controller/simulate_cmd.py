@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import itertools
 
-from controller.output import EXIT_OK, UsageError, print_json
 from controller.ensemble import Condition, ConditionResult, EnsembleSettings, simulate
+from controller.output import EXIT_OK, UsageError, print_json
 from controller.progress import Progress
 from sim_camera.physics import DiffusionParams
 

@@ -109,8 +109,8 @@ class MPDSDeflector:
             return
         try:
             self.set_rf(False)
-        except (HardwareError, ValueError):
-            log.exception("AOD: switching RF off while closing failed")
+        except (HardwareError, ValueError) as exc:
+            log.warning("AOD: switching RF off while closing failed: %s", exc, exc_info=True)
         finally:
             self._closed = True
             self.io.close()

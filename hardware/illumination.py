@@ -171,24 +171,26 @@ class Illumination:
                 action()
             except (HardwareError, ValueError) as exc:
                 report.errors.append(f"{what}: {exc}")
-                log.exception("safe-off: %s failed", what)
+                log.warning("safe-off: %s failed: %s", what, exc, exc_info=True)
         self._rf_on = None
         try:
             rf_off = not any(s.on for s in self.deflector.status().values())
             report.aod_rf_off = rf_off if self.deflector.replies_trusted else None
         except (HardwareError, ValueError) as exc:
             report.errors.append(f"AOD read-back: {exc}")
-            log.exception("safe-off: reading the AOD back failed")
+            log.warning("safe-off: reading the AOD back failed: %s", exc, exc_info=True)
         try:
             laser_off = not self.laser.emission()
             report.laser_off = laser_off if self.laser.replies_trusted else None
         except (HardwareError, ValueError) as exc:
             report.errors.append(f"laser read-back: {exc}")
-            log.exception("safe-off: reading the laser back failed")
+            log.warning("safe-off: reading the laser back failed: %s", exc, exc_info=True)
         for name, device in (("AOD", self.deflector), ("laser", self.laser)):
             if not device.replies_trusted:
                 report.errors.append(f"{name}: replies timed out or out of step earlier; "
                                      "its read-back is not a confirmation")
+        # the one line the operator sees about the light when it is not confirmed off; the
+        # failed steps above are in the run's log, with their tracebacks
         level = logging.INFO if report.confirmed else logging.ERROR
         log.log(level, "safe-off: AOD RF off %s, laser off %s%s", report.aod_rf_off,
                 report.laser_off, f" ({'; '.join(report.errors)})" if report.errors else "")

@@ -75,8 +75,9 @@ class LaserBase(ABC):
             return
         try:
             self._do_set_emission(False)
-        except HardwareError:
-            log.exception("laser: switching emission off while closing failed")
+        except HardwareError as exc:
+            log.warning("laser: switching emission off while closing failed: %s", exc,
+                        exc_info=True)
         finally:
             self._closed = True
             self._do_close()

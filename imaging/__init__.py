@@ -26,7 +26,10 @@ _WHERE = {
     "analyze": "pipeline", "analyze_roi": "pipeline", "check_frame": "pipeline",
     "warm_up": "pipeline", "ImagingSettings": "settings", "Tracker": "tracker",
 }
-__all__ = sorted(_WHERE)
+__all__ = [
+    "Detection", "ImagingSettings", "Status", "Tracker", "analyze", "analyze_roi", "check_frame",
+    "in_plane_p_len_px", "normalised_p", "warm_up",
+]
 
 
 def __getattr__(name: str) -> Any:

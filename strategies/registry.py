@@ -10,8 +10,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from strategies.laws import always_on_law, linscl_law, mindev_law, off_law, onoff_law
 from strategies import NAMES
+from strategies.laws import always_on_law, linscl_law, mindev_law, off_law, onoff_law
 from strategies.params import StrategyParams
 
 Pair = Sequence[float] | NDArray[np.float64]

@@ -6,8 +6,16 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
-settings.register_profile("navctl", derandomize=True, deadline=None)
+# no example database: the runs are derandomized, and a test writes only under its tmp_path
+settings.register_profile("navctl", derandomize=True, deadline=None, database=None)
 settings.load_profile("navctl")
+
+
+@pytest.fixture(autouse=True)
+def _in_tmp_path(tmp_path, monkeypatch) -> None:
+    """Every test runs in its own empty folder: a file written to a relative path (a command's
+    default output, for instance) lands there, never in the working tree."""
+    monkeypatch.chdir(tmp_path)
 
 
 @pytest.fixture

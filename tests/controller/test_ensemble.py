@@ -62,7 +62,13 @@ def test_compiled_laws_equal_the_numpy_laws(rng):
         ours = strategy(r, p, [0, 0], targets, StrategyParams(alpha0_rad=alpha0))
         theirs = np.array([compiled(r[i, 0], r[i, 1], p[i, 0], p[i, 1], 0.0, 0.0, targets[i, 0],
                                     targets[i, 1], 0.2, alpha0[i], 4.2) for i in range(n)])
-        np.testing.assert_array_equal(ours, theirs, err_msg=name)
+        # Not bit equality: numba calls the C library's atan2, numpy its own SIMD version on
+        # some CPUs (AVX-512), and the two may differ in the last bit (seen: 522 of 20 000
+        # LinScl speeds, by 5.6e-17 µm/s). 1e-12 µm/s is 10^4 times that and 10^11 times
+        # below any speed that matters. A cone decision could flip only for an angle within a
+        # few ulp (~1e-15 rad) of alpha0, which 20 000 random inputs hit with a probability of
+        # about 1e-11, so the on/off laws still match everywhere.
+        np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-12, err_msg=name)
 
 
 def test_same_seed_same_numbers_whatever_the_threads_and_the_sweep():
@@ -78,8 +84,16 @@ def test_same_seed_same_numbers_whatever_the_threads_and_the_sweep():
         numba.set_num_threads(threads)
     other_seed = simulate([Condition("onoff", 63, 30)], settings, seed=5)[0]
     for twin in (in_sweep, single):
-        np.testing.assert_array_equal(twin.merit.time_s, alone.merit.time_s)
-        np.testing.assert_array_equal(twin.merit.path_um, alone.merit.path_um)
+        # A run is computed start to finish by one thread, in order, from its own block's
+        # stream, with the same machine code whatever the thread count: its step count (hence
+        # T and arrival) must be identical. The sums are compared to 1e-9 relative, so that a
+        # numba that vectorised a reduction differently would still pass while any change in
+        # the random numbers (differences of order 1) fails.
+        np.testing.assert_array_equal(twin.merit.steps, alone.merit.steps)
+        np.testing.assert_array_equal(twin.arrived, alone.arrived)
+        np.testing.assert_allclose(twin.merit.path_um, alone.merit.path_um, rtol=1e-9)
+        np.testing.assert_allclose(twin.merit.energy_j_mm2, alone.merit.energy_j_mm2,
+                                   rtol=1e-9)
     assert not np.array_equal(other_seed.merit.time_s, alone.merit.time_s, equal_nan=True)
 
 

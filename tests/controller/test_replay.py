@@ -44,10 +44,12 @@ def test_the_committed_run_replays_with_every_decision_and_position(capsys, comm
     header = rows[0].split(",")
     for step, row in zip(steps, rows[1:], strict=True):
         values = dict(zip(header, row.split(","), strict=True))
-        assert float(values["x_px"]) == step["x_px"] and float(values["y_px"]) == step["y_px"]
+        # the committed frames were analysed on another machine: equal up to rounding
+        assert float(values["x_px"]) == pytest.approx(step["x_px"], abs=1e-9)
+        assert float(values["y_px"]) == pytest.approx(step["y_px"], abs=1e-9)
     recorded = json.loads((committed_run / "summary.json").read_text())
-    assert summary["S_um"] == pytest.approx(recorded["S_um"], rel=1e-12)
-    assert summary["D_um"] == pytest.approx(recorded["D_um"], rel=1e-12)
+    assert summary["S_um"] == pytest.approx(recorded["S_um"], rel=1e-9)
+    assert summary["D_um"] == pytest.approx(recorded["D_um"], rel=1e-9)
     assert summary["E_J_mm2"] == pytest.approx(recorded["E_J_mm2"], rel=1e-9)
 
 

@@ -49,6 +49,9 @@ def make_run() -> Path:
     header = json.loads((target / "run.json").read_text())
     header["started_utc"] = "2026-12-13T00:00:00+00:00"  # stable across regenerations
     (target / "run.json").write_text(json.dumps(header, indent=2))
+    summary = json.loads((target / "summary.json").read_text())
+    summary["record_dir"] = target.name  # renamed above
+    (target / "summary.json").write_text(json.dumps(summary, indent=2))
     return target
 
 

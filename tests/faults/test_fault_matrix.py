@@ -10,12 +10,15 @@ faults end as LOST after ``lost_timeout_s`` (3 s here) plus one tick.
 
 from __future__ import annotations
 
+import io
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import pytest
 
+from controller.logs import Console
 from controller.loop import RunState
 from controller.recording import read_steps
 from controller.run_cmd import exit_code
@@ -88,7 +91,15 @@ def run_with_fault(case: Case, tmp_path) -> tuple[Any, Any, list[dict], float]:
 
     loop, rig = make_loop(record=tmp_path, on_step=inject, strategy={"name": "always-on"},
                           loop={"lost_timeout_s": 3.0})
-    result = loop.run()
+    stderr = io.StringIO()
+    console = Console(debug=False, stream=stderr)  # what the operator's terminal would show
+    try:
+        result = loop.run()
+    finally:
+        console.close()
+    operator_sees = stderr.getvalue().splitlines()
+    assert "Traceback" not in stderr.getvalue()
+    assert len(operator_sees) <= 2 and all(line.startswith("navctl: ") for line in operator_sees)
     return result, rig, read_steps(next(tmp_path.iterdir())), rig.clock() - injected["t"]
 
 
@@ -150,7 +161,9 @@ def test_a_second_particle_drifting_in_is_not_followed(tmp_path):
 
 
 @pytest.mark.parametrize("where", ["strategy", "imaging"])
-def test_an_exception_inside_the_strategy_or_imaging_ends_as_fault(where):
+def test_an_exception_inside_the_strategy_or_imaging_ends_as_fault(where, tmp_path,
+                                                                    monkeypatch):
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path))  # where an unrecorded bug's trace goes
     loop, rig = make_loop(strategy={"name": "always-on"})
     target = loop.tracker if where == "imaging" else loop.strategy
     name = "update" if where == "imaging" else "speed_one"
@@ -164,8 +177,18 @@ def test_an_exception_inside_the_strategy_or_imaging_ends_as_fault(where):
         return original(*args, **kwargs)
 
     object.__setattr__(target, name, failing)
-    result = loop.run()
+    stderr = io.StringIO()
+    console = Console(debug=False, stream=stderr)
+    try:
+        result = loop.run()
+    finally:
+        console.close()
     assert result.outcome is RunState.FAULT and f"bug in {where}" in result.reason
+    # one line for the bug, naming it and where its traceback went; the safe-off was clean
+    (line,) = stderr.getvalue().splitlines()
+    assert f"ZeroDivisionError: bug in {where}" in line and "the traceback is in" in line
+    trace = Path(line.rsplit("the traceback is in ", 1)[1].rstrip(")"))
+    assert trace.parent == tmp_path and "Traceback" in trace.read_text()
     assert exit_code(result) == 1
     assert not rig.sim.laser.emitting and not any(rig.sim.aod.rf_on.values())
     assert result.safe_off.confirmed

@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -55,6 +56,35 @@ def test_sigkill_leaves_a_recording_readable_up_to_the_last_full_tick(tmp_path):
     assert not (run_dir / "summary.json").exists()
     # The crashed run still replays, decision for decision.
     assert main(["replay", str(run_dir), "--json"]) == 0
+
+
+def test_a_laser_that_starts_refusing_mid_run_gives_one_line_per_problem(capsys, tmp_path):
+    """Through the command line and a real serial port: the laser answers ``Syntax error`` from
+    about a second into the run. Exit 1, the AOD confirmed off, the laser reported unknown, and
+    on stderr one line per problem besides the summary: no traceback."""
+    laser = SimCobolt()
+    server = PtyServer(laser)
+    rig = tmp_path / "rig.toml"
+    rig.write_text(SMALL_RIG)
+    timer = threading.Timer(1.0, laser.set_fault, args=("syntax",))
+    try:
+        timer.start()
+        code = main(["--strategy", "always-on", "--laser-port", server.path, "--period", "0.1",
+                     "--max-duration", "20", "--config", str(rig), "--json",
+                     "--record", str(tmp_path / "rec")])
+    finally:
+        timer.cancel()
+        server.stop()
+    out, err = capsys.readouterr()
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert code == 1 and summary["outcome"] == "fault" and "Syntax error" in summary["reason"]
+    assert summary["safe_off"]["aod_rf_off"] is True and not summary["safe_off"]["confirmed"]
+    assert "Traceback" not in err
+    problems = [line for line in err.splitlines() if line.startswith("navctl: ")]
+    assert 1 <= len(problems) <= 2, err
+    assert "NOT CONFIRMED OFF" in err  # the summary table says what the light did
+    log = next((tmp_path / "rec").glob("*/navctl.log")).read_text()
+    assert "Traceback" in log and "safe-off: laser emission off failed" in log
 
 
 def test_two_touching_particles_are_blanked_not_steered_as_one():
@@ -150,3 +180,24 @@ def test_when_one_port_is_bad_the_device_already_opened_is_left_off_and_released
         open_port(SerialSettings(url=server.path)).close()  # released: opens again
     finally:
         server.stop()
+
+
+@pytest.mark.parametrize("debug", [False, True])
+def test_a_bug_outside_the_loop_is_one_line_naming_it_and_its_traceback(
+        capsys, tmp_path, monkeypatch, debug):
+    monkeypatch.setattr("tempfile.tempdir", str(tmp_path))
+
+    def broken(args):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr("controller.analyze_cmd.main", broken)
+    assert main(["analyze", "x.tif"] + (["--debug"] if debug else [])) == 1
+    err = capsys.readouterr().err
+    last = err.strip().splitlines()[-1]
+    assert "internal error (a bug): RuntimeError: boom" in last
+    if debug:  # the whole traceback on stderr
+        assert "Traceback" in err
+    else:
+        assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+        trace = Path(last.rsplit("the traceback is in ", 1)[1].rstrip(")"))
+        assert trace.parent == tmp_path and "RuntimeError: boom" in trace.read_text()

@@ -156,7 +156,9 @@ def test_vectorised_call_equals_one_call_per_particle(rng):
         one_by_one = [float(strategy(r[i], p[i], [0, 0], [30, 0],
                                      StrategyParams(alpha0_rad=alpha0[i]))) for i in range(n)]
         assert together.shape == (n,)
-        np.testing.assert_array_equal(together, one_by_one, err_msg=name)
+        # the same numpy code, but a long array and a 0-d one may take different SIMD paths
+        # of arctan2 (last-bit differences); see tests/controller/test_ensemble.py
+        np.testing.assert_allclose(together, one_by_one, rtol=0, atol=1e-12, err_msg=name)
 
 
 def test_linscl_scales_linearly():
