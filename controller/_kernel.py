@@ -114,7 +114,7 @@ def _speed(code, x, y, px, py, xt, yt, v_max, alpha0, sigma_t):  # type: ignore[
 def _run_block(  # type: ignore[no-untyped-def]
     seed, lo, hi, code, xt, yt, alpha0, v_max, sigma_t, dt, d_t, d_r, epsilon,
     threshold, slope, max_intensity, max_steps,
-    steps, arrived, sum_y2, energy, path,
+    steps, arrived, sum_y2, energy, path, stop,
 ):
     radius2 = 0.25 * sigma_t * sigma_t
     state = seed.copy()
@@ -124,6 +124,8 @@ def _run_block(  # type: ignore[no-untyped-def]
         x, y, phi, psi = 0.0, 0.0, math.atan2(yt[i], xt[i]), 0.0
         k, s_y2, s_e, s_path, hit = 0, 0.0, 0.0, 0.0, False
         while k < max_steps:
+            if (k & 4095) == 0 and stop[0]:  # asked to stop (a signal): leave at once
+                return
             c = math.cos(psi)
             px, py = math.cos(phi) * c, math.sin(phi) * c
             v = _speed(code, x, y, px, py, xt[i], yt[i], v_max, alpha0[i], sigma_t)
@@ -145,23 +147,26 @@ def _run_block(  # type: ignore[no-untyped-def]
         sum_y2[i], energy[i], path[i] = s_y2, s_e, s_path
 
 
-@numba.njit(parallel=True, cache=True, error_model="numpy")
+@numba.njit(parallel=True, cache=True, error_model="numpy", nogil=True)
 def run_blocks(  # type: ignore[no-untyped-def]
     seeds, bounds, code, xt, yt, alpha0, v_max, sigma_t, dt, d_t, d_r, epsilon,
     threshold, slope, max_intensity, max_steps,
-    steps, arrived, sum_y2, energy, path,
+    steps, arrived, sum_y2, energy, path, stop,
 ):
     """Run the runs bounds[b]:bounds[b+1] with the stream seeded by seeds[b] (4 x uint64), for
     every block b, in parallel.
 
     Every run starts at (0, 0), in the plane, pointing at its target (xt[i], yt[i]) (µm).
-    Results go to the output arrays (steps, arrived, sum of y^2, energy, path length).
+    Results go to the output arrays (steps, arrived, sum of y^2, energy, path length). It
+    releases the GIL, and every run looks at ``stop[0]`` every 4096 steps and returns when it
+    is set, so a caller in another thread can stop it within milliseconds (the results are
+    then incomplete and must be discarded).
     """
     for b in numba.prange(bounds.shape[0] - 1):
         block = np.int64(b)  # prange counts in uint64; index in int64 (no unsafe casts)
         _run_block(seeds[block], bounds[block], bounds[block + 1], code, xt, yt, alpha0, v_max,
                    sigma_t, dt, d_t, d_r, epsilon, threshold, slope, max_intensity, max_steps,
-                   steps, arrived, sum_y2, energy, path)
+                   steps, arrived, sum_y2, energy, path, stop)
 
 
 def empty_outputs(n: int) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.float64],

@@ -5,9 +5,15 @@ from __future__ import annotations
 import argparse
 import math
 
+from pydantic import ValidationError
+
+from controller.config import describe
 from controller.output import EXIT_OK, UsageError, print_json
 from hardware.files import iter_frames
 from imaging import Detection, ImagingSettings, Tracker, analyze
+
+_FLAGS = {"relative_threshold": "--threshold", "fixed_threshold": "--fixed-threshold",
+          "particle_diameter_px": "--diameter-px"}
 
 
 def imaging_overrides(args: argparse.Namespace) -> dict[str, object]:
@@ -28,8 +34,8 @@ def settings_from(args: argparse.Namespace, base: ImagingSettings | None = None,
     base = base or ImagingSettings()
     try:
         return ImagingSettings.model_validate(base.model_dump() | imaging_overrides(args))
-    except ValueError as exc:
-        raise UsageError(f"navctl {command}: {exc}") from None
+    except ValidationError as exc:
+        raise UsageError(describe(exc, f"navctl {command}", _FLAGS)) from None
 
 
 def main(args: argparse.Namespace) -> int:

@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from controller.calibration_files import FORMAT
 from controller.output import json_safe
-from controller.recording import read_steps, versions
+from controller.recording import read_json_object, read_steps, versions
 from hardware.calibration import PropulsionCalibration
 from hardware.errors import CameraTimeoutError, InputFileError
 from hardware.illumination import Illumination
@@ -228,9 +228,13 @@ def write_propulsion(fit: PropulsionFit, path: Path, rig: str, dwell_s: float) -
 def orientation_from_run(run_dir: Path, lag: int = 10, bins: int = 8) -> dict[str, Any]:
     """The in-plane |p|, speed versus |p| (Fig. 2d) and the angle between p and the motion,
     active versus passive (Fig. 2c), from a recorded run."""
-    header = json.loads((run_dir / "run.json").read_text())
-    pixel = float(header["pixel_size_um"])
-    dt = float(header["period_s"])
+    header = read_json_object(run_dir / "run.json")
+    try:
+        pixel = float(header["pixel_size_um"])
+        dt = float(header["period_s"])
+        threshold = float(header["calibration"]["threshold_w_mm2"])
+    except (KeyError, TypeError, ValueError):
+        raise InputFileError(f"{run_dir / 'run.json'}: not a navctl run header") from None
     steps = read_steps(run_dir)
     if len(steps) < 20:
         raise InputFileError(f"{run_dir}: {len(steps)} steps are too few to calibrate")
@@ -239,8 +243,7 @@ def orientation_from_run(run_dir: Path, lag: int = 10, bins: int = 8) -> dict[st
     px = np.array([s["px_px"] if s.get("status") == "found" else np.nan for s in steps], float)
     py = np.array([s["py_px"] if s.get("status") == "found" else np.nan for s in steps], float)
     light = np.array([s["intensity_w_mm2"] for s in steps], float)
-    return _orientation(x * pixel, y * pixel, px, py, light, dt, lag, bins,
-                        threshold=float(header["calibration"]["threshold_w_mm2"]))
+    return _orientation(x * pixel, y * pixel, px, py, light, dt, lag, bins, threshold=threshold)
 
 
 def orientation_from_frames(x_um: FloatArray, y_um: FloatArray, px: FloatArray, py: FloatArray,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 from pathlib import Path
 from typing import Any
@@ -18,11 +19,11 @@ from controller.calibrate import (
     write_propulsion,
 )
 from controller.config_cmd import resolve
-from controller.loop import SignalGuard
 from controller.output import EXIT_OK, print_json
 from controller.progress import Progress
 from controller.replay import is_run_dir
-from controller.rig_factory import build_rig
+from controller.rig_factory import StartFailed, build_rig
+from controller.signals import SignalGuard
 from hardware.errors import InputFileError
 from hardware.files import iter_frames, video_fps
 from imaging import Tracker
@@ -39,8 +40,12 @@ def propulsion(args: argparse.Namespace) -> int:
     if top > config.calibration.max_intensity_w_mm2:  # let the rig's own limit decide
         config = config.model_copy(update={"calibration": config.calibration.model_copy(
             update={"max_intensity_w_mm2": top})})
-    with SignalGuard() as guard:
-        rig = build_rig(config)
+    with contextlib.ExitStack() as stack:
+        guard = getattr(args, "guard", None) or stack.enter_context(SignalGuard())
+        try:
+            rig = build_rig(config, guard)
+        except StartFailed as failed:  # every device opened was switched off and released
+            raise failed.cause from None
         try:
             rig.camera.open()
             rig.illumination.arm()
@@ -85,22 +90,12 @@ def propulsion(args: argparse.Namespace) -> int:
 
 def orientation(args: argparse.Namespace) -> int:
     path = Path(args.path)
-    if is_run_dir(path):
-        result = orientation_from_run(path)
-    elif path.exists():
-        config = resolve(args)
-        pixel = args.pixel_size_um or config.camera.pixel_size_um
-        dt = args.period or (1.0 / fps if (fps := video_fps(path)) else config.loop.period_s)
-        tracker = Tracker(config.imaging_settings())
-        rows: list[tuple[float, ...]] = []
-        for frame in iter_frames(path):
-            d = tracker.update(frame)
-            rows.append((d.x_px * pixel, d.y_px * pixel, d.px_px, d.py_px) if d.found
-                        else (math.nan,) * 4)
-        x, y, px, py = (np.array(c, float) for c in zip(*rows, strict=True))
-        result = orientation_from_frames(x, y, px, py, dt)
-    else:
-        raise InputFileError(f"{path}: no such file or folder")
+    try:
+        result = _orientation_of(path, args)
+    except InputFileError:
+        raise
+    except ValueError as exc:  # too few frames, no orientation to calibrate...
+        raise InputFileError(f"{path}: {exc}") from None
     out = Path(args.out)
     write_orientation(result, out, rig="unknown", source=str(path))
     summary: dict[str, Any] = {
@@ -118,4 +113,20 @@ def orientation(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-
+def _orientation_of(path: Path, args: argparse.Namespace) -> dict[str, Any]:
+    """The orientation calibration of a run directory, or of a recording of a free particle."""
+    if is_run_dir(path):
+        return orientation_from_run(path)
+    if not path.exists():
+        raise InputFileError(f"{path}: no such file or folder")
+    config = resolve(args)
+    pixel = args.pixel_size_um or config.camera.pixel_size_um
+    dt = args.period or (1.0 / fps if (fps := video_fps(path)) else config.loop.period_s)
+    tracker = Tracker(config.imaging_settings())
+    rows: list[tuple[float, ...]] = []
+    for frame in iter_frames(path):
+        d = tracker.update(frame)
+        rows.append((d.x_px * pixel, d.y_px * pixel, d.px_px, d.py_px) if d.found
+                    else (math.nan,) * 4)
+    x, y, px, py = (np.array(c, float) for c in zip(*rows, strict=True))
+    return orientation_from_frames(x, y, px, py, dt)

@@ -9,15 +9,26 @@ no OpenCV, numba, matplotlib or pydantic.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
+import os
+import signal
 import sys
 from collections.abc import Sequence
 from importlib import import_module
 from typing import Any, NoReturn
 
 from controller.logs import Console, write_traceback
-from controller.output import EXIT_FAILED, EXIT_OK, EXIT_SIGINT, EXIT_USAGE, UsageError
+from controller.output import (
+    EXIT_FAILED,
+    EXIT_OK,
+    EXIT_SIGINT,
+    EXIT_SIGTERM,
+    EXIT_USAGE,
+    UsageError,
+)
+from controller.signals import RunAborted, SignalGuard
 from hardware.errors import ConfigError, HardwareError, InputFileError, NavctlError, PortError
 from strategies import NAMES
 
@@ -41,6 +52,18 @@ def _number(text: str, what: str) -> float:
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"{what} must be a finite number, got {text!r}")
     return value
+
+
+def number(text: str) -> float:
+    """A finite number; its range is the config key's rule (see config_cmd.FLAGS)."""
+    return _number(text, "the value")
+
+
+def integer(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
 
 
 def strategy_name(text: str) -> str:
@@ -168,10 +191,10 @@ def _add_analyze(sub: Any) -> None:
 def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True) -> None:
     p.add_argument("--config", metavar="FILE", help="a rig.toml (see rig.example.toml)")
     p.add_argument("--strategy", type=strategy_name, help=f"one of: {', '.join(NAMES)}")
-    p.add_argument("--alpha0", type=alpha0_deg, metavar="DEG",
+    p.add_argument("--alpha0", type=number, metavar="DEG",
                    help="cone half-angle in degrees, (0, 180]; MinDev uses it for its OnOff "
                    "case, off and always-on ignore it (default 63)")
-    p.add_argument("--distance", type=distance_um, metavar="UM",
+    p.add_argument("--distance", type=number, metavar="UM",
                    help="target distance from the start in µm (default 30)")
     p.add_argument("--laser-port", metavar="URL",
                    help="the laser's serial port (a device path or pyserial URL); given, the "
@@ -179,11 +202,11 @@ def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True) -> None:
     p.add_argument("--aod-port", metavar="URL", help="the AOD driver's serial port, likewise")
     p.add_argument("--camera", metavar="SOURCE",
                    help="sim | opencv:N | a recording to play as if live (default sim)")
-    p.add_argument("--max-duration", type=positive_seconds, metavar="S",
-                   help="time limit in s (default 21600)")
-    p.add_argument("--period", type=positive_seconds, metavar="S",
-                   help="sampling period in s (default 0.5)")
-    p.add_argument("--seed", type=seed_value, help="seed of the simulated rig (default 0)")
+    p.add_argument("--max-duration", type=number, metavar="S",
+                   help="time limit in s, at most a week (default 21600)")
+    p.add_argument("--period", type=number, metavar="S",
+                   help="sampling period in s, 0.01 to 60 (default 0.5)")
+    p.add_argument("--seed", type=integer, help="seed of the simulated rig (default 0)")
     p.add_argument("--realtime", action="store_true",
                    help="pace the simulated rig at the period (default: virtual time)")
     if for_run:
@@ -335,9 +358,18 @@ def _commands(parser: _Parser) -> set[str]:
     return set()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``navctl`` console script; returns the exit code."""
-    args_list = list(sys.argv[1:] if argv is None else argv)
+def main(argv: Sequence[str] | None = None, guard: SignalGuard | None = None) -> int:
+    """Run one command; returns the exit code. ``guard``: the console script's signal guard,
+    installed before anything was imported (else one is installed here)."""
+    with contextlib.ExitStack() as stack:
+        guard = guard or stack.enter_context(SignalGuard())
+        code = _main(list(sys.argv[1:] if argv is None else argv), guard)
+        if guard.received is not None:  # a signal that arrived late still says it stopped
+            return EXIT_SIGTERM if guard.received == signal.SIGTERM else EXIT_SIGINT
+        return code
+
+
+def _main(args_list: list[str], guard: SignalGuard) -> int:
     debug = "--debug" in args_list  # before parsing: a bad flag's error is logged too
     args_list = [a for a in args_list if a != "--debug"]
     console = Console(debug)
@@ -350,16 +382,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not hasattr(args, "command"):
             parser.print_help()
             return EXIT_OK
-        args.console = console
+        args.console, args.guard = console, guard
         module, function = args.command.split(":")
         return int(getattr(import_module(module), function)(args))
+    except RunAborted as exc:  # outside a run (a run turns it into its outcome)
+        guard.shielded = True
+        print(f"navctl: interrupted by {exc}", file=sys.stderr)
+        return EXIT_SIGTERM if exc.signum == signal.SIGTERM else EXIT_SIGINT
+    except BrokenPipeError:  # the reader went away (navctl analyze ... | head): stop quietly
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so that flushing at exit does not fail again
+        return EXIT_OK
     except (ConfigError, InputFileError, PortError) as exc:
         return _fail(exc, EXIT_USAGE, debug)
     except (HardwareError, NavctlError) as exc:
         return _fail(exc, EXIT_FAILED, debug)
-    except KeyboardInterrupt:
-        print("navctl: interrupted", file=sys.stderr)
-        return EXIT_SIGINT
     except SystemExit as exc:  # --help, --version
         return int(exc.code or 0) if not isinstance(exc.code, str) else EXIT_USAGE
     except Exception as exc:  # a bug: one line, and where its traceback went

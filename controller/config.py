@@ -12,7 +12,7 @@ import math
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -24,20 +24,24 @@ from imaging import ImagingSettings
 from sim_camera.settings import SimRigSettings
 from strategies import NAMES, PARTICLE_DIAMETER_UM
 
-_STRICT = ConfigDict(frozen=True, extra="forbid")
+#: Every model: frozen, no unknown keys, no NaN or infinity in any float (each field also has a
+#: sane range: a value outside it would hang a run or exhaust memory, not just look odd).
+_STRICT = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class SerialDeviceConfig(BaseModel):
     """How to reach a serial device; ``port`` empty: the device is simulated."""
 
     model_config = _STRICT
-    port: str | None = Field(None, description="device path or pyserial URL")
-    baudrate: int = Field(115200, gt=0)
-    timeout_s: float = Field(0.5, gt=0.0)
-    write_timeout_s: float = Field(0.5, gt=0.0)
+    port: str | None = Field(None, min_length=1, description="device path or pyserial URL")
+    baudrate: int = Field(115200, ge=50, le=10_000_000)
+    timeout_s: float = Field(0.5, gt=0.0, le=30.0)
+    write_timeout_s: float = Field(0.5, gt=0.0, le=30.0)
     retries: int = Field(1, ge=0, le=5)
-    command_terminator: str = Field("\r", min_length=1, description="ends every command")
-    reply_terminator: str = Field("\r\n", min_length=1, description="ends every reply line")
+    command_terminator: str = Field("\r", min_length=1, max_length=4,
+                                    description="ends every command")
+    reply_terminator: str = Field("\r\n", min_length=1, max_length=4,
+                                  description="ends every reply line")
 
     def serial_settings(self) -> SerialSettings:
         """The port's settings (only for a real device: ``port`` must be set)."""
@@ -54,31 +58,41 @@ class SerialDeviceConfig(BaseModel):
 class LaserConfig(SerialDeviceConfig):
     """The Cobolt-compatible laser (115200 baud, CR out, CR LF back)."""
 
-    max_power_w: float = Field(0.25, gt=0.0, description="the most navctl will ever set")
+    max_power_w: float = Field(0.25, gt=0.0, le=100.0,
+                               description="the most navctl will ever set")
 
 
 class AodConfig(SerialDeviceConfig):
     """The MPDS-compatible AOD RF driver (57600 baud, CR out, LF CR back)."""
 
-    baudrate: int = Field(57600, gt=0)
-    reply_terminator: str = Field("\n\r", min_length=1, description="ends every reply line")
-    channels: tuple[int, ...] = Field((1, 2), min_length=1)
+    baudrate: int = Field(57600, ge=50, le=10_000_000)
+    reply_terminator: str = Field("\n\r", min_length=1, max_length=4,
+                                  description="ends every reply line")
+    channels: tuple[Annotated[int, Field(ge=1, le=8)], ...] = Field(
+        (1, 2), min_length=1, max_length=8, description="MPDS drivers have 1 to 8 channels")
     rf_power_dbm: float | None = Field(None, ge=0.0, le=22.0,
                                        description="set on every channel at connect")
+
+    @model_validator(mode="after")
+    def _distinct(self) -> AodConfig:
+        if len(set(self.channels)) != len(self.channels):
+            raise ValueError(f"channels must be distinct, got {list(self.channels)}")
+        return self
 
 
 class CameraConfig(BaseModel):
     model_config = _STRICT
-    source: str = Field("sim", description="sim | opencv:N | a recording (TIFF, folder, video)")
-    timeout_s: float = Field(1.0, gt=0.0)
-    pixel_size_um: float = Field(0.305, gt=0.0)
+    source: str = Field("sim", min_length=1,
+                        description="sim | opencv:N | a recording (TIFF, folder, video)")
+    timeout_s: float = Field(1.0, gt=0.0, le=60.0)
+    pixel_size_um: float = Field(0.305, ge=0.01, le=100.0)
 
 
 class StrategyConfig(BaseModel):
     model_config = _STRICT
     name: str = "onoff"
     alpha0_deg: float = Field(63.0, gt=0.0, le=180.0)
-    v_max_um_s: float = Field(0.2, gt=0.0)
+    v_max_um_s: float = Field(0.2, gt=0.0, le=1000.0)
 
     @model_validator(mode="after")
     def _known(self) -> StrategyConfig:
@@ -90,14 +104,16 @@ class StrategyConfig(BaseModel):
 
 class TargetConfig(BaseModel):
     model_config = _STRICT
-    distance_um: float = Field(30.0, gt=0.0, description="from the start, along direction_deg")
-    direction_deg: float = Field(0.0, description="0 = +x (columns), 90 = +y (rows, down)")
+    distance_um: float = Field(30.0, gt=0.0, le=100_000.0,
+                               description="from the start, along direction_deg")
+    direction_deg: float = Field(0.0, ge=-360.0, le=360.0,
+                                 description="0 = +x (columns), 90 = +y (rows, down)")
     position_um: tuple[float, float] | None = Field(
         None, description="an absolute target in image µm instead (x, y)")
-    diameter_um: float = Field(PARTICLE_DIAMETER_UM, gt=0.0)
+    diameter_um: float = Field(PARTICLE_DIAMETER_UM, gt=0.0, le=1000.0)
     wait_for_alignment: bool = Field(False, description="blank until p points at the target")
     alignment_tolerance_deg: float = Field(15.0, gt=0.0, le=180.0)
-    alignment_timeout_s: float = Field(900.0, gt=0.0)
+    alignment_timeout_s: float = Field(900.0, gt=0.0, le=86_400.0)
 
     @model_validator(mode="after")
     def _reachable(self) -> TargetConfig:
@@ -109,10 +125,13 @@ class TargetConfig(BaseModel):
 
 class LoopConfig(BaseModel):
     model_config = _STRICT
-    period_s: float = Field(0.5, gt=0.0)
-    max_duration_s: float = Field(6 * 3600.0, gt=0.0)
-    lost_timeout_s: float = Field(5.0, gt=0.0, description="particle unseen this long: LOST")
-    in_plane_p_px: float = Field(1.45, gt=0.0, description="|p| of an in-plane particle")
+    period_s: float = Field(0.5, ge=0.01, le=60.0)
+    max_duration_s: float = Field(6 * 3600.0, gt=0.0, le=7 * 86_400.0, description="a week "
+                                  "at most")
+    lost_timeout_s: float = Field(5.0, gt=0.0, le=3600.0,
+                                  description="particle unseen this long: LOST")
+    in_plane_p_px: float = Field(1.45, gt=0.0, le=1000.0,
+                                 description="|p| of an in-plane particle")
     orientation_min_fraction: float = Field(
         0.0, ge=0.0, lt=1.0, description="blank while |p| is below this fraction of "
         "in_plane_p_px (orientation unknown); 0 = off, as in the paper")
@@ -121,14 +140,14 @@ class LoopConfig(BaseModel):
 class RecordingConfig(BaseModel):
     model_config = _STRICT
     frames: Literal["roi", "full", "none"] = "roi"
-    roi_size_px: int = Field(64, ge=16)
+    roi_size_px: int = Field(64, ge=16, le=4096)
 
 
 class RigConfig(BaseModel):
     """Everything ``navctl run`` needs (sections of ``rig.toml``)."""
 
     model_config = _STRICT
-    seed: int = Field(0, ge=0)
+    seed: int = Field(0, ge=0, lt=2**63)
     realtime: bool = Field(False, description="pace the simulated rig at the period")
     propulsion_calibration: str | None = Field(
         None, description="a file from navctl calibrate propulsion; replaces [calibration]")
@@ -191,10 +210,17 @@ class RigConfig(BaseModel):
 
 # -- loading -------------------------------------------------------------------------------------
 
-def _describe(error: ValidationError, source: str) -> str:
-    """The first problem of a validation error as one line naming the key and the value."""
+def describe(error: ValidationError, source: str,
+              flags: Mapping[str, str] | None = None) -> str:
+    """The first problem of a validation error as one line naming the key and the value (and
+    the flag, when ``flags`` maps the key to the flag that set it)."""
     first = error.errors()[0]
     key = ".".join(str(part) for part in first["loc"]) or "(top level)"
+    flag = (flags or {}).get(key)
+    if flag is not None:
+        message = first["msg"].removeprefix("Value error, ").replace("Input should be",
+                                                                       "must be")
+        return f"{flag} {first.get('input')!r}: {message} (the rule of the config key {key})"
     if first["type"] == "extra_forbidden":
         section = first["loc"][:-1]
         model: Any = RigConfig
@@ -235,19 +261,26 @@ def read_toml(path: Path) -> dict[str, Any]:
         raise ConfigError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
 
 
-def load_config(path: Path | None = None, overrides: Mapping[str, Any] | None = None
-                ) -> RigConfig:
-    """Defaults, then the TOML file (if any), then ``overrides`` (nested dict, from flags)."""
+def load_config(path: Path | None = None, overrides: Mapping[str, Any] | None = None,
+                flags: Mapping[str, str] | None = None) -> RigConfig:
+    """Defaults, then the TOML file (if any), then ``overrides`` (nested dict, from flags).
+
+    The same rules hold for a key and the flag that sets it: a bad value in the file is
+    reported as the file's, one from the command line names the flag (``flags`` maps dotted
+    keys to flag names)."""
     data = read_toml(path) if path is not None else {}
     source = str(path) if path is not None else "config"
-    try:
-        if path is not None:
+    if path is not None:
+        try:
             RigConfig.model_validate(data)  # report the file's own mistakes as the file's
-        merged = _merge(data, overrides or {})
+        except ValidationError as exc:
+            raise ConfigError(describe(exc, source)) from None
+    merged = _merge(data, overrides or {})
+    try:
         return RigConfig.model_validate(_with_calibration_files(merged, path))
     except ValidationError as exc:
-        raise ConfigError(_describe(exc, source if not overrides else
-                                    f"{source} with the command line")) from None
+        raise ConfigError(describe(exc, source if not overrides else
+                                    f"{source} with the command line", flags)) from None
 
 
 def _with_calibration_files(data: dict[str, Any], config_path: Path | None) -> dict[str, Any]:

@@ -17,6 +17,8 @@ and the condition itself, not on the other conditions of a sweep or on the numbe
 from __future__ import annotations
 
 import math
+import os
+import threading
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -37,6 +39,13 @@ FloatArray = NDArray[np.float64]
 RUNS_PER_STREAM = 16
 #: Blocks per kernel call; progress is reported between calls.
 _BLOCKS_PER_CALL = 64
+#: The sane ranges of a study's settings (a value outside would run for ever or not fit).
+MAX_RUNS = 10_000_000
+MIN_DT_S, MAX_DT_S = 1e-3, 3600.0
+MAX_DURATION_S = 1e7
+MAX_STEPS = 1e9
+#: Memory one run takes through a study (inputs, outputs, the figures of merit), in bytes.
+_BYTES_PER_RUN = 256
 
 
 @dataclass(frozen=True)
@@ -62,12 +71,19 @@ class EnsembleSettings:
     calibration: PropulsionCalibration = field(default_factory=PropulsionCalibration)
 
     def __post_init__(self) -> None:
-        if self.runs < 1:
-            raise ValueError(f"runs must be an integer >= 1, got {self.runs!r}")
-        if not (math.isfinite(self.dt_s) and self.dt_s > 0):
-            raise ValueError(f"dt must be a number of seconds > 0, got {self.dt_s!r}")
-        if not (math.isfinite(self.max_duration_s) and self.max_duration_s > 0):
-            raise ValueError(f"max duration must be seconds > 0, got {self.max_duration_s!r}")
+        if not 1 <= self.runs <= MAX_RUNS:
+            raise ValueError(f"runs must be a whole number in [1, {MAX_RUNS}], "
+                             f"got {self.runs!r}")
+        if not (math.isfinite(self.dt_s) and MIN_DT_S <= self.dt_s <= MAX_DT_S):
+            raise ValueError(f"dt must be a number of seconds in [{MIN_DT_S:g}, {MAX_DT_S:g}], "
+                             f"got {self.dt_s!r}")
+        if not (math.isfinite(self.max_duration_s)
+                and 0 < self.max_duration_s <= MAX_DURATION_S):
+            raise ValueError(f"max duration must be seconds in (0, {MAX_DURATION_S:g}], got "
+                             f"{self.max_duration_s!r}")
+        if self.max_duration_s / self.dt_s > MAX_STEPS:
+            raise ValueError(f"max duration / dt = {self.max_duration_s / self.dt_s:.3g} steps "
+                             f"per run; at most {MAX_STEPS:g} (a longer dt or a shorter limit)")
         if self.v_max_um_s > self.calibration.max_speed_um_s * (1 + 1e-12):
             raise ValueError(
                 f"v_max {self.v_max_um_s} µm/s exceeds what the calibration's maximum intensity "
@@ -139,6 +155,7 @@ def simulate(
         _check_condition(cond, settings)
     runs = settings.runs
     n = runs * len(conditions)
+    _check_memory(n)
     steps, arrived, sum_y2, energy, path = _kernel.empty_outputs(n)
     done = 0
     for code, indices in _by_strategy(conditions).items():
@@ -148,7 +165,8 @@ def simulate(
         )
         out = _kernel.empty_outputs(len(rows))
         for first in range(0, len(seeds), _BLOCKS_PER_CALL):
-            _kernel.run_blocks(
+            _interruptible(
+                _kernel.run_blocks,
                 seeds[first:first + _BLOCKS_PER_CALL],
                 bounds[first:first + _BLOCKS_PER_CALL + 1],
                 code, xt, yt, alpha0, settings.v_max_um_s, settings.target_diameter_um,
@@ -176,6 +194,43 @@ def simulate(
         results.append(ConditionResult(cond, settings, hit,
                                        FiguresOfMerit(**nan_unless_hit, steps=merit.steps)))
     return results
+
+
+def _interruptible(kernel: Callable[..., None], *args: Any) -> None:
+    """``kernel(*args, stop)`` in a worker thread, while the main thread waits in short slices,
+    so that a signal handler runs within 50 ms and stops the kernel (it polls ``stop``)."""
+    stop = np.zeros(1, np.uint8)
+    failure: list[BaseException] = []
+
+    def work() -> None:
+        try:
+            kernel(*args, stop)
+        except BaseException as exc:  # handed to the main thread
+            failure.append(exc)
+
+    worker = threading.Thread(target=work, name="ensemble", daemon=True)
+    worker.start()
+    try:
+        while worker.is_alive():
+            worker.join(0.05)
+    except BaseException:
+        stop[0] = 1
+        worker.join()
+        raise
+    if failure:
+        raise failure[0]
+
+
+def _check_memory(runs: int) -> None:
+    """Refuse a study whose runs cannot fit in the memory that is free, before allocating."""
+    try:
+        free = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not on this system: let numpy decide
+        return
+    need = runs * _BYTES_PER_RUN
+    if need > free / 2:
+        raise ValueError(f"{runs} runs need about {need / 2**30:.1f} GiB, more than half the "
+                         f"memory free ({free / 2**30:.1f} GiB); use fewer runs or conditions")
 
 
 def _check_condition(cond: Condition, settings: EnsembleSettings) -> None:

@@ -32,14 +32,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
-from types import FrameType, TracebackType
-from typing import Any, Self
+from typing import Any
 
 import numpy as np
 
 from controller.config import LoopConfig, TargetConfig
 from controller.merit import MeritAccumulator
 from controller.recording import Recorder
+from controller.signals import RunAborted, SignalGuard
 from hardware.calibration import PropulsionCalibration
 from hardware.errors import CameraTimeoutError, ConfigError, HardwareError
 from hardware.illumination import Illumination, SafeOffReport
@@ -59,41 +59,6 @@ class RunState(StrEnum):
     ABORTED = "aborted"
     FAULT = "fault"
     SAFE = "safe"
-
-
-class RunAborted(BaseException):
-    """The operator stopped the run (SIGINT or SIGTERM). A BaseException, so no ``except
-    Exception`` on the way swallows it."""
-
-    def __init__(self, signum: int) -> None:
-        super().__init__(signal.Signals(signum).name)
-        self.signum = signum
-
-
-class SignalGuard:
-    """Turns SIGINT and SIGTERM into :class:`RunAborted` in the main thread while active;
-    while ``shielded`` (teardown) it only remembers them."""
-
-    def __init__(self) -> None:
-        self.received: int | None = None
-        self.shielded = False
-        self._previous: dict[int, Any] = {}
-
-    def _handle(self, signum: int, frame: FrameType | None) -> None:
-        if self.received is None:
-            self.received = signum
-        if not self.shielded:
-            raise RunAborted(signum)
-
-    def __enter__(self) -> Self:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._previous[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def __exit__(self, t: type[BaseException] | None, e: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
 
 
 class _EndOfRun(Exception):  # noqa: N818 (control flow: how a run ends, not an error)

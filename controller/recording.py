@@ -24,12 +24,14 @@ it costs milliseconds.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
 import os
 import platform
 import queue
+import tempfile
 import threading
 import time
 from datetime import UTC, datetime
@@ -41,6 +43,7 @@ import tifffile
 from numpy.typing import NDArray
 
 from controller.output import json_safe
+from hardware.errors import ConfigError, InputFileError
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +75,21 @@ def versions() -> dict[str, str]:
     return out
 
 
+def prepare_root(root: Path, flag: str = "--record") -> None:
+    """Make the folder ``root`` (to record runs or write results in) or say why it cannot be
+    one (ConfigError naming ``flag``): checked before anything is opened or computed."""
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=root):
+            pass
+    except FileExistsError:
+        raise ConfigError(f"{flag} {str(root)!r}: not a folder (a file of that name "
+                          "exists); name a folder") from None
+    except OSError as exc:
+        raise ConfigError(f"{flag} {str(root)!r}: cannot write there "
+                          f"({exc.strerror or exc})") from None
+
+
 class _FrameWriter(threading.Thread):
     """Writes queued frames to their files, each to a temporary name then renamed."""
 
@@ -96,9 +114,16 @@ class _FrameWriter(threading.Thread):
                 self.failed = str(exc)
             self.write_s.append(time.perf_counter() - start)
 
-    def stop(self) -> None:
-        self.queue.put(None)
-        self.join(timeout=30)
+    def stop(self, timeout_s: float = 2.0) -> None:
+        """Let the queued frames be written, waiting at most ``timeout_s`` (a disk that hangs
+        must not hold up the end of a run: the frames still queued are then lost, and said so
+        in the log)."""
+        with contextlib.suppress(queue.Full):
+            self.queue.put(None, timeout=timeout_s)
+        self.join(timeout=timeout_s)
+        if self.is_alive():
+            log.error("recording: %d frame(s) not written within %g s at the end of the run",
+                      self.queue.qsize(), timeout_s)
 
 
 class Recorder:
@@ -162,24 +187,55 @@ class Recorder:
         self._steps.flush()
 
     def close(self, summary: dict[str, Any] | None = None) -> None:
-        """Finish the frames, close the steps file, write summary.json (if given). Idempotent."""
-        if self.writer is not None and self.writer.is_alive():
-            self.writer.stop()
+        """Close the steps file, write summary.json (if given), then let the frame writer
+        finish (at most a few seconds). Idempotent."""
         if not self._steps.closed:
             self._steps.close()
         if summary is not None:  # the run's own folder by name: a recording may be moved
             summary = summary | {"record_dir": self.path.name}
             write_atomic(self.path / "summary.json", json.dumps(json_safe(summary), indent=2))
+        if self.writer is not None and self.writer.is_alive():
+            self.writer.stop()
 
 
-def read_steps(run_dir: Path) -> list[dict[str, Any]]:
-    """The steps of a run directory; a torn last line (a crash mid-write) is skipped."""
+def read_steps(run_dir: Path, bad_lines: list[int] | None = None) -> list[dict[str, Any]]:
+    """The steps of a run directory. A line that is not a JSON object (a torn last line after
+    a crash, bytes that are not UTF-8, garbage) is skipped and its number appended to
+    ``bad_lines``; the lines after it are kept."""
     steps = []
-    with open(run_dir / "steps.jsonl") as fh:
-        for line in fh:
-            if line.strip():
+    try:
+        with open(run_dir / "steps.jsonl", "rb") as fh:
+            for number, raw in enumerate(fh, 1):
+                if not raw.strip():
+                    continue
                 try:
-                    steps.append(json.loads(line))
-                except json.JSONDecodeError:
-                    break
+                    step = json.loads(raw.decode("utf-8"))
+                except (UnicodeDecodeError, json.JSONDecodeError):
+                    step = None
+                if _is_step(step):
+                    steps.append(step)
+                elif bad_lines is not None:
+                    bad_lines.append(number)
+    except OSError as exc:
+        raise InputFileError(f"{run_dir / 'steps.jsonl'}: cannot be read ({exc})") from None
     return steps
+
+
+def _is_step(step: Any) -> bool:
+    """A step as the loop writes it: a whole tick number and the numbers replay uses."""
+    return (isinstance(step, dict) and type(step.get("tick")) is int
+            and all(isinstance(step.get(k), int | float) and not isinstance(step.get(k), bool)
+                    for k in ("t_s", "v_um_s", "intensity_w_mm2")))
+
+
+def read_json_object(path: Path) -> dict[str, Any]:
+    """A JSON file holding one object; InputFileError naming the file otherwise."""
+    try:
+        data = json.loads(path.read_bytes().decode("utf-8"))
+    except FileNotFoundError:
+        raise InputFileError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputFileError(f"{path}: not a readable JSON file ({exc})") from None
+    if not isinstance(data, dict):
+        raise InputFileError(f"{path}: holds a JSON {type(data).__name__}, not an object")
+    return data

@@ -36,9 +36,9 @@ from controller.config import RigConfig
 from controller.loop import Decider
 from controller.merit import from_trajectory
 from controller.output import json_safe
-from controller.recording import read_steps
+from controller.recording import read_json_object, read_steps
 from hardware.errors import InputFileError
-from hardware.files import iter_frames, video_fps
+from hardware.files import iter_frames, to_grey, video_fps
 from imaging import Detection, ImagingSettings, Tracker
 from strategies import StrategyParams, get_strategy
 
@@ -68,6 +68,9 @@ class ReplayResult:
     mismatches: list[Mismatch] = field(default_factory=list)
     approximate: int = 0
     missing_frames: int = 0
+    damaged_frames: int = 0
+    bad_step_lines: list[int] = field(default_factory=list)
+    damage: list[str] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -80,7 +83,11 @@ class ReplayResult:
             out["decisions"] = {"compared": self.compared, "mismatched": len(self.mismatches),
                                 "approximate": self.approximate,
                                 "missing_frames": self.missing_frames,
+                                "damaged_frames": self.damaged_frames,
                                 "differences": [m.as_dict() for m in self.mismatches[:20]]}
+            out["bad_step_lines"] = len(self.bad_step_lines)
+        if self.damage:
+            out["damage"] = list(self.damage)
         return out
 
 
@@ -121,16 +128,20 @@ def _figures(points_um: list[NDArray[np.float64]], r0: NDArray[np.float64],
 
 def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) -> ReplayResult:
     """Replay a navctl run directory (see the module docstring)."""
-    header = json.loads((run_dir / "run.json").read_text())
+    header = read_json_object(run_dir / "run.json")
     if "start" not in header:
         raise InputFileError(f"{run_dir}: the run never started (no start in run.json)")
-    config = RigConfig.model_validate(header["config"])
-    recorded_imaging = ImagingSettings.model_validate(header["imaging"])
+    try:
+        config = RigConfig.model_validate(header["config"])
+        recorded_imaging = ImagingSettings.model_validate(header["imaging"])
+        start = header["start"]
+        shape = tuple(int(n) for n in start["frame_shape"])
+        r0, r_t = np.array(start["r0_um"], float), np.array(start["target_um"], float)
+        pixel = float(header["pixel_size_um"])
+    except (KeyError, TypeError, ValueError) as exc:  # ValidationError is a ValueError
+        raise InputFileError(f"{run_dir / 'run.json'}: not a navctl run header "
+                             f"({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
     settings = imaging or recorded_imaging
-    start = header["start"]
-    shape = tuple(start["frame_shape"])
-    r0, r_t = np.array(start["r0_um"]), np.array(start["target_um"])
-    pixel = float(header["pixel_size_um"])
     decider = Decider(
         get_strategy(config.strategy.name),
         StrategyParams(config.strategy.v_max_um_s, math.radians(config.strategy.alpha0_deg),
@@ -143,7 +154,10 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
     result = ReplayResult(compared=0)
     rows: list[dict[str, Any]] = []
     points: list[NDArray[np.float64]] = []
-    steps = read_steps(run_dir)
+    steps = read_steps(run_dir, result.bad_step_lines)
+    if not steps:
+        raise InputFileError(f"{run_dir}: the run has no readable steps "
+                             f"({len(result.bad_step_lines)} damaged line(s) in steps.jsonl)")
     prev_t: float | None = None
     prev_intensity = energy = 0.0
     for step in steps:
@@ -156,10 +170,21 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
         frame_file = run_dir / "frames" / f"{step['tick']:06d}.tif"
         if not frame_file.is_file():
             result.missing_frames += 1
+            tracker.skip()  # the particle moved on meanwhile
             continue
-        crop = tifffile.imread(frame_file)
+        try:
+            crop = to_grey(tifffile.imread(frame_file), str(frame_file))
+        except (OSError, ValueError, KeyError, InputFileError, tifffile.TiffFileError):
+            result.damaged_frames += 1  # junk or cut short: like a missing frame
+            tracker.skip()
+            continue
         x0, y0 = int(step.get("frame_x0_px", 0)), int(step.get("frame_y0_px", 0))
-        canvas = _canvas(crop, shape, x0, y0)
+        try:
+            canvas = _canvas(crop, shape, x0, y0)
+        except ValueError:  # a crop that does not fit the recorded frame: damaged
+            result.damaged_frames += 1
+            tracker.skip()
+            continue
         window = step.get("window")
         inside = window is not None and (x0 <= window[0] and y0 <= window[1]
                                          and window[2] <= x0 + crop.shape[1]
@@ -188,7 +213,11 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
     result.energy_j_mm2 = energy
     summary_file = run_dir / "summary.json"
     if summary_file.is_file():
-        recorded = json.loads(summary_file.read_text())
+        try:
+            recorded = read_json_object(summary_file)
+        except InputFileError as exc:
+            result.damage.append(str(exc))  # the run's end is unknown; the rest stands
+            recorded = {}
         if recorded.get("outcome") == "reached":
             result.time_to_target_s = recorded.get("T_s")
     result.trajectory = _write_trajectory(out_dir / "trajectory.csv", rows)
@@ -234,7 +263,7 @@ def replay_file(path: Path, imaging: ImagingSettings, pixel_size_um: float,
     rows: list[dict[str, Any]] = []
     points: list[NDArray[np.float64]] = []
     result = ReplayResult()
-    frames: Iterator[NDArray[Any]] = iter_frames(path)
+    frames: Iterator[NDArray[Any]] = iter_frames(path, result.damage)
     for index, frame in enumerate(frames):
         detection = tracker.update(frame)
         result.frames += 1

@@ -6,6 +6,7 @@ import argparse
 import csv
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +14,7 @@ from controller import plots
 from controller.analyze_cmd import imaging_overrides, settings_from
 from controller.config import load_config
 from controller.output import EXIT_OK, print_json
-from controller.recording import read_steps
+from controller.recording import prepare_root, read_json_object, read_steps
 from controller.replay import ReplayResult, is_run_dir, replay_file, replay_run
 from hardware.errors import InputFileError
 from imaging import ImagingSettings
@@ -25,9 +26,16 @@ def main(args: argparse.Namespace) -> int:
         raise InputFileError(f"{path}: no such file or folder")
     if is_run_dir(path):
         out = Path(args.out) if args.out else path / "replay"
-        recorded = ImagingSettings.model_validate(
-            json.loads((path / "run.json").read_text())["imaging"])
+        prepare_root(out, "--out")
         changed = imaging_overrides(args)
+        recorded = None
+        if changed:
+            try:
+                recorded = ImagingSettings.model_validate(
+                    read_json_object(path / "run.json").get("imaging"))
+            except ValueError as exc:  # a ValidationError: the header is not navctl's
+                raise InputFileError(f"{path / 'run.json'}: no imaging settings to change "
+                                     f"({str(exc).splitlines()[0]})") from None
         result = replay_run(path, settings_from(args, recorded, "replay") if changed else None,
                             out)
     else:
@@ -38,11 +46,14 @@ def main(args: argparse.Namespace) -> int:
             base = base.model_copy(update={"particle_diameter_px":
                                            config.sim.diameter_um / pixel})
         out = Path(args.out) if args.out else Path.cwd() / f"{path.stem}-replay"
+        prepare_root(out, "--out")
         result = replay_file(path, settings_from(args, base, "replay"), pixel, args.period, out)
     if args.json:
         print_json(result.summary())
     else:
         print(_report(result))
+    if result.damage and not is_run_dir(path):  # what was good is written; say what was not
+        raise InputFileError(result.damage[0])
     return EXIT_OK
 
 
@@ -59,7 +70,11 @@ def _report(result: ReplayResult) -> str:
                      + (f", {result.approximate} approximate (whole-frame analysis, ROI crop "
                         "recorded)" if result.approximate else "")
                      + (f", {result.missing_frames} frames missing" if result.missing_frames
-                        else ""))
+                        else "")
+                     + (f", {result.damaged_frames} frames damaged" if result.damaged_frames
+                        else "")
+                     + (f", {len(result.bad_step_lines)} damaged lines in steps.jsonl skipped"
+                        if result.bad_step_lines else ""))
         for m in result.mismatches[:10]:
             lines.append(f"  tick {m.tick}: recorded v {m.recorded_v_um_s:.4f} ({m.recorded}), "
                          f"replayed v {m.replayed_v_um_s:.4f} ({m.replayed})")
@@ -74,36 +89,52 @@ def plot(args: argparse.Namespace) -> int:
     path = Path(args.path)
     if not path.exists():
         raise InputFileError(f"{path}: no such file or folder")
+    draw: Callable[[Path, Path], list[Path]]
     if is_run_dir(path):
-        written = _plot_run(path, Path(args.out) if args.out else path / "plots")
+        draw, default = _plot_run, path / "plots"
     elif path.is_file() and path.suffix == ".csv":
-        written = _plot_trajectory_csv(path, Path(args.out) if args.out else path.parent)
+        draw, default = _plot_trajectory_csv, path.parent
     elif path.is_file() and _calibration_kind(path):
-        written = _plot_calibration(path, Path(args.out) if args.out else path.parent)
+        draw, default = _plot_calibration, path.parent
     elif path.is_file():
-        written = _plot_rows(path, Path(args.out) if args.out else
-                             path.with_name(f"{path.stem}-plots"))
+        draw, default = _plot_rows, path.with_name(f"{path.stem}-plots")
     else:
         raise InputFileError(f"{path}: navctl plots a run directory, a replay's "
                              "trajectory.csv, or the JSON lines of navctl simulate")
+    out = Path(args.out) if args.out else default
+    prepare_root(out, "--out")
+    try:
+        written = draw(path, out)
+    except InputFileError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:  # a file of the right kind, wrong inside
+        raise InputFileError(f"{path}: cannot be plotted, a value is missing or of the wrong "
+                             f"kind ({type(exc).__name__}: {exc})") from None
     for p in written:
         print(p)
     return EXIT_OK
 
 
 def _plot_run(run_dir: Path, out: Path) -> list[Path]:
-    header = json.loads((run_dir / "run.json").read_text())
-    steps = [s for s in read_steps(run_dir)]
+    header = read_json_object(run_dir / "run.json")
+    bad: list[int] = []
+    steps = read_steps(run_dir, bad)
     if not steps:
-        raise InputFileError(f"{run_dir}: the run has no steps")
-    seen = [s for s in steps if s.get("x_um") is not None]
-    start = header.get("start", {})
-    name = header["config"]["strategy"]["name"]
+        raise InputFileError(f"{run_dir}: the run has no readable steps ({len(bad)} damaged "
+                             "line(s) in steps.jsonl)")
+    seen = [s for s in steps if isinstance(s.get("x_um"), float | int)
+            and isinstance(s.get("y_um"), float | int)]
+    start: dict[str, Any] = header["start"] if isinstance(header.get("start"), dict) else {}
+    try:
+        name = str(header["config"]["strategy"]["name"])
+        diameter = float(header["config"]["target"]["diameter_um"])
+    except (KeyError, TypeError, ValueError):
+        raise InputFileError(f"{run_dir / 'run.json'}: not a navctl run header") from None
     return [
         plots.trajectory([s["x_um"] for s in seen], [s["y_um"] for s in seen],
                          out / "trajectory.png", start_um=start.get("r0_um"),
                          target_um=start.get("target_um"),
-                         target_diameter_um=header["config"]["target"]["diameter_um"],
+                         target_diameter_um=diameter,
                          title=f"{name}: {run_dir.name}"),
         plots.speed_and_intensity([s["t_s"] for s in steps], [s["v_um_s"] for s in steps],
                                   [s["intensity_w_mm2"] for s in steps],
@@ -112,26 +143,29 @@ def _plot_run(run_dir: Path, out: Path) -> list[Path]:
 
 
 def _plot_trajectory_csv(path: Path, out: Path) -> list[Path]:
-    with open(path) as fh:
-        rows = [r for r in csv.DictReader(fh) if r.get("x_um")]
+    try:
+        with open(path, encoding="utf-8") as fh:
+            rows = [r for r in csv.DictReader(fh) if r.get("x_um") and r.get("y_um")]
+        x, y = [float(r["x_um"]) for r in rows], [float(r["y_um"]) for r in rows]
+    except (UnicodeDecodeError, ValueError, csv.Error) as exc:
+        raise InputFileError(f"{path}: not a replay's trajectory.csv ({exc})") from None
     if not rows:
         raise InputFileError(f"{path}: no detected positions to plot")
-    x, y = [float(r["x_um"]) for r in rows], [float(r["y_um"]) for r in rows]
     return [plots.trajectory(x, y, out / "trajectory.png", start_um=(x[0], y[0]),
                              title=path.parent.name)]
 
 
 def _calibration_kind(path: Path) -> str | None:
     try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        data = read_json_object(path)
+    except InputFileError:
         return None
     return data.get("kind") if isinstance(data, dict) and str(
         data.get("format", "")).startswith("navctl-calibration") else None
 
 
 def _plot_calibration(path: Path, out: Path) -> list[Path]:
-    data = json.loads(path.read_text())
+    data = read_json_object(path)
     if data["kind"] == "propulsion":  # the paper's Fig. 1b
         return [plots.propulsion_fit(data, out / f"{path.stem}.png")]
     return plots.orientation_figures(data, out / f"{path.stem}-speed_vs_p.png",
@@ -140,16 +174,25 @@ def _plot_calibration(path: Path, out: Path) -> list[Path]:
 
 def _plot_rows(path: Path, out: Path) -> list[Path]:
     """The JSON lines of ``navctl simulate``: figure-of-merit curves, fingerprint bars."""
+    expected = ("navctl plot reads a run directory, a replay's trajectory.csv, a calibration "
+                "file, or the JSON lines that navctl simulate --json prints")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError:
+        raise InputFileError(f"{path}: not a text file; {expected}") from None
+    except OSError as exc:
+        raise InputFileError(f"{path}: cannot be read ({exc})") from None
     rows = []
-    for number, line in enumerate(path.read_text().splitlines(), 1):
+    for number, line in enumerate(text.splitlines(), 1):
         if line.strip():
             try:
                 rows.append(json.loads(line))
             except json.JSONDecodeError:
-                raise InputFileError(f"{path}: line {number} is not JSON; navctl plot reads "
-                                     "the output of navctl simulate --json") from None
-    if not rows or not all("T_s" in r and "strategy" in r for r in rows):
-        raise InputFileError(f"{path}: not the output of navctl simulate --json")
+                raise InputFileError(f"{path}: line {number} is not a JSON object on one line; "
+                                     f"{expected}") from None
+    if not rows or not all(isinstance(r, dict) and "T_s" in r and "strategy" in r
+                           for r in rows):
+        raise InputFileError(f"{path}: not the output of navctl simulate --json; {expected}")
     written = []
     for key, label in (("alpha0_deg", "alpha0 (°)"), ("distance_um", "l (µm)")):
         if len({r[key] for r in rows}) > 1:

@@ -10,7 +10,6 @@ follows the commanded intensity.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import time
 from collections.abc import Callable
@@ -19,12 +18,14 @@ from pathlib import Path
 from typing import Any
 
 from controller.config import RigConfig
-from controller.loop import ControlLoop, SignalGuard
+from controller.loop import ControlLoop
 from controller.recording import Recorder
+from controller.signals import SignalGuard
 from hardware.aod import MPDSDeflector
 from hardware.cameras import FileCamera, OpenCVCamera
-from hardware.errors import ConfigError
-from hardware.illumination import Illumination
+from hardware.errors import ConfigError, HardwareError, WrongDeviceError
+from hardware.files import check_frame_source
+from hardware.illumination import Illumination, SafeOffReport
 from hardware.laser import CoboltLaser
 from hardware.protocols import Camera
 from sim_camera.clock import VirtualClock
@@ -58,8 +59,20 @@ class Rig:
             self.sim.close()
 
 
+class StartFailed(Exception):  # noqa: N818 (it carries the cause; the cause is the error)
+    """The rig could not be brought up: ``cause`` says why (a bad port or value: exit 2; a
+    device fault: exit 1; a signal: 130/143). Every device opened before was switched off and
+    released; ``report`` says what was read back (None: unknown, e.g. never answered)."""
+
+    def __init__(self, cause: BaseException, report: SafeOffReport) -> None:
+        super().__init__(str(cause))
+        self.cause, self.report = cause, report
+
+
 def _camera(config: RigConfig, sim: SimRig | None, clock: Callable[[], float],
             sleep: Callable[[float], None]) -> Camera:
+    """The configured camera; a recording is checked (its first frame read) here, before any
+    device is opened, so a bad file is bad input with nothing switched on."""
     source = config.camera.source
     if source == "sim":
         assert sim is not None
@@ -72,13 +85,41 @@ def _camera(config: RigConfig, sim: SimRig | None, clock: Callable[[], float],
                               "number, e.g. opencv:0") from None
         return OpenCVCamera(index, clock, config.camera.timeout_s)
     path = Path(source)
-    if not path.exists():
+    if not source.strip() or not path.exists():
         raise ConfigError(f"camera {source!r}: not sim, opencv:N or an existing recording")
+    check_frame_source(path)
     return FileCamera(path, config.loop.period_s, clock, sleep, config.camera.timeout_s)
 
 
-def build_rig(config: RigConfig) -> Rig:
-    """Open every device of ``config`` (off, confirmed); close them again if one fails."""
+def _open_laser(config: RigConfig, sim: SimRig | None, clock: Callable[[], float],
+                sleep: Callable[[float], None]) -> CoboltLaser:
+    lc = config.laser
+    if lc.port:
+        return CoboltLaser.open(lc.serial_settings(), lc.max_power_w, *lc.terminators)
+    device = sim.laser if sim is not None else SimCobolt(clock)
+    return CoboltLaser(SimSerial(device, clock, sleep, lc.timeout_s, lc.write_timeout_s),
+                       lc.max_power_w, lc.retries)
+
+
+def _open_aod(config: RigConfig, sim: SimRig | None, clock: Callable[[], float],
+              sleep: Callable[[float], None]) -> MPDSDeflector:
+    ac = config.aod
+    if ac.port:
+        return MPDSDeflector.open(ac.serial_settings(), ac.channels, ac.rf_power_dbm,
+                                  *ac.terminators)
+    device = sim.aod if sim is not None else SimMPDS(clock)
+    return MPDSDeflector(SimSerial(device, clock, sleep, ac.timeout_s, ac.write_timeout_s),
+                         ac.channels, ac.retries, ac.rf_power_dbm)
+
+
+def build_rig(config: RigConfig, guard: SignalGuard | None = None) -> Rig:
+    """Open every device of ``config``, each switched off at connect (confirmed).
+
+    The camera source is checked first, then the laser and the AOD are opened in turn; when
+    one fails, the other is still opened (so that it, too, is off), and then both are switched
+    off, read back and released, and :class:`StartFailed` says why and what was read back. A
+    port that answers the other instrument's protocol (swapped cables) is switched off in the
+    protocol it speaks."""
     virtual = not (config.real_hardware or config.realtime)
     clock: Callable[[], float]
     sleep: Callable[[float], None]
@@ -89,37 +130,100 @@ def build_rig(config: RigConfig) -> Rig:
         clock, sleep = time.monotonic, time.sleep
     sim = (SimRig(config.sim_settings(), seed=config.seed, clock=clock, sleep=sleep)
            if config.simulated_camera else None)
-    closers: list[Callable[[], None]] = []
+    camera = _camera(config, sim, clock, sleep)  # bad input: nothing has been opened yet
+    laser: CoboltLaser | None = None
+    aod: MPDSDeflector | None = None
+    failures: dict[str, BaseException] = {}
     try:
-        lc, ac = config.laser, config.aod
-        if lc.port:
-            laser = CoboltLaser.open(lc.serial_settings(), lc.max_power_w, *lc.terminators)
-        else:
-            device = sim.laser if sim is not None else SimCobolt(clock)
-            laser = CoboltLaser(SimSerial(device, clock, sleep, lc.timeout_s, lc.write_timeout_s),
-                                lc.max_power_w, lc.retries)
-        closers.append(laser.close)
-        if ac.port:
-            aod = MPDSDeflector.open(ac.serial_settings(), ac.channels, ac.rf_power_dbm,
-                                     *ac.terminators)
-        else:
-            aod_device = sim.aod if sim is not None else SimMPDS(clock)
-            aod = MPDSDeflector(SimSerial(aod_device, clock, sleep, ac.timeout_s,
-                                          ac.write_timeout_s), ac.channels, ac.retries,
-                                ac.rf_power_dbm)
-        closers.insert(0, aod.close)  # AOD off before the laser
-        illumination = Illumination(laser, aod, config.optics,
-                                    config.calibration.max_intensity_w_mm2,
-                                    before_change=sim.sync if sim is not None else None)
-        if sim is not None and (lc.port or ac.port):  # mixed mode: follow the commanded light
-            sim.commanded_intensity = lambda: illumination.intensity_w_mm2
-        camera = _camera(config, sim, clock, sleep)
-    except BaseException:
-        for close in closers:
-            with contextlib.suppress(Exception):
-                close()
-        raise
-    return Rig(camera, laser, aod, illumination, clock, sleep, sim, closers)
+        for kind, opener in (("laser", _open_laser), ("AOD", _open_aod)):
+            try:
+                device = opener(config, sim, clock, sleep)
+            except (HardwareError, ConfigError, ValueError) as exc:
+                failures[kind] = exc
+                continue
+            if kind == "laser":
+                laser = device  # type: ignore[assignment]
+            else:
+                aod = device  # type: ignore[assignment]
+        if not failures:
+            assert laser is not None and aod is not None
+            illumination = Illumination(laser, aod, config.optics,
+                                        config.calibration.max_intensity_w_mm2,
+                                        before_change=sim.sync if sim is not None else None)
+            if sim is not None and (config.laser.port or config.aod.port):
+                # mixed mode: the simulated particle follows the commanded light
+                sim.commanded_intensity = lambda: illumination.intensity_w_mm2
+            closers: list[Callable[[], None]] = [aod.close, laser.close]  # AOD off first
+            return Rig(camera, laser, aod, illumination, clock, sleep, sim, closers)
+    except BaseException as exc:  # a signal, or a value the devices refuse (Illumination)
+        failures.setdefault("start", exc)
+    if guard is not None:
+        guard.shielded = True  # a second signal must not cut the release short
+    report = _release(config, laser, aod, failures)
+    if sim is not None:
+        sim.close()
+    cause = failures.get("start") or next(iter(failures.values()))
+    raise StartFailed(cause, report) from cause
+
+
+def _release(config: RigConfig, laser: CoboltLaser | None, aod: MPDSDeflector | None,
+             failures: dict[str, BaseException]) -> SafeOffReport:
+    """Switch off, read back and close what was opened; switch swapped ports off in the
+    protocol they answered. None in the report: that device's state is unknown."""
+    report = SafeOffReport()
+    for kind, exc in failures.items():
+        report.errors.append(f"{kind}: {exc}")
+    if aod is not None:
+        try:
+            aod.set_rf(False)  # confirmed from the status
+            report.aod_rf_off = True if aod.replies_trusted else None
+        except (HardwareError, ValueError) as exc:
+            report.errors.append(f"AOD RF off: {exc}")
+        aod.close()
+    if laser is not None:
+        try:
+            laser.set_emission(False)  # read back with l?
+            report.laser_off = True if laser.replies_trusted else None
+        except (HardwareError, ValueError) as exc:
+            report.errors.append(f"laser emission off: {exc}")
+        laser.close()
+    if isinstance(failures.get("laser"), WrongDeviceError) and config.laser.port:
+        report.aod_rf_off = _switch_off_aod_on(config.laser.port, config, report)
+    if isinstance(failures.get("AOD"), WrongDeviceError) and config.aod.port:
+        report.laser_off = _switch_off_laser_on(config.aod.port, config, report)
+    # the caller reports it (the summary of a fault, or the one line of bad input)
+    log.warning("start failed; devices released: AOD RF off %s, laser off %s",
+                report.aod_rf_off, report.laser_off)
+    return report
+
+
+def _switch_off_aod_on(url: str, config: RigConfig, report: SafeOffReport) -> bool | None:
+    """The laser's port answered like an MPDS driver: switch that driver's RF off."""
+    settings = config.aod.serial_settings().model_copy(update={"url": url})
+    try:
+        with MPDSDeflector.open(settings, config.aod.channels, None,
+                                *config.aod.terminators):  # RF off at connect, confirmed
+            pass
+    except (HardwareError, ValueError) as exc:
+        report.errors.append(f"the AOD driver on the laser's port {url}: {exc}")
+        return None
+    report.errors.append(f"the laser's port {url} has the AOD driver on it: its RF was "
+                         "switched off")
+    return True
+
+
+def _switch_off_laser_on(url: str, config: RigConfig, report: SafeOffReport) -> bool | None:
+    """The AOD's port answered like a Cobolt laser: switch that laser off."""
+    settings = config.laser.serial_settings().model_copy(update={"url": url})
+    try:
+        # any configured maximum will do: nothing is set but off; the smallest passes gmlp?
+        with CoboltLaser.open(settings, 1e-6, *config.laser.terminators):  # off, read back
+            pass
+    except (HardwareError, ValueError) as exc:
+        report.errors.append(f"the laser on the AOD's port {url}: {exc}")
+        return None
+    report.errors.append(f"the AOD's port {url} has the laser on it: it was switched off")
+    return True
 
 
 def calibration_files(config: RigConfig) -> dict[str, Any]:

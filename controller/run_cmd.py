@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import signal
@@ -14,7 +15,7 @@ from typing import Any, TextIO
 from controller import logs
 from controller.config import RigConfig
 from controller.config_cmd import resolve
-from controller.loop import RunResult, RunState, SignalGuard
+from controller.loop import RunResult, RunState
 from controller.output import (
     EXIT_FAILED,
     EXIT_OK,
@@ -23,7 +24,10 @@ from controller.output import (
     EXIT_USAGE,
     print_json,
 )
-from controller.rig_factory import build_loop, build_rig
+from controller.recording import prepare_root
+from controller.rig_factory import StartFailed, build_loop, build_rig
+from controller.signals import RunAborted, SignalGuard
+from hardware.errors import ConfigError, InputFileError, PortError
 
 log = logging.getLogger("navctl")
 
@@ -84,26 +88,55 @@ def summary_table(result: RunResult, config: RigConfig) -> str:
 
 def main(args: argparse.Namespace) -> int:
     config = resolve(args)
-    status = StatusLine()
-    with SignalGuard() as guard:
-        rig = build_rig(config)  # PortError / ConfigError: exit 2, nothing was switched on
-        loop = build_loop(config, rig, Path(args.record) if args.record else None,
-                          on_step=status, guard=guard)
-        console = getattr(args, "console", None)
-        handler = (logs.run_log(loop.recorder.path / "navctl.log", console)
-                   if loop.recorder is not None else None)
-        try:
-            result = loop.run()
-        finally:
-            status.finish()
-            if handler is not None:
-                logs.close_run_log(handler, console)
+    record = Path(args.record) if args.record else None
+    if record is not None:
+        prepare_root(record)  # a path that cannot hold a recording: exit 2, nothing opened
+    with contextlib.ExitStack() as stack:
+        guard = getattr(args, "guard", None) or stack.enter_context(SignalGuard())
+        result = _run(config, record, guard, getattr(args, "console", None))
+    if result.usage_error is not None:  # bad input found only once the run began: one line
+        print(f"navctl: error: {result.usage_error}", file=sys.stderr)
+        if result.safe_off is not None and not result.safe_off.confirmed:
+            print(f"navctl: the laser and the AOD are NOT CONFIRMED OFF "
+                  f"({'; '.join(result.safe_off.errors)})", file=sys.stderr)
+        return EXIT_USAGE
     print(summary_table(result, config), file=sys.stderr)
     if args.json:
         print_json(result.summary())
-    if result.usage_error is not None:
-        print(f"navctl: error: {result.usage_error}", file=sys.stderr)
     return exit_code(result)
+
+
+def _run(config: RigConfig, record: Path | None, guard: SignalGuard,
+         console: logs.Console | None) -> RunResult:
+    """Bring the rig up and run the loop; a start that fails becomes a result too (with what
+    the release of the devices read back), except for bad input, which is raised."""
+    try:
+        rig = build_rig(config, guard)
+    except StartFailed as failed:
+        cause = failed.cause
+        if isinstance(cause, ConfigError | InputFileError | PortError):
+            raise cause from None  # exit 2; every device opened was switched off and released
+        if isinstance(cause, RunAborted):
+            return RunResult(RunState.ABORTED, f"stopped by {cause} while starting",
+                             safe_off=failed.report, signal=cause.signum)
+        return RunResult(RunState.FAULT, f"device error at connect: {cause}",
+                         safe_off=failed.report)
+    status = StatusLine()
+    try:
+        loop = build_loop(config, rig, record, on_step=status, guard=guard)
+    except BaseException:  # the recording could not be made: switch off, release, report
+        guard.shielded = True
+        rig.illumination.safe_off()
+        rig.close()
+        raise
+    handler = (logs.run_log(loop.recorder.path / "navctl.log", console)
+               if loop.recorder is not None else None)
+    try:
+        return loop.run()
+    finally:
+        status.finish()
+        if handler is not None:
+            logs.close_run_log(handler, console)
 
 
 def exit_code(result: RunResult) -> int:

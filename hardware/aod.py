@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from types import TracebackType
 from typing import Self
 
-from hardware.errors import DeviceReplyError, HardwareError
+from hardware.errors import DeviceReplyError, HardwareError, WrongDeviceError
 from hardware.protocols import ChannelStatus
 from hardware.serial_port import Port, SerialSettings, SerialTransport, open_port
 
@@ -42,6 +42,10 @@ class MPDSDeflector:
         self._closed = False
         try:
             self.product = self._query_line("q")
+            if self.product == "OK" or self.product.lower().startswith("syntax error"):
+                raise WrongDeviceError(f"{name}: answered {self.product!r} to 'q', as a Cobolt "
+                                       "laser does, not an MPDS AOD driver: are the laser and "
+                                       "AOD ports swapped?")
             self.set_rf(False)
             if rf_power_dbm is not None:
                 for channel in self._channels:

@@ -42,11 +42,11 @@ def intensity_for_speed(speed: Any, threshold: Any, slope: Any, max_intensity: A
 class PropulsionCalibration(BaseModel):
     """v = slope (I - threshold) above the threshold; intensities clamped to the maximum."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    threshold_w_mm2: float = Field(DEFAULT_THRESHOLD_W_MM2, ge=0.0, allow_inf_nan=False)
-    slope_um_s_per_w_mm2: float = Field(DEFAULT_SLOPE_UM_S_PER_W_MM2, gt=0.0, allow_inf_nan=False)
-    max_intensity_w_mm2: float = Field(0.68, gt=0.0, allow_inf_nan=False)
+    threshold_w_mm2: float = Field(DEFAULT_THRESHOLD_W_MM2, ge=0.0, le=100.0)
+    slope_um_s_per_w_mm2: float = Field(DEFAULT_SLOPE_UM_S_PER_W_MM2, gt=0.0, le=1000.0)
+    max_intensity_w_mm2: float = Field(0.68, gt=0.0, le=1000.0)
 
     @model_validator(mode="after")
     def _max_above_threshold(self) -> PropulsionCalibration:

@@ -18,7 +18,7 @@ from typing import Any, Self
 import cv2
 from numpy.typing import NDArray
 
-from hardware.errors import CameraError, CameraTimeoutError, EndOfStreamError
+from hardware.errors import CameraError, CameraTimeoutError, EndOfStreamError, InputFileError
 from hardware.files import iter_frames, to_grey
 from hardware.protocols import Frame
 
@@ -167,6 +167,8 @@ class FileCamera:
         while self._next <= newest:
             try:
                 following = next(self._frames)
+            except InputFileError as exc:  # the recording is damaged from here on
+                raise CameraError(f"the recording played as the camera: {exc}") from None
             except StopIteration:
                 if image is not None:  # the file ended: its last frame is the newest
                     break

@@ -9,6 +9,7 @@
         ├── PortError                   a port that does not exist or is busy -> exit 2 at start
         ├── DeviceTimeoutError          no (complete) reply within the timeout
         ├── DeviceReplyError            a reply that is a refusal or has the wrong shape
+        │   └── WrongDeviceError        the port answers another instrument's protocol
         ├── DeviceFaultError            the device reports a fault or an open interlock
         └── CameraError                 the camera failed
             ├── CameraTimeoutError      no new frame within the camera timeout
@@ -48,6 +49,11 @@ class DeviceTimeoutError(HardwareError):
 
 class DeviceReplyError(HardwareError):
     """A device refused a command or answered with something of the wrong shape."""
+
+
+class WrongDeviceError(DeviceReplyError):
+    """The port answers in another instrument's protocol (a laser port that answers like the
+    AOD driver: the ports are probably swapped)."""
 
 
 class DeviceFaultError(HardwareError):

@@ -1,12 +1,19 @@
 """Frames from files: a single image, a multi-page TIFF, a folder of images, or a video.
 
-Every frame comes out as a 2-D uint8 or uint16 grey array (colour is converted to grey, other
-pixel types are refused), in file order (folders: by name, numbers compared as numbers). A file
-that is not an image or a video OpenCV can read raises :class:`InputFileError` naming it.
+Every frame comes out as a 2-D uint8 or uint16 grey array of at least 8 x 8 px (colour is
+converted to grey, other pixel types are refused), in file order (folders: by name, numbers
+compared as numbers). A file that is not an image or a video OpenCV can read raises
+:class:`InputFileError` naming it.
+
+Damage: a file that is readable up to a point (a multi-page TIFF cut short, a page that does
+not decode) gives its good frames first; then, when the caller passes a ``damage`` list, one
+line describing the damage is appended to it, else :class:`InputFileError` is raised. OpenCV's
+own log lines are silenced: navctl reports each problem itself, once.
 """
 
 from __future__ import annotations
 
+import logging
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -18,6 +25,11 @@ import tifffile
 from numpy.typing import NDArray
 
 from hardware.errors import InputFileError
+
+if hasattr(cv2, "utils") and hasattr(cv2.utils, "logging"):
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+
+MIN_SIDE_PX = 8
 
 IMAGE_SUFFIXES = frozenset({".tif", ".tiff", ".png", ".jpg", ".jpeg", ".bmp", ".pgm", ".pnm"})
 TIFF_SUFFIXES = frozenset({".tif", ".tiff"})
@@ -37,6 +49,10 @@ def to_grey(frame: NDArray[Any], source: str = "frame") -> NDArray[Any]:
         frame = cv2.cvtColor(frame, code)
     if frame.ndim != 2:
         raise InputFileError(f"{source}: an image of shape {frame.shape} is not a 2-D picture")
+    if min(frame.shape) < MIN_SIDE_PX:
+        raise InputFileError(f"{source}: a {frame.shape[1]} x {frame.shape[0]} px image is too "
+                             f"small to find a particle in (at least {MIN_SIDE_PX} x "
+                             f"{MIN_SIDE_PX} px)")
     return np.ascontiguousarray(frame)
 
 
@@ -50,9 +66,25 @@ def image_files(folder: Path) -> list[Path]:
                    and p.is_file()), key=_natural_key)
 
 
-def iter_frames(path: str | Path) -> Iterator[NDArray[Any]]:
-    """Every frame of ``path`` (image, multi-page TIFF, folder of images, video), in order."""
-    path = Path(path)
+def check_frame_source(path: str | Path) -> None:
+    """InputFileError unless ``path`` yields at least one usable frame (read now)."""
+    for _ in iter_frames(path, damage=[]):
+        return
+    raise InputFileError(f"{path}: no frames")
+
+
+def iter_frames(path: str | Path, damage: list[str] | None = None) -> Iterator[NDArray[Any]]:
+    """Every frame of ``path`` (image, multi-page TIFF, folder of images, video), in order;
+    see the module docstring for ``damage``."""
+    found: list[str] = []
+    yield from _frames(Path(path), found)
+    if found:
+        if damage is None:
+            raise InputFileError(found[0])
+        damage.extend(found)
+
+
+def _frames(path: Path, damage: list[str]) -> Iterator[NDArray[Any]]:
     if not path.exists():
         raise InputFileError(f"{path}: no such file or folder")
     if path.is_dir():
@@ -61,11 +93,11 @@ def iter_frames(path: str | Path) -> Iterator[NDArray[Any]]:
             raise InputFileError(f"{path}: the folder holds no images "
                                  f"({', '.join(sorted(IMAGE_SUFFIXES))})")
         for file in files:
-            yield from iter_frames(file)
+            yield from _frames(file, damage)
         return
     suffix = path.suffix.lower()
     if suffix in TIFF_SUFFIXES:
-        yield from _tiff_frames(path)
+        yield from _tiff_frames(path, damage)
     elif suffix in VIDEO_SUFFIXES or (suffix not in IMAGE_SUFFIXES
                                       and not cv2.haveImageReader(str(path))):
         yield from _video_frames(path)
@@ -79,35 +111,64 @@ def iter_frames(path: str | Path) -> Iterator[NDArray[Any]]:
 _TIFF_MAGIC = (b"II*\0", b"MM\0*", b"II+\0", b"MM\0+")
 
 
-def _tiff_frames(path: Path) -> Iterator[NDArray[Any]]:
+class _Complaints(logging.Handler):
+    """Collects what tifffile logs about a file (it logs a broken page chain, not raises)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+
+def _tiff_frames(path: Path, damage: list[str]) -> Iterator[NDArray[Any]]:
     """Pages of a TIFF, one at a time: via tifffile, or via OpenCV when tifffile cannot decode
     the compression (OpenCV writes LZW, which tifffile reads only with imagecodecs)."""
     with open(path, "rb") as fh:
         if fh.read(4) not in _TIFF_MAGIC:
             raise InputFileError(f"{path}: not a TIFF image (no TIFF header)")
     done = 0
+    complaints = _Complaints()
+    tiff_log = logging.getLogger("tifffile")
+    tiff_log.addHandler(complaints)
+    propagate, tiff_log.propagate = tiff_log.propagate, False  # reported once, by navctl
     try:
         with tifffile.TiffFile(path) as tif:
-            if not tif.pages:
+            pages = list(tif.pages)  # walks the page chain: a broken one is complained about
+            if not pages:
                 raise InputFileError(f"{path}: the TIFF holds no images")
-            for page in tif.pages:
-                yield from _planes(page.asarray(), path)
+            for page in pages:
+                data = page.asarray()
+                yield from _planes(data, path)
                 done += 1
+        if complaints.messages:
+            damage.append(f"{path}: truncated or damaged after page {done} "
+                          f"({complaints.messages[0]}); {done} page(s) read")
         return
     except InputFileError:
         raise
     except (tifffile.TiffFileError, OSError, ValueError, KeyError) as exc:
-        if done:  # pages already delivered: do not start again from the first
-            raise InputFileError(f"{path}: page {done} cannot be decoded ({exc})") from None
+        if done:  # pages already delivered: keep them, report the rest
+            damage.append(f"{path}: truncated or damaged: page {done} cannot be decoded "
+                          f"({exc}); {done} page(s) read")
+            return
         reason = exc
+    finally:
+        tiff_log.removeHandler(complaints)
+        tiff_log.propagate = propagate
     count = cv2.imcount(str(path))
     if count <= 0:
         raise InputFileError(f"{path}: a TIFF navctl cannot decode ({reason})")
     for index in range(count):
-        ok, pages = cv2.imreadmulti(str(path), index, 1, flags=cv2.IMREAD_UNCHANGED)
-        if not ok or not pages:
-            raise InputFileError(f"{path}: page {index} cannot be decoded ({reason})")
-        yield from _planes(pages[0], path)
+        ok, decoded = cv2.imreadmulti(str(path), index, 1, flags=cv2.IMREAD_UNCHANGED)
+        if not ok or not decoded:
+            if index == 0:
+                raise InputFileError(f"{path}: page 0 cannot be decoded ({reason})")
+            damage.append(f"{path}: truncated or damaged: page {index} cannot be decoded; "
+                          f"{index} page(s) read")
+            return
+        yield from _planes(decoded[0], path)
 
 
 def _planes(data: NDArray[Any], path: Path) -> Iterator[NDArray[Any]]:

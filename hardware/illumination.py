@@ -27,9 +27,10 @@ log = logging.getLogger(__name__)
 class OpticalCalibration(BaseModel):
     """Intensity at the sample = laser power x transmission / field area, while RF is on."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    field_area_mm2: float = Field(0.1209, gt=0.0, description="the scanned field, 0.39 x 0.31 mm²")
+    field_area_mm2: float = Field(0.1209, gt=0.0, le=100.0,
+                                  description="the scanned field, 0.39 x 0.31 mm²")
     transmission: float = Field(0.5, gt=0.0, le=1.0,
                                 description="fraction of the laser's output reaching the field")
 

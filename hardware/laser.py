@@ -19,7 +19,13 @@ from abc import ABC, abstractmethod
 from types import TracebackType
 from typing import Self
 
-from hardware.errors import ConfigError, DeviceFaultError, DeviceReplyError, HardwareError
+from hardware.errors import (
+    ConfigError,
+    DeviceFaultError,
+    DeviceReplyError,
+    HardwareError,
+    WrongDeviceError,
+)
 from hardware.serial_port import Port, SerialSettings, SerialTransport, open_port
 
 log = logging.getLogger(__name__)
@@ -140,7 +146,14 @@ class CoboltLaser(LaserBase):
 
     def _connect(self) -> None:
         # Off before anything else, whatever state the laser woke up in.
-        self._ok("@cobas 0")
+        reply = self.io.query("@cobas 0")
+        if reply == "?":  # what an MPDS AOD driver answers to a command it does not know
+            raise WrongDeviceError(f"{self.io.name}: answered '?' to '@cobas 0', as an MPDS "
+                                   "AOD driver does, not a Cobolt laser: are the laser and AOD "
+                                   "ports swapped?")
+        if reply != "OK":
+            self.io.mark_suspect()
+            raise DeviceReplyError(f"laser: expected OK to '@cobas 0', got {reply!r}")
         self._ok("l0")
         self._ok("p 0")
         if self._do_emission():

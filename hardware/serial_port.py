@@ -47,7 +47,7 @@ class Port(Protocol):
 class SerialSettings(BaseModel):
     """How to reach one serial device. Terminators and timeouts are configuration."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     url: str = Field(description="device path or pyserial URL, e.g. /dev/ttyUSB0, loop://")
     baudrate: int = Field(115200, gt=0)

@@ -128,10 +128,11 @@ def _analyze_full(
     frame: NDArray[Any], settings: ImagingSettings, near: tuple[float, float] | None
 ) -> Detection:
     step = settings.background_step_px
-    sample = frame[step // 2::step, step // 2::step].ravel()
+    first = min(step // 2, min(frame.shape) - 1)  # a step larger than the frame: one pixel
+    sample = frame[first::step, first::step].ravel()
     background = float(np.partition(sample, sample.size // 2)[sample.size // 2])
     coarse_step = settings.coarse_step_px
-    offset = coarse_step // 2
+    offset = min(coarse_step // 2, min(frame.shape) - 1)
     mask = _darker_than(frame[offset::coarse_step, offset::coarse_step],
                         _threshold(background, settings))
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)

@@ -19,7 +19,9 @@ class Tracker:
 
     The first frame (or the first after :meth:`reset`) is analysed whole, without preference,
     so a frame with several particles is SEVERAL until one is chosen with :meth:`follow`.
-    A particle not found keeps the last position: it is looked for near it again next time.
+    A particle not found keeps the last position: it is looked for near it again next time,
+    and the farthest it may have moved grows with each frame it was not seen in (or that is
+    missing, :meth:`skip`): ``max_jump_px`` times the frames since it was last found.
     """
 
     def __init__(self, settings: ImagingSettings = DEFAULT_SETTINGS) -> None:
@@ -27,10 +29,18 @@ class Tracker:
         self.last: tuple[float, float] | None = None
         #: The window the last update analysed, or None when it analysed the whole frame.
         self.window: Box | None = None
+        #: Frames since the particle was last found, minus one (0 right after a detection).
+        self.missed = 0
 
     def reset(self) -> None:
         """Forget the particle: the next frame is searched whole, without preference."""
         self.last = None
+        self.missed = 0
+
+    def skip(self, frames: int = 1) -> None:
+        """``frames`` frames are missing (not recorded, damaged): the particle may have moved
+        that much farther."""
+        self.missed += frames
 
     def follow(self, x_px: float, y_px: float) -> None:
         """Follow the particle nearest (x_px, y_px) from the next frame on."""
@@ -46,13 +56,18 @@ class Tracker:
         """Detect the particle in ``frame`` and remember where it was found."""
         detection = None
         self.window = None
+        settings = self.settings if not self.missed else self.settings.model_copy(
+            update={"max_jump_px": self.settings.max_jump_px * (1 + self.missed)})
         if self.last is not None:
             self.window = self.window_around(*self.last)
-            detection = analyze_roi(frame, self.window, self.settings, near=self.last)
+            detection = analyze_roi(frame, self.window, settings, near=self.last)
             if detection is None:
                 self.window = None  # not in the window: the whole frame decides
         if detection is None:
-            detection = analyze(frame, self.settings, near=self.last)
+            detection = analyze(frame, settings, near=self.last)
         if detection.found:
             self.last = (detection.x_px, detection.y_px)
+            self.missed = 0
+        elif self.last is not None:
+            self.missed += 1
         return detection

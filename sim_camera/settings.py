@@ -7,9 +7,9 @@ Kept apart from :mod:`sim_camera.rig` so that reading a config does not load the
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hardware.illumination import OpticalCalibration
 from sim_camera.physics import PAPER_D_R_1_S, PAPER_D_T_UM2_S
@@ -22,26 +22,42 @@ if TYPE_CHECKING:
 class SimRigSettings(BaseModel):
     """The simulated rig: camera, particle truth, optics and devices (keys of ``[sim]``)."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
-    width_px: int = Field(1280, ge=64)
-    height_px: int = Field(1024, ge=64)
-    pixel_size_um: float = Field(0.305, gt=0.0)
-    bit_depth: int = Field(8, description="8 or 16")
-    noise_dn: float = Field(5.0, ge=0.0, description="noise sigma on the background (8-bit DN)")
+    width_px: int = Field(1280, ge=64, le=8192)
+    height_px: int = Field(1024, ge=64, le=8192)
+    pixel_size_um: float = Field(0.305, ge=0.01, le=100.0)
+    bit_depth: Literal[8, 16] = Field(8, description="8 or 16")
+    noise_dn: float = Field(5.0, ge=0.0, le=100.0,
+                            description="noise sigma on the background (8-bit DN)")
     start_px: tuple[float, float] | None = Field(
         None, description="where the particle starts; default: a quarter in from the left")
-    start_phi_deg: float = Field(0.0, description="initial azimuth of p (0 = +x)")
-    start_psi_deg: float = Field(0.0, description="initial tilt of the cap axis")
-    threshold_w_mm2: float = Field(0.28, ge=0.0, description="the particle's true threshold")
-    slope_um_s_per_w_mm2: float = Field(0.5, gt=0.0, description="its true slope")
-    d_t_um2_s: float = Field(PAPER_D_T_UM2_S, ge=0.0)
-    d_r_1_s: float = Field(PAPER_D_R_1_S, ge=0.0)
-    diameter_um: float = Field(PARTICLE_DIAMETER_UM, gt=0.0)
+    start_phi_deg: float = Field(0.0, ge=-360.0, le=360.0,
+                                 description="initial azimuth of p (0 = +x)")
+    start_psi_deg: float = Field(0.0, ge=-360.0, le=360.0,
+                                 description="initial tilt of the cap axis")
+    threshold_w_mm2: float = Field(0.28, ge=0.0, le=100.0,
+                                   description="the particle's true threshold")
+    slope_um_s_per_w_mm2: float = Field(0.5, gt=0.0, le=1000.0, description="its true slope")
+    d_t_um2_s: float = Field(PAPER_D_T_UM2_S, ge=0.0, le=100.0)
+    d_r_1_s: float = Field(PAPER_D_R_1_S, ge=0.0, le=100.0)
+    diameter_um: float = Field(PARTICLE_DIAMETER_UM, gt=0.0, le=100.0)
     optics: OpticalCalibration = Field(default_factory=OpticalCalibration,
                                        description="the true optics of the simulated rig")
-    laser_max_power_w: float = Field(0.3, gt=0.0, description="what the laser allows (gmlp?)")
-    max_step_s: float = Field(0.5, gt=0.0, description="longest physics step")
+    laser_max_power_w: float = Field(0.3, gt=0.0, le=100.0,
+                                     description="what the laser allows (gmlp?)")
+    max_step_s: float = Field(0.5, ge=0.001, le=10.0, description="longest physics step")
+
+    @model_validator(mode="after")
+    def _fits(self) -> SimRigSettings:
+        if self.width_px * self.height_px > 4096 * 4096:
+            raise ValueError(f"a {self.width_px} x {self.height_px} px frame is too large for "
+                             "the simulated camera (at most 4096 x 4096 px, 16.8 Mpx)")
+        if self.start_px is not None and not (0 <= self.start_px[0] <= self.width_px - 1 and
+                                              0 <= self.start_px[1] <= self.height_px - 1):
+            raise ValueError(f"start_px {list(self.start_px)} is outside the "
+                             f"{self.width_px} x {self.height_px} px frame")
+        return self
 
     def camera_model(self) -> CameraModel:
         from sim_camera.render import CameraModel

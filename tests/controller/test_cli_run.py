@@ -60,7 +60,7 @@ def test_a_particle_that_is_never_seen_exits_1(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("argv, named", [
-    (["--strategy", "onoff", "--max-duration", "0"], "> 0"),
+    (["--strategy", "onoff", "--max-duration", "0"], "--max-duration 0.0: must be greater than 0"),
     (["--strategy", "onoff", "--camera", "/no/such/video.avi"], "not sim, opencv:N"),
     (["--strategy", "onoff", "--camera", "opencv:x"], "opencv:N"),
 ])
@@ -72,11 +72,14 @@ def test_bad_run_flags_exit_2_with_one_line(capsys, argv, named):
     assert len(lines) == 1 and named in lines[0] and "Traceback" not in err
 
 
-def test_a_target_outside_the_field_exits_2_after_a_safe_teardown(capsys, small_rig):
+def test_a_target_outside_the_field_is_one_line_and_exit_2(capsys, small_rig):
+    """Known only once the particle is found (the devices are open then, the light never
+    armed): bad input all the same, one line, no summary table and no JSON."""
     code, summary, err = run(capsys, "--strategy", "onoff", "--config", str(small_rig),
                              "--distance", "300", "--json")
-    assert code == 2 and "outside the camera's field" in err
-    assert summary["safe_off"]["confirmed"]
+    assert code == 2 and summary is None
+    (line,) = err.strip().splitlines()
+    assert "outside the camera's field" in line
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])

@@ -58,7 +58,8 @@ def test_flags_override_the_file(tmp_path):
     ("[loop]\nperod_s = 1\n", "unknown key 'loop.perod_s' (allowed here: period_s"),
     ("[lop]\nperiod_s = 1\n", "unknown key 'lop'"),
     ("[strategy]\nname = 'fast'\n", "choose one of: onoff"),
-    ("[loop]\nperiod_s = 0\n", "loop.period_s: Input should be greater than 0 (got 0)"),
+    ("[loop]\nperiod_s = 0\n", "loop.period_s: Input should be greater than or equal to 0.01 "
+                              "(got 0)"),
     ("[strategy]\nv_max_um_s = 0.5\n", "exceeds what the calibration"),
     ("[loop\n", "is not valid TOML"),
 ])

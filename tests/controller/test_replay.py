@@ -39,7 +39,9 @@ def test_the_committed_run_replays_with_every_decision_and_position(capsys, comm
     assert code == 0
     assert summary["frames"] == summary["found"] == len(steps) == 81
     assert summary["decisions"] == {"compared": 81, "mismatched": 0, "approximate": 0,
-                                    "missing_frames": 0, "differences": []}
+                                    "missing_frames": 0, "damaged_frames": 0,
+                                    "differences": []}
+    assert summary["bad_step_lines"] == 0 and "damage" not in summary
     rows = Path(summary["trajectory"]).read_text().splitlines()
     header = rows[0].split(",")
     for step, row in zip(steps, rows[1:], strict=True):

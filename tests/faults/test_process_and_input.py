@@ -120,11 +120,11 @@ def junk(tmp_path) -> Path:
 
 BAD_INPUT = [
     (["--strategy", "fast"], "unknown strategy 'fast'; choose one of: onoff"),
-    (["--strategy", "onoff", "--alpha0", "0"], "alpha0 must be in (0, 180]"),
-    (["--strategy", "onoff", "--alpha0", "180.5"], "alpha0 must be in (0, 180]"),
-    (["--strategy", "onoff", "--distance", "-30"], "distance must be a number of µm > 0"),
-    (["--strategy", "onoff", "--period", "0"], "must be a number of seconds > 0"),
-    (["--strategy", "onoff", "--period", "-0.5"], "must be a number of seconds > 0"),
+    (["--strategy", "onoff", "--alpha0", "0"], "--alpha0 0.0: must be greater than 0"),
+    (["--strategy", "onoff", "--alpha0", "180.5"], "--alpha0 180.5: must be less than or equal"),
+    (["--strategy", "onoff", "--distance", "-30"], "--distance -30.0: must be greater than 0"),
+    (["--strategy", "onoff", "--period", "0"], "--period 0.0: must be greater than or equal"),
+    (["--strategy", "onoff", "--period", "-0.5"], "--period -0.5: must be greater than or"),
     (["simulate", "--strategy", "onoff", "--runs", "0"], "must be a whole number >= 1"),
     (["--strategy", "onoff", "--config", "{tmp}/missing.toml"], "does not exist"),
     (["--strategy", "onoff", "--config", "{tmp}"], "cannot be read"),

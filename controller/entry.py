@@ -1,0 +1,31 @@
+"""The ``navctl`` console script: SIGINT and SIGTERM are handled from its first line on.
+
+This module imports only :mod:`controller.signals` (the standard library's ``signal``) before
+it installs the guard, so that a signal during the imports of the command line, the parser or
+the command itself ends with one line and exit 130/143, never a KeyboardInterrupt traceback or
+death by the signal. (What no Python code can cover: the interpreter's own start, some tens of
+milliseconds before this module runs.)
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+
+from controller.signals import RunAborted, SignalGuard
+
+
+def main() -> int:
+    with SignalGuard() as guard:
+        try:
+            from controller.cli import main as command_line
+
+            return command_line(guard=guard)
+        except RunAborted as exc:  # during the imports, before the command line took over
+            guard.shielded = True
+            print(f"navctl: interrupted by {exc}", file=sys.stderr)
+            return 143 if exc.signum == signal.SIGTERM else 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
