@@ -120,7 +120,8 @@ class RunResult:
     deviation_um: float = math.nan
     energy_j_mm2: float = 0.0
     path_um: float = 0.0
-    latency_ms: dict[str, float] = field(default_factory=dict)
+    latency_ms: dict[str, float] = field(default_factory=lambda: dict.fromkeys(
+        ("p50", "p99", "max"), math.nan))  # NaN (null in JSON): no tick ran
     safe_off: SafeOffReport | None = None
     record_dir: str | None = None
     start_um: tuple[float, float] | None = None

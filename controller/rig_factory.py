@@ -171,8 +171,7 @@ def _release(config: RigConfig, laser: CoboltLaser | None, aod: MPDSDeflector | 
     """Switch off, read back and close what was opened; switch swapped ports off in the
     protocol they answered. None in the report: that device's state is unknown."""
     report = SafeOffReport()
-    for kind, exc in failures.items():
-        report.errors.append(f"{kind}: {exc}")
+    report.errors.extend(str(exc) for exc in failures.values())
     if aod is not None:
         try:
             aod.set_rf(False)  # confirmed from the status

@@ -64,7 +64,7 @@ def summary_table(result: RunResult, config: RigConfig) -> str:
     def num(value: float | None, digits: int, unit: str) -> str:
         if value is None or (isinstance(value, float) and not math.isfinite(value)):
             return "-"
-        return f"{value:.{digits}f} {unit}"
+        return f"{value:.{digits}f} {unit}".rstrip()
 
     safe = result.safe_off
     rows = [
@@ -77,7 +77,7 @@ def summary_table(result: RunResult, config: RigConfig) -> str:
         ("steps / overruns / stale frames",
          f"{result.steps} / {result.overruns} / {result.stale_frames}"),
         ("tick compute p50 / p99 / max", " / ".join(
-            f"{result.latency_ms.get(k, math.nan):.2f}" for k in ("p50", "p99", "max")) + " ms"),
+            num(result.latency_ms.get(k), 2, "") for k in ("p50", "p99", "max")) + " ms"),
         ("laser and AOD", "off, read back" if safe and safe.confirmed else
          f"NOT CONFIRMED OFF ({'; '.join(safe.errors) if safe else 'safe-off did not run'})"),
         ("recording", result.record_dir or "-"),

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from types import TracebackType
 from typing import Self
 
-from hardware.errors import DeviceReplyError, HardwareError, WrongDeviceError
+from hardware.errors import DeviceReplyError, DeviceTimeoutError, HardwareError, WrongDeviceError
 from hardware.protocols import ChannelStatus
 from hardware.serial_port import Port, SerialSettings, SerialTransport, open_port
 
@@ -41,7 +41,12 @@ class MPDSDeflector:
                                   retries=retries)
         self._closed = False
         try:
-            self.product = self._query_line("q")
+            try:
+                self.product = self._query_line("q")
+            except DeviceTimeoutError as exc:  # a Cobolt laser frames its answer with CR LF
+                if not exc.received.lower().startswith((b"syntax error", b"ok")):
+                    raise
+                self.product = exc.received.decode("latin-1").strip()
             if self.product == "OK" or self.product.lower().startswith("syntax error"):
                 raise WrongDeviceError(f"{name}: answered {self.product!r} to 'q', as a Cobolt "
                                        "laser does, not an MPDS AOD driver: are the laser and "

@@ -44,7 +44,12 @@ class PortError(HardwareError):
 
 
 class DeviceTimeoutError(HardwareError):
-    """A device gave no complete reply within its timeout."""
+    """A device gave no complete reply within its timeout; ``received``: the bytes that did
+    arrive (a reply framed with another device's terminator, say)."""
+
+    def __init__(self, message: str, received: bytes = b"") -> None:
+        super().__init__(message)
+        self.received = received
 
 
 class DeviceReplyError(HardwareError):

@@ -23,6 +23,7 @@ from hardware.errors import (
     ConfigError,
     DeviceFaultError,
     DeviceReplyError,
+    DeviceTimeoutError,
     HardwareError,
     WrongDeviceError,
 )
@@ -146,7 +147,12 @@ class CoboltLaser(LaserBase):
 
     def _connect(self) -> None:
         # Off before anything else, whatever state the laser woke up in.
-        reply = self.io.query("@cobas 0")
+        try:
+            reply = self.io.query("@cobas 0")
+        except DeviceTimeoutError as exc:  # an MPDS driver frames its '?' with LF CR
+            if exc.received.strip() != b"?":
+                raise
+            reply = "?"
         if reply == "?":  # what an MPDS AOD driver answers to a command it does not know
             raise WrongDeviceError(f"{self.io.name}: answered '?' to '@cobas 0', as an MPDS "
                                    "AOD driver does, not a Cobolt laser: are the laser and AOD "

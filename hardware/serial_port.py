@@ -144,7 +144,7 @@ class SerialTransport:
         if not data.endswith(self.eol_in):
             raise DeviceTimeoutError(
                 f"{self.name}: no complete reply to {command!r} within "
-                f"{self.port.timeout} s (received {data!r})")
+                f"{self.port.timeout} s (received {data!r})", data)
         try:
             return data[: -len(self.eol_in)].decode("ascii").strip()
         except UnicodeDecodeError:
