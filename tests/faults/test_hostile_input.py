@@ -104,7 +104,7 @@ def files(tmp_path) -> dict[str, Path]:
 
 @pytest.mark.parametrize("which", ["/dev/null", "empty", "text", "", "tiny", "header"])
 def test_a_camera_that_is_no_recording_is_one_line(capsys, files, which):
-    source = files[which] if which in files else which
+    source = files.get(which, which)
     line = one_line(capsys, 2, ["--strategy", "onoff", "--camera", str(source)])
     assert str(source) in line or "camera" in line
 
@@ -226,7 +226,7 @@ def test_swapped_ports_are_said_and_both_devices_switched_off(capsys):
     laser.emitting, laser.power_w, aod.rf_on = True, 0.1, {1: True, 2: True}
     servers = [PtyServer(laser), PtyServer(aod)]
     try:
-        code, summary, err = run_json(capsys, ["--strategy", "onoff", "--laser-port",
+        code, summary, _ = run_json(capsys, ["--strategy", "onoff", "--laser-port",
                                                servers[1].path, "--aod-port", servers[0].path,
                                                "--json"])
     finally:
