@@ -420,5 +420,7 @@ def _fail(exc: BaseException, code: int, debug: bool = False) -> int:
     return code
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # python -m controller.cli: as the console script does
+    from controller.entry import main as console_script
+
+    sys.exit(console_script())

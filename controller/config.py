@@ -14,7 +14,14 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from hardware.calibration import PropulsionCalibration
 from hardware.errors import ConfigError
@@ -94,12 +101,12 @@ class StrategyConfig(BaseModel):
     alpha0_deg: float = Field(63.0, gt=0.0, le=180.0)
     v_max_um_s: float = Field(0.2, gt=0.0, le=1000.0)
 
-    @model_validator(mode="after")
-    def _known(self) -> StrategyConfig:
-        if self.name not in NAMES:
-            raise ValueError(f"unknown strategy {self.name!r}; choose one of: "
-                             f"{', '.join(NAMES)}")
-        return self
+    @field_validator("name")
+    @classmethod
+    def _known(cls, name: str) -> str:
+        if name not in NAMES:
+            raise ValueError(f"unknown strategy {name!r}; choose one of: {', '.join(NAMES)}")
+        return name
 
 
 class TargetConfig(BaseModel):

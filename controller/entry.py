@@ -16,15 +16,23 @@ from controller.signals import RunAborted, SignalGuard
 
 
 def main() -> int:
-    with SignalGuard() as guard:
-        try:
-            from controller.cli import main as command_line
+    # Installed for the rest of the process and never put back: a signal that arrives while
+    # the interpreter shuts down must not kill it (it is only remembered by then).
+    guard = SignalGuard().__enter__()
+    try:
+        from controller.cli import main as command_line
 
-            return command_line(guard=guard)
-        except RunAborted as exc:  # during the imports, before the command line took over
-            guard.shielded = True
-            print(f"navctl: interrupted by {exc}", file=sys.stderr)
-            return 143 if exc.signum == signal.SIGTERM else 130
+        return command_line(guard=guard)
+    except RunAborted as exc:  # during the imports, before the command line took over
+        print(f"navctl: interrupted by {exc}", file=sys.stderr)
+        return 143 if exc.signum == signal.SIGTERM else 130
+    finally:
+        # From here on a signal changes nothing: the exit code is decided. Ignore it, so that
+        # one arriving while the interpreter shuts down (which puts back the default handlers)
+        # does not kill the process on its way out.
+        guard.shielded = True
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
 
 
 if __name__ == "__main__":

@@ -16,10 +16,11 @@
 
 Files are written to a temporary name and renamed (``os.replace``), so a crash never leaves a
 half-written ``run.json``, frame or summary; ``steps.jsonl`` is appended and flushed every tick,
-so a SIGKILL loses at most the tick in flight (a torn last line is skipped on reading); the
-frame writer is normally done long before the next tick, so at most that tick's frame is lost
-too. Power loss can lose what the OS had not yet written: ``fsync`` is not called every tick,
-it costs milliseconds.
+so a SIGKILL loses at most the tick in flight (a torn last line is skipped on reading). Frames
+are written behind the steps: a SIGKILL also loses the frames still queued for the writer, at
+most ``FRAME_QUEUE`` (8) and usually none or one, always the last ones; their steps remain and
+replay counts their frames as missing. Power loss can lose what the OS had not yet written:
+``fsync`` is not called every tick, it costs milliseconds.
 """
 
 from __future__ import annotations
@@ -90,12 +91,19 @@ def prepare_root(root: Path, flag: str = "--record") -> None:
                           f"({exc.strerror or exc})") from None
 
 
+#: Frames that may wait for the writer thread; a SIGKILL loses at most these and the tick in
+#: flight (their steps are in steps.jsonl; replay counts their frames as missing). When the
+#: disk falls this far behind, the loop waits for it.
+FRAME_QUEUE = 8
+
+
 class _FrameWriter(threading.Thread):
     """Writes queued frames to their files, each to a temporary name then renamed."""
 
     def __init__(self) -> None:
         super().__init__(name="frame-writer", daemon=True)
-        self.queue: queue.Queue[tuple[Path, NDArray[Any]] | None] = queue.Queue(maxsize=8)
+        self.queue: queue.Queue[tuple[Path, NDArray[Any]] | None] = queue.Queue(
+            maxsize=FRAME_QUEUE)
         self.write_s: list[float] = []
         self.failed: str | None = None
         self.start()

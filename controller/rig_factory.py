@@ -10,9 +10,10 @@ follows the commanded intensity.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,7 +21,7 @@ from typing import Any
 from controller.config import RigConfig
 from controller.loop import ControlLoop
 from controller.recording import Recorder
-from controller.signals import SignalGuard
+from controller.signals import RunAborted, SignalGuard
 from hardware.aod import MPDSDeflector
 from hardware.cameras import FileCamera, OpenCVCamera
 from hardware.errors import ConfigError, HardwareError, WrongDeviceError
@@ -135,16 +136,21 @@ def build_rig(config: RigConfig, guard: SignalGuard | None = None) -> Rig:
     aod: MPDSDeflector | None = None
     failures: dict[str, BaseException] = {}
     try:
-        for kind, opener in (("laser", _open_laser), ("AOD", _open_aod)):
-            try:
-                device = opener(config, sim, clock, sleep)
-            except (HardwareError, ConfigError, ValueError) as exc:
-                failures[kind] = exc
-                continue
-            if kind == "laser":
-                laser = device  # type: ignore[assignment]
-            else:
-                aod = device  # type: ignore[assignment]
+        # A device's connect (off, read back) is never cut short by a signal: one that comes
+        # meanwhile is remembered and stops the start once both devices are open, and off.
+        with _shielded(guard):
+            for kind, opener in (("laser", _open_laser), ("AOD", _open_aod)):
+                try:
+                    device = opener(config, sim, clock, sleep)
+                except (HardwareError, ConfigError, ValueError) as exc:
+                    failures[kind] = exc
+                    continue
+                if kind == "laser":
+                    laser = device  # type: ignore[assignment]
+                else:
+                    aod = device  # type: ignore[assignment]
+        if guard is not None and guard.received is not None:
+            raise RunAborted(guard.received)
         if not failures:
             assert laser is not None and aod is not None
             illumination = Illumination(laser, aod, config.optics,
@@ -166,12 +172,28 @@ def build_rig(config: RigConfig, guard: SignalGuard | None = None) -> Rig:
     raise StartFailed(cause, report) from cause
 
 
+@contextlib.contextmanager
+def _shielded(guard: SignalGuard | None) -> Iterator[None]:
+    """Signals are only remembered inside (the guard as it was afterwards)."""
+    if guard is None:
+        yield
+        return
+    was, guard.shielded = guard.shielded, True
+    try:
+        yield
+    finally:
+        guard.shielded = was
+
+
 def _release(config: RigConfig, laser: CoboltLaser | None, aod: MPDSDeflector | None,
              failures: dict[str, BaseException]) -> SafeOffReport:
     """Switch off, read back and close what was opened; switch swapped ports off in the
     protocol they answered. None in the report: that device's state is unknown."""
     report = SafeOffReport()
     report.errors.extend(str(exc) for exc in failures.values())
+    for kind, device in (("laser", laser), ("AOD", aod)):
+        if device is None and kind not in failures:
+            report.errors.append(f"{kind}: never opened (the start ended before it)")
     if aod is not None:
         try:
             aod.set_rf(False)  # confirmed from the status

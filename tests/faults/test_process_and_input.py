@@ -19,7 +19,7 @@ import pytest
 
 from controller.cli import main
 from controller.loop import RunState
-from controller.recording import read_steps
+from controller.recording import FRAME_QUEUE, read_steps
 from sim_camera.devices import PtyServer, SimCobolt
 from sim_camera.render import ParticleView
 from tests.controller.helpers import make_loop
@@ -27,7 +27,7 @@ from tests.controller.helpers import make_loop
 SMALL_RIG = "[sim]\nwidth_px = 256\nheight_px = 192\nstart_px = [60.0, 96.0]\n"
 
 
-def test_sigkill_leaves_a_recording_readable_up_to_the_last_full_tick(tmp_path):
+def test_sigkill_leaves_a_recording_readable_up_to_the_last_full_tick(tmp_path, capsys):
     rig = tmp_path / "rig.toml"
     rig.write_text(SMALL_RIG)
     cmd = [sys.executable, "-m", "controller.cli", "--strategy", "onoff", "--realtime",
@@ -52,10 +52,16 @@ def test_sigkill_leaves_a_recording_readable_up_to_the_last_full_tick(tmp_path):
     assert len(steps) >= 40 and [s["tick"] for s in steps] == list(range(len(steps)))
     frames = {p.name for p in (run_dir / "frames").glob("*.tif")}
     missing = [s["tick"] for s in steps if f"{s['tick']:06d}.tif" not in frames]
-    assert missing in ([], [steps[-1]["tick"]])  # at most the tick in flight
+    # at most the frames still queued for the writer (FRAME_QUEUE) and the one in flight,
+    # all at the end: every frame before them is on disk, whole
+    assert missing == [s["tick"] for s in steps[len(steps) - len(missing):]]
+    assert len(missing) <= FRAME_QUEUE + 1
     assert not (run_dir / "summary.json").exists()
-    # The crashed run still replays, decision for decision.
+    # The crashed run still replays, decision for decision, and counts the lost frames.
     assert main(["replay", str(run_dir), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["decisions"]["missing_frames"] == len(missing)
+    assert summary["decisions"]["mismatched"] == 0
 
 
 def test_a_laser_that_starts_refusing_mid_run_gives_one_line_per_problem(capsys, tmp_path):
