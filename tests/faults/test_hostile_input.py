@@ -303,3 +303,34 @@ def test_after_a_gap_of_deleted_frames_replay_finds_the_particle_again(capsys, t
     summary = replay_of(capsys, run)
     assert summary["decisions"]["missing_frames"] == 40
     assert summary["found"] == summary["frames"] == result.steps - 40
+
+
+@pytest.mark.parametrize("what", ["png", "binary", "summary"])
+def test_plot_of_a_file_it_cannot_plot_is_one_line_saying_what_it_reads(capsys, tmp_path,
+                                                                      run_dir, what):
+    path = {"png": tmp_path / "image.png", "binary": tmp_path / "blob.bin",
+            "summary": run_dir / "summary.json"}[what]
+    if what == "png":
+        cv2.imwrite(str(path), np.full((32, 32), 200, np.uint8))
+    elif what == "binary":
+        path.write_bytes(bytes(range(256)))
+    line = one_line(capsys, 2, ["plot", str(path), "--out", str(tmp_path / "plots")])
+    assert "navctl plot reads" in line
+
+
+def test_calibrate_orientation_reads_a_recording_of_a_free_particle(capsys, tmp_path):
+    from sim_camera.render import CameraModel, ParticleView, Renderer
+
+    renderer = Renderer(CameraModel(96, 96), rng=np.random.default_rng(2))
+    frames = [renderer.render([ParticleView(48 + 0.2 * k, 48.0, 0.05 * k, 0.02 * k)])
+              for k in range(40)]
+    path = tmp_path / "free.tif"
+    tifffile.imwrite(path, np.stack(frames), photometric="minisblack")
+    out = tmp_path / "orientation.json"
+    assert main(["calibrate", "orientation", str(path), "--pixel-size-um", "0.305",
+                 "--period", "0.5", "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert 0.5 < summary["in_plane_p_px"] < 3.0 and out.is_file()
+    tifffile.imwrite(tmp_path / "short.tif", np.stack(frames[:3]), photometric="minisblack")
+    assert "at least 10 frames" in one_line(capsys, 2, ["calibrate", "orientation",
+                                                        str(tmp_path / "short.tif")])
