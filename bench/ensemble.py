@@ -49,7 +49,7 @@ def scalar_rate(runs: int, seed: int) -> tuple[float, int]:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
     parser.add_argument("--runs", type=int, default=600)
     parser.add_argument("--scalar-runs", type=int, default=30)
     parser.add_argument("--repeats", type=int, default=3)

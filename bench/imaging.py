@@ -44,7 +44,7 @@ def latencies_ms(frames: list[Any], fn: Callable[[Any], object], repeats: int = 
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
     parser.add_argument("--frames", type=int, default=400)
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "imaging.json")
     args = parser.parse_args()

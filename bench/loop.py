@@ -72,7 +72,7 @@ def one_run(frames: str, ticks: int, realtime: bool, root: Path | None) -> dict[
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
     parser.add_argument("--ticks", type=int, default=2000)
     parser.add_argument("--realtime-s", type=float, default=120.0)
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "loop.json")

@@ -96,7 +96,7 @@ def realtime_run(seconds: float) -> dict[str, Any]:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
     parser.add_argument("--runs", type=int, default=100)
     parser.add_argument("--realtime-s", type=float, default=1800.0)
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "soak.json")

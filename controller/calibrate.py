@@ -40,10 +40,11 @@ from controller.calibration_files import FORMAT
 from controller.output import json_safe
 from controller.recording import read_json_object, read_steps, versions
 from hardware.calibration import PropulsionCalibration
-from hardware.errors import CameraTimeoutError, InputFileError
+from hardware.errors import CameraTimeoutError, InputFileError, NavctlError
 from hardware.illumination import Illumination
 from hardware.protocols import Camera
 from imaging import Tracker, in_plane_p_len_px
+from strategies.laws import onoff_law
 
 FloatArray = NDArray[np.float64]
 
@@ -98,6 +99,14 @@ def msd_fit(track: Track, max_lag: int = 20) -> tuple[float, float]:
 
 @dataclass
 class Level:
+    """One intensity level: the speed measured there, and how the measurement went.
+
+    ``frames`` were taken (fewer than ``planned_frames`` when the level was cut short because
+    the particle neared the field's edge), ``found`` of them with the particle; a level is
+    ``usable`` when the particle was found in at least half of the frames taken and they give
+    at least ``MIN_STEPS`` steps. ``return_s``: how long the particle was steered back to the
+    middle of the field before the level."""
+
     intensity_w_mm2: float
     speed_um_s: float
     speed_se_um_s: float
@@ -106,6 +115,36 @@ class Level:
     found: int
     msd_speed_um_s: float
     msd_d_t_um2_s: float
+    planned_frames: int = 0
+    cut_short: bool = False
+    return_s: float = 0.0
+
+    @property
+    def usable(self) -> bool:
+        return self.found >= 0.5 * max(self.frames, 1) and self.steps >= MIN_STEPS
+
+    def note(self) -> str:
+        """What went wrong at this level, or ''."""
+        notes = []
+        if self.found < 0.5 * max(self.frames, 1):
+            notes.append(f"particle lost: found in {self.found} of {self.frames} frames")
+        elif self.steps < MIN_STEPS:
+            notes.append(f"only {self.steps} usable steps (at least {MIN_STEPS})")
+        if self.cut_short:
+            notes.append(f"cut short at the field's edge after {self.frames} of "
+                         f"{self.planned_frames} frames")
+        return "; ".join(notes)
+
+
+#: Fewest steps (particle found in two successive frames) for a level's speed to count.
+MIN_STEPS = 60
+#: Fewest usable levels for a fit (the threshold and the slope need at least two above the
+#: threshold and one to anchor the hinge).
+MIN_LEVELS = 3
+
+
+class CalibrationError(NavctlError):
+    """The measurement cannot give a calibration (exit 1); the message says why."""
 
 
 @dataclass
@@ -155,52 +194,151 @@ def fit_hinge(intensity: Sequence[float], speed: Sequence[float],
     return threshold, k, float(math.sqrt(cov[0, 0])), float(math.sqrt(cov[1, 1]))
 
 
+@dataclass(frozen=True)
+class Field:
+    """The camera's field (px) and the rules that keep the particle inside it: a level is cut
+    short when the particle comes within ``edge_px`` of an edge, and before each level the
+    particle is steered back to within ``home_px`` of the middle when it is farther than
+    ``leave_px`` from it."""
+
+    width_px: int
+    height_px: int
+
+    @property
+    def centre_px(self) -> tuple[float, float]:
+        return (self.width_px - 1) / 2, (self.height_px - 1) / 2
+
+    @property
+    def edge_px(self) -> float:
+        return 0.08 * min(self.width_px, self.height_px)
+
+    @property
+    def home_px(self) -> float:
+        return 0.08 * min(self.width_px, self.height_px)
+
+    @property
+    def leave_px(self) -> float:
+        return 0.2 * min(self.width_px, self.height_px)
+
+    def near_edge(self, x_px: float, y_px: float) -> bool:
+        return min(x_px, y_px, self.width_px - 1 - x_px, self.height_px - 1 - y_px) < self.edge_px
+
+    def from_centre(self, x_px: float, y_px: float) -> float:
+        cx, cy = self.centre_px
+        return math.hypot(x_px - cx, y_px - cy)
+
+
 def measure_levels(
     camera: Camera, illumination: Illumination, tracker: Tracker,
     intensities: Sequence[float], dwell_s: float, period_s: float, pixel_size_um: float,
     in_plane_p_px: float, clock: Callable[[], float], sleep: Callable[[float], None],
     settle_s: float = 5.0, progress: Callable[[int, int], None] | None = None,
+    return_timeout_s: float = 3600.0,
 ) -> list[Level]:
-    """Hold each intensity for ``settle_s`` + ``dwell_s`` and estimate the speed there."""
+    """Hold each intensity for ``settle_s`` + ``dwell_s`` and estimate the speed there, as a
+    careful experimenter would: the particle is steered back to the middle of the field
+    between levels (OnOff at the highest level's intensity), and a level is cut short when it
+    nears the edge, so that no level loses its frames to a particle that left the field."""
     levels = []
+    field: Field | None = None
+    steer_intensity = max(intensities)
     for n, intensity in enumerate(intensities):
-        illumination.set_intensity_w_mm2(intensity)
         frames = round((settle_s + dwell_s) / period_s) + 1
         skip = round(settle_s / period_s)
+        returned = 0.0
+        if field is not None:
+            returned = steer_home(camera, illumination, tracker, field, steer_intensity,
+                                  period_s, in_plane_p_px, clock, sleep, return_timeout_s)
+        illumination.set_intensity_w_mm2(intensity)
         r = np.full((frames, 2), np.nan)
         p = np.full((frames, 2), np.nan)
-        found = 0
+        found = taken = 0
+        cut_short = False
         start = clock()
         for k in range(frames):
             deadline = start + k * period_s
             if clock() < deadline:
                 sleep(deadline - clock())
+            taken = k + 1
             try:
                 frame = camera.grab()
             except CameraTimeoutError:
                 continue
+            if field is None:
+                field = Field(frame.image.shape[1], frame.image.shape[0])
             d = tracker.update(frame.image)
             illumination.check()
             if d.found:
                 found += k >= skip
                 r[k] = (d.x_px * pixel_size_um, d.y_px * pixel_size_um)
                 p[k] = (d.px_px / in_plane_p_px, d.py_px / in_plane_p_px)
-        track = Track(r[skip:], p[skip:], period_s)
+                if k > skip and field.near_edge(d.x_px, d.y_px):
+                    cut_short = True
+                    break
+        track = Track(r[skip:taken], p[skip:taken], period_s)
         v, se, steps = speed_along_p(track)
         v_msd, d_t = msd_fit(track)
-        levels.append(Level(float(intensity), v, se, steps, frames - skip, found, v_msd, d_t))
+        levels.append(Level(float(intensity), v, se, steps, max(taken - skip, 0), found, v_msd,
+                            d_t, frames - skip, cut_short, returned))
         if progress is not None:
             progress(n + 1, len(intensities))
     return levels
 
 
+def steer_home(camera: Camera, illumination: Illumination, tracker: Tracker, field: Field,
+               intensity: float, period_s: float, in_plane_p_px: float,
+               clock: Callable[[], float], sleep: Callable[[float], None],
+               timeout_s: float) -> float:
+    """Steer the particle back to the middle of the field with the OnOff law (63°) when it is
+    far from it; returns the time it took (0 when it was close enough). Blanked when done,
+    when the particle is not seen, and when the time is up."""
+    start = clock()
+    k = 0
+    while clock() - start < timeout_s:
+        deadline = start + k * period_s
+        if clock() < deadline:
+            sleep(deadline - clock())
+        k += 1
+        try:
+            frame = camera.grab()
+        except CameraTimeoutError:
+            illumination.set_intensity_w_mm2(0.0)
+            continue
+        d = tracker.update(frame.image)
+        illumination.check()
+        if not d.found:
+            illumination.set_intensity_w_mm2(0.0)
+            continue
+        distance = field.from_centre(d.x_px, d.y_px)
+        if (k == 1 and distance <= field.leave_px) or distance <= field.home_px:
+            break
+        cx, cy = field.centre_px
+        on = onoff_law(d.x_px, d.y_px, d.px_px / in_plane_p_px, d.py_px / in_plane_p_px,
+                       d.x_px, d.y_px, cx, cy, 1.0, math.radians(63.0), 0.0) > 0
+        illumination.set_intensity_w_mm2(intensity if on else 0.0)
+    illumination.set_intensity_w_mm2(0.0)
+    return clock() - start if k > 1 else 0.0
+
+
 def fit_levels(levels: Sequence[Level]) -> PropulsionFit:
-    threshold, k, threshold_se, k_se = fit_hinge(
-        [lv.intensity_w_mm2 for lv in levels], [lv.speed_um_s for lv in levels],
-        [lv.speed_se_um_s for lv in levels])
-    top = max(lv.intensity_w_mm2 for lv in levels)
+    """Fit the usable levels (the others are kept in the result, flagged). The calibration's
+    maximum intensity is the highest *usable* level: the fit says nothing beyond it."""
+    usable = [lv for lv in levels if lv.usable]
+    if len(usable) < MIN_LEVELS:
+        lost = "; ".join(f"{lv.intensity_w_mm2:g} W/mm²: {lv.note()}" for lv in levels
+                         if not lv.usable)
+        raise CalibrationError(f"only {len(usable)} of {len(levels)} levels are usable, at "
+                               f"least {MIN_LEVELS} are needed ({lost})")
+    try:
+        threshold, k, threshold_se, k_se = fit_hinge(
+            [lv.intensity_w_mm2 for lv in usable], [lv.speed_um_s for lv in usable],
+            [lv.speed_se_um_s for lv in usable])
+    except ValueError as exc:
+        raise CalibrationError(str(exc)) from None
+    top = max(lv.intensity_w_mm2 for lv in usable)
     if top <= threshold:
-        raise ValueError(f"every level is below the fitted threshold {threshold:.3f} W/mm²")
+        raise CalibrationError(f"every usable level is below the fitted threshold "
+                               f"{threshold:.3f} W/mm²; use higher intensities")
     return PropulsionFit(threshold, k, threshold_se, k_se, top, list(levels))
 
 
@@ -218,7 +356,8 @@ def write_propulsion(fit: PropulsionFit, path: Path, rig: str, dwell_s: float) -
         "threshold_se_w_mm2": fit.threshold_se_w_mm2,
         "slope_se_um_s_per_w_mm2": fit.slope_se_um_s_per_w_mm2,
         "max_intensity_w_mm2": fit.max_intensity_w_mm2,
-        "dwell_s": dwell_s, "levels": [asdict(lv) for lv in fit.levels]}
+        "dwell_s": dwell_s,
+        "levels": [asdict(lv) | {"usable": lv.usable, "note": lv.note()} for lv in fit.levels]}
     path.write_text(json.dumps(json_safe(data), indent=2))
     return path
 

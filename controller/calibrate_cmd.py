@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -59,10 +60,11 @@ def propulsion(args: argparse.Namespace) -> int:
             report = rig.illumination.safe_off()
             rig.camera.close()
             rig.close()
-    try:
-        fit = fit_levels(levels)
-    except ValueError as exc:
-        raise InputFileError(f"navctl calibrate propulsion: {exc}") from None
+    for lv in levels:  # the operator hears of a level that went wrong, whatever comes next
+        if lv.note():
+            print(f"navctl: warning: level {lv.intensity_w_mm2:g} W/mm²: {lv.note()}"
+                  f"{'' if lv.usable else ' (not used in the fit)'}", file=sys.stderr)
+    fit = fit_levels(levels)  # CalibrationError (exit 1) with too few usable levels
     out = Path(args.out)
     write_propulsion(fit, out, rig="simulated" if config.all_simulated_devices else "rig",
                      dwell_s=args.dwell)
@@ -72,7 +74,9 @@ def propulsion(args: argparse.Namespace) -> int:
         "slope_se_um_s_per_w_mm2": fit.slope_se_um_s_per_w_mm2,
         "max_intensity_w_mm2": fit.max_intensity_w_mm2, "file": str(out),
         "levels": [{"intensity_w_mm2": lv.intensity_w_mm2, "speed_um_s": lv.speed_um_s,
-                    "speed_se_um_s": lv.speed_se_um_s, "found": lv.found, "frames": lv.frames}
+                    "speed_se_um_s": lv.speed_se_um_s, "found": lv.found, "frames": lv.frames,
+                    "planned_frames": lv.planned_frames, "usable": lv.usable,
+                    "note": lv.note(), "return_s": lv.return_s}
                    for lv in levels],
         "safe_off": report.as_dict(),
     }
@@ -84,7 +88,9 @@ def propulsion(args: argparse.Namespace) -> int:
               f"µm/s per W/mm²; written to {out}")
         for lv in levels:
             print(f"  I {lv.intensity_w_mm2:.3f} W/mm²: v {lv.speed_um_s:.4f} ± "
-                  f"{lv.speed_se_um_s:.4f} µm/s ({lv.found}/{lv.frames} frames)")
+                  f"{lv.speed_se_um_s:.4f} µm/s ({lv.found}/{lv.frames} frames"
+                  f"{', ' + lv.note() if lv.note() else ''}"
+                  f"{', NOT USED' if not lv.usable else ''})")
     return EXIT_OK
 
 

@@ -188,22 +188,26 @@ def _add_analyze(sub: Any) -> None:
     p.set_defaults(command="controller.analyze_cmd:main")
 
 
-def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True) -> None:
+def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True,
+                   steering: bool = True) -> None:
+    """The flags of a run; without ``steering`` (a calibration) only those of the rig."""
     p.add_argument("--config", metavar="FILE", help="a rig.toml (see rig.example.toml)")
-    p.add_argument("--strategy", type=strategy_name, help=f"one of: {', '.join(NAMES)}")
-    p.add_argument("--alpha0", type=number, metavar="DEG",
-                   help="cone half-angle in degrees, (0, 180]; MinDev uses it for its OnOff "
-                   "case, off and always-on ignore it (default 63)")
-    p.add_argument("--distance", type=number, metavar="UM",
-                   help="target distance from the start in µm (default 30)")
+    if steering:
+        p.add_argument("--strategy", type=strategy_name, help=f"one of: {', '.join(NAMES)}")
+        p.add_argument("--alpha0", type=number, metavar="DEG",
+                       help="cone half-angle in degrees, (0, 180]; MinDev uses it for its "
+                       "OnOff case, off and always-on ignore it (default 63)")
+        p.add_argument("--distance", type=number, metavar="UM",
+                       help="target distance from the start in µm (default 30)")
     p.add_argument("--laser-port", metavar="URL",
                    help="the laser's serial port (a device path or pyserial URL); given, the "
                    "laser is real, else simulated")
     p.add_argument("--aod-port", metavar="URL", help="the AOD driver's serial port, likewise")
     p.add_argument("--camera", metavar="SOURCE",
                    help="sim | opencv:N | a recording to play as if live (default sim)")
-    p.add_argument("--max-duration", type=number, metavar="S",
-                   help="time limit in s, at most a week (default 21600)")
+    if steering:
+        p.add_argument("--max-duration", type=number, metavar="S",
+                       help="time limit in s, at most a week (default 21600)")
     p.add_argument("--period", type=number, metavar="S",
                    help="sampling period in s, 0.01 to 60 (default 0.5)")
     p.add_argument("--seed", type=integer, help="seed of the simulated rig (default 0)")
@@ -285,7 +289,7 @@ def _add_calibrate(sub: Any) -> None:
                       help=f"time at each level, after 5 s to settle (default {DEFAULT_DWELL_S:g})")
     prop.add_argument("--out", metavar="FILE", default="propulsion-calibration.json",
                       help="the calibration file to write (default ./propulsion-calibration.json)")
-    _add_run_flags(prop, for_run=False)
+    _add_run_flags(prop, for_run=False, steering=False)
     prop.add_argument("--json", action="store_true", help="print one JSON object")
     prop.set_defaults(command="controller.calibrate_cmd:propulsion")
     orient = kinds.add_parser(

@@ -261,7 +261,9 @@ def read_toml(path: Path) -> dict[str, Any]:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
     except FileNotFoundError:
-        raise ConfigError(f"config file {str(path)!r} does not exist") from None
+        hint = (" (start from the example: cp rig.example.toml rig.toml)"
+                if path.name == "rig.toml" else "")
+        raise ConfigError(f"config file {str(path)!r} does not exist{hint}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"config file {str(path)!r} cannot be read: {exc}") from None
     except tomllib.TOMLDecodeError as exc:

@@ -15,7 +15,9 @@ track -> pixels to µm -> strategy (or v = 0 when the particle is not seen, its 
 unknown, or it has arrived) -> calibration -> illumination -> record -> end conditions: inside
 the target circle (REACHED), the time limit (TIMEOUT), unseen for ``lost_timeout_s`` (LOST).
 A particle not seen blanks the beam at once. Monotonic timestamps of grab, analysis, decision
-and actuation are recorded with every step.
+and actuation (on the run's clock, virtual in a simulated run) are recorded with every step,
+and beside them ``stage_ms``: the compute time each stage took, measured (perf_counter), so a
+virtual-time recording still says where a tick's time goes.
 
 Teardown on every path (normal end, exception, SIGINT/SIGTERM as :class:`RunAborted`, device
 error): the illumination's safe-off (AOD RF off, laser off, read back, logged), then the camera
@@ -387,11 +389,13 @@ class ControlLoop:
         t_start = self.clock()
         frame = self._fresh_frame()
         t_grab = self.clock()
+        p_grab = self.perf()
         if self._prev is not None:  # the light of the last tick shone until now
             self.energy_j_mm2 += self._prev[1] * (t_grab - self._prev[0])
         detection = self.tracker.update(frame.image) if frame is not None else None
         window = self.tracker.window if frame is not None else None
         t_analysis = self.clock()
+        p_analysis = self.perf()
         decision = self.decider.decide(detection)
         r, p, speed, note = decision.r_um, decision.p, decision.speed_um_s, decision.note
         end: tuple[RunState, str] | None = None
@@ -408,23 +412,28 @@ class ControlLoop:
                                   f"{t_grab - self._last_seen_t:.1f} s ({note})")
         intensity = float(self.calibration.intensity_w_mm2(speed))  # refuses NaN/negative
         t_decision = self.clock()
+        p_decision = self.perf()
         commanded = self.illumination.set_intensity_w_mm2(intensity)
         self.illumination.check()
         t_actuation = self.clock()
-        self.latencies_ms.append((self.perf() - start) * 1e3)
+        p_actuation = self.perf()
+        self.latencies_ms.append((p_actuation - start) * 1e3)
+        stage_ms = {name: round((b - a) * 1e3, 4) for name, a, b in (
+            ("grab", start, p_grab), ("analysis", p_grab, p_analysis),
+            ("decision", p_analysis, p_decision), ("actuation", p_decision, p_actuation))}
         self._prev = (t_grab, commanded)
         self.steps += 1
         elapsed = t_grab - self._t0
         if end is None and elapsed >= self.config.max_duration_s:
             end = (RunState.TIMEOUT, f"time limit of {self.config.max_duration_s:g} s")
         self._record(k, frame, detection, window, r, p, speed, commanded, note,
-                     (deadline, t_start, t_grab, t_analysis, t_decision, t_actuation))
+                     (deadline, t_start, t_grab, t_analysis, t_decision, t_actuation), stage_ms)
         return end
 
     def _record(self, k: int, frame: Frame | None, d: Detection | None,
                 window: tuple[int, int, int, int] | None, r: np.ndarray | None,
                 p: np.ndarray | None, speed: float, intensity: float, note: str,
-                times: tuple[float, ...]) -> None:
+                times: tuple[float, ...], stage_ms: dict[str, float]) -> None:
         assert self.r_t is not None and self.merit is not None
         deadline, t_start, t_grab, t_analysis, t_decision, t_actuation = times
         step: dict[str, Any] = {
@@ -436,7 +445,8 @@ class ControlLoop:
             "px_px": d.px_px if d else None, "py_px": d.py_px if d else None,
             "window": list(window) if window is not None else None,
             "v_um_s": speed, "intensity_w_mm2": intensity, "note": note,
-            "compute_ms": self.latencies_ms[-1], "overruns": self.overruns,
+            "compute_ms": self.latencies_ms[-1], "stage_ms": stage_ms,
+            "overruns": self.overruns,
         }
         if r is not None and p is not None:
             step |= {"x_um": float(r[0]), "y_um": float(r[1]), "p_x": float(p[0]),

@@ -16,6 +16,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
+from matplotlib.collections import LineCollection
 from matplotlib.patches import Circle
 
 Row = Mapping[str, Any]
@@ -48,17 +49,31 @@ def merit_curves(
     marks: Mapping[str, Sequence[float]] | None = None,
     log_x: bool = False,
     title: str | None = None,
+    arrived: bool = False,
 ) -> Path:
-    """One panel per figure of merit, one line per series, against ``x_key``.
+    """One panel per figure of merit (two columns), one line per series, against ``x_key``;
+    with ``arrived`` a last panel gives the fraction of runs that arrived.
 
-    ``error`` is "sem" (standard error bars) or "std" (a shaded standard deviation band).
-    ``marks`` draws dashed vertical lines, e.g. {"paper": [63, 76]}.
+    ``error`` is "sem" (error bars: the standard error of the mean over the arrived runs) or
+    "std" (a shaded band of one standard deviation); the axis label says which. ``marks``
+    draws dashed vertical lines, e.g. {"paper": [63, 76]}.
     """
-    fig, axes = plt.subplots(1, len(y_keys), figsize=(4.6 * len(y_keys), 3.6), squeeze=False)
-    for ax, key in zip(axes[0], y_keys, strict=True):
-        for label, rows in series.items():
-            ordered = sorted(rows, key=lambda r: r[x_key])
+    keys = [*y_keys, "arrived_fraction"] if arrived else list(y_keys)
+    cols = 1 if len(keys) == 1 else 2
+    rows = -(-len(keys) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.6 * cols, 3.4 * rows + 0.4),
+                             squeeze=False)
+    spread = "± SE" if error == "sem" else "band: ± std"
+    for ax, key in zip(axes.flat, keys, strict=False):
+        for label, rows_ in series.items():
+            ordered = sorted(rows_, key=lambda r: r[x_key])
             x = [r[x_key] for r in ordered]
+            if key == "arrived_fraction":
+                frac = [100 * r["arrived_fraction"] for r in ordered]
+                se = [100 * math.sqrt(max(f / 100 * (1 - f / 100), 0.0) / max(r["runs"], 1))
+                      for f, r in zip(frac, ordered, strict=True)]
+                ax.errorbar(x, frac, yerr=se, fmt="-o", ms=3, capsize=2, label=label)
+                continue
             mean = [_stat(r, key)[0] for r in ordered]
             if error == "std":
                 std = [_stat(r, key)[1] for r in ordered]
@@ -74,56 +89,67 @@ def merit_curves(
                 ax.axvline(value, ls=style, color="0.4", lw=1)
             ax.plot([], [], ls=style, color="0.4", label=name)
         ax.set_xlabel(x_label)
-        ax.set_ylabel(FIGURES.get(key, key))
+        ax.set_ylabel("arrived (%, ± binomial SE)" if key == "arrived_fraction" else
+                      f"{FIGURES.get(key, key)}, mean {spread}")
         if log_x:
             ax.set_xscale("log")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
+    for ax in list(axes.flat)[len(keys):]:
+        ax.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=min(len(labels), 4),
+               frameon=False)
+    n_runs = sorted({r["runs"] for rows_ in series.values() for r in rows_})
+    fig.suptitle((title + "\n" if title else "") + f"N = {', '.join(map(str, n_runs))} runs "
+                 "per point; figures over the runs that arrived", fontsize=10)
+    fig.tight_layout(rect=(0, 0.06 + 0.02 * (len(labels) > 4), 1, 1))
     return _save(fig, path)
 
 
 def fingerprint(rows: Sequence[Row], labels: Sequence[str], path: Path, title: str) -> Path:
-    """Grouped bars of T, D, E, S, each divided by its mean over the strategies (the paper's
-    fingerprint figures)."""
+    """Grouped bars of T, D, E, S, each divided by its mean over the strategies of the same
+    distance (the paper's fingerprint figures): one panel per distance."""
     keys = list(FIGURES)
-    means = {k: [_stat(r, k)[0] for r in rows] for k in keys}
-    norm = {k: [v / (sum(vals) / len(vals)) for v in vals] for k, vals in means.items()}
-    fig, ax = plt.subplots(figsize=(7.5, 3.6))
-    width = 0.8 / len(rows)
-    for j, label in enumerate(labels):
-        ax.bar([i + (j - (len(rows) - 1) / 2) * width for i in range(len(keys))],
-               [norm[k][j] for k in keys], width, label=label)
-    ax.axhline(1.0, color="0.3", lw=1)
-    ax.set_xticks(range(len(keys)), [FIGURES[k].split(" ")[0] for k in keys])
-    ax.set_ylabel("value / mean over strategies")
-    ax.set_title(title)
-    ax.legend(fontsize=8, ncol=min(len(rows), 3))
+    distances = sorted({r["distance_um"] for r in rows})
+    fig, axes = plt.subplots(1, len(distances), figsize=(6.2 * len(distances), 4.2),
+                             squeeze=False)
+    for ax, distance in zip(axes[0], distances, strict=True):
+        group = [(r, lab) for r, lab in zip(rows, labels, strict=True)
+                 if r["distance_um"] == distance]
+        means = {k: [_stat(r, k)[0] for r, _ in group] for k in keys}
+        width = 0.8 / len(group)
+        for j, (_, label) in enumerate(group):
+            values = [means[k][j] / (sum(means[k]) / len(means[k])) for k in keys]
+            ax.bar([i + (j - (len(group) - 1) / 2) * width for i in range(len(keys))], values,
+                   width, label=label)
+        ax.axhline(1.0, color="0.3", lw=1)
+        ax.set_xticks(range(len(keys)), ["T (time)", "D (deviation)", "E (energy)",
+                                         "S (path)"])
+        ax.set_ylabel("value / mean over the strategies at this l")
+        ax.set_title(f"l = {distance:g} µm")
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.12),
+                  ncol=min(len(group), 3), frameon=False)
+        ax.grid(alpha=0.3, axis="y")
+    fig.suptitle(f"{title} (below 1 is better)", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 
 
-def xy_lines(
-    series: Mapping[str, tuple[Sequence[float], Sequence[float]]],
-    path: Path,
-    *,
-    x_label: str,
-    y_label: str,
-    title: str | None = None,
-    log_y: bool = False,
-) -> Path:
-    """Plain lines, one per series: {label: (x, y)}."""
-    fig, ax = plt.subplots(figsize=(5.5, 3.8))
-    for label, (x, y) in series.items():
-        ax.plot(x, y, "-o", ms=3, label=label)
-    ax.set_xlabel(x_label)
-    ax.set_ylabel(y_label)
-    if log_y:
-        ax.set_yscale("log")
-    if title:
-        ax.set_title(title)
+def arrival(series: Mapping[str, Sequence[Row]], path: Path, *, title: str) -> Path:
+    """The fraction of runs that arrived against l, with binomial standard errors and N."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for label, rows_ in series.items():
+        ordered = sorted(rows_, key=lambda r: r["distance_um"])
+        x = [r["distance_um"] for r in ordered]
+        frac = [r["arrived_fraction"] for r in ordered]
+        se = [100 * math.sqrt(max(f * (1 - f), 0.0) / max(r["runs"], 1))
+              for f, r in zip(frac, ordered, strict=True)]
+        ax.errorbar(x, [100 * f for f in frac], yerr=se, fmt="-o", ms=3, capsize=2,
+                    label=label)
+    n_runs = sorted({r["runs"] for rows_ in series.values() for r in rows_})
+    ax.set_xlabel("distance to the target l (µm)")
+    ax.set_ylabel("arrived within the time limit (%, ± binomial SE)")
+    ax.set_title(f"{title}\nN = {', '.join(map(str, n_runs))} runs per point", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -144,68 +170,126 @@ def _save(fig: Any, path: Path) -> Path:
 
 def trajectory(
     x_um: Sequence[float], y_um: Sequence[float], path: Path, *,
+    t_s: Sequence[float] | None = None,
     start_um: Sequence[float] | None = None, target_um: Sequence[float] | None = None,
-    target_diameter_um: float = 4.2, title: str | None = None,
+    target_diameter_um: float = 4.2, title: str | None = None, caption: str | None = None,
 ) -> Path:
-    """The particle's path with the start, the direct path and the target circle to scale
-    (image axes: y grows downwards, as on the camera)."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    ax.plot(x_um, y_um, "-", lw=0.8, color="tab:blue", label="trajectory")
+    """The particle's path, coloured by time, with its start and end, and (when known) the
+    direct path and the target circle to scale. Image axes: y grows downwards, as on the
+    camera (said on the axis)."""
+    fig, ax = plt.subplots(figsize=(7.0, 5.0))
+    x, y = list(x_um), list(y_um)
+    if x:
+        times = list(t_s) if t_s is not None else list(range(len(x)))
+        points = [((x[i], y[i]), (x[i + 1], y[i + 1])) for i in range(len(x) - 1)]
+        lines = LineCollection(points, cmap="viridis", linewidths=1.2)
+        lines.set_array(times[1:] if len(times) == len(x) else list(range(len(points))))
+        ax.add_collection(lines)
+        bar = fig.colorbar(lines, ax=ax, pad=0.02)
+        bar.set_label("time t (s)" if t_s is not None else "frame")
+        ax.plot(x[-1], y[-1], "s", color="k", ms=6, label="end")
     if start_um is not None:
-        ax.plot(*start_um, "o", color="tab:green", label="start")
+        ax.plot(*start_um, "o", color="tab:green", ms=7, label="start r0")
     if target_um is not None:
         if start_um is not None:
-            ax.plot([start_um[0], target_um[0]], [start_um[1], target_um[1]], "-", color="0.3",
-                    lw=1.2, label="direct path")
+            ax.plot([start_um[0], target_um[0]], [start_um[1], target_um[1]], "--", color="0.3",
+                    lw=1.0, label="direct path r0 → r_T")
         ax.add_patch(Circle((float(target_um[0]), float(target_um[1])), target_diameter_um / 2,
-                            color="tab:red", alpha=0.6, label="target"))
+                            color="tab:red", alpha=0.5,
+                            label=f"target (diameter {target_diameter_um:g} µm)"))
+    ax.autoscale_view()
     ax.set_aspect("equal", adjustable="datalim")
     ax.invert_yaxis()
-    ax.set_xlabel("x (µm)")
-    ax.set_ylabel("y (µm)")
+    ax.set_xlabel("x (µm, image columns)")
+    ax.set_ylabel("y (µm, image rows: y points down)")
     if title:
-        ax.set_title(title)
-    ax.legend(fontsize=8)
+        ax.set_title(title, fontsize=10)
+    if caption:
+        fig.text(0.01, 0.01, caption, fontsize=8, va="bottom")
+    ax.legend(fontsize=8, loc="best")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.05 if caption else 0, 1, 1))
     return _save(fig, path)
 
 
-def speed_and_intensity(t_s: Sequence[float], v_um_s: Sequence[float],
-                        intensity_w_mm2: Sequence[float], path: Path,
-                        title: str | None = None) -> Path:
-    """Commanded speed and intensity over time."""
-    fig, (a, b) = plt.subplots(2, 1, figsize=(7, 4.2), sharex=True)
-    a.step(t_s, v_um_s, where="post", lw=0.8)
-    a.set_ylabel("v (µm/s)")
-    b.step(t_s, intensity_w_mm2, where="post", lw=0.8, color="tab:orange")
-    b.set_ylabel("I (W/mm²)")
-    b.set_xlabel("t (s)")
-    for ax in (a, b):
+def decisions(t_s: Sequence[float], distance_um: Sequence[float], angle_deg: Sequence[float],
+              light_on: Sequence[bool], path: Path, *, alpha0_deg: float | None,
+              window_s: float = 60.0, title: str | None = None) -> Path:
+    """What explains a run's decisions: the distance to the target, the angle between p and
+    the direction to the target (with alpha0), and the duty cycle of the light over a sliding
+    window. NaN where the particle was not seen."""
+    fig, (a, b, c) = plt.subplots(3, 1, figsize=(7.5, 6.4), sharex=True)
+    a.plot(t_s, distance_um, lw=1.0)
+    a.set_ylabel("distance to\nthe target (µm)")
+    b.plot(t_s, angle_deg, ".", ms=1.5, color="tab:purple")
+    if alpha0_deg is not None:
+        b.axhline(alpha0_deg, color="tab:red", ls="--", lw=1, label=f"alpha0 = {alpha0_deg:g}°")
+        b.legend(fontsize=8, loc="upper right")
+    b.set_ylim(0, 180)
+    b.set_ylabel("angle between p and\nthe target (°)")
+    duty = _sliding_mean(t_s, [1.0 if on else 0.0 for on in light_on], window_s)
+    c.plot(t_s, [100 * d for d in duty], lw=1.0, color="tab:orange")
+    c.set_ylim(-2, 102)
+    c.set_ylabel(f"light on (%,\n{window_s:g} s window)")
+    c.set_xlabel("t (s)")
+    for ax in (a, b, c):
         ax.grid(alpha=0.3)
     if title:
-        a.set_title(title)
+        a.set_title(title, fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def _sliding_mean(t_s: Sequence[float], values: Sequence[float], window_s: float
+                  ) -> list[float]:
+    """The mean of ``values`` over the ``window_s`` before each time (a trailing window)."""
+    out, total, first = [], 0.0, 0
+    times = list(t_s)
+    for i, value in enumerate(values):
+        total += value
+        while times[i] - times[first] > window_s:
+            total -= values[first]
+            first += 1
+        out.append(total / (i - first + 1))
+    return out
 
 
 def propulsion_fit(data: Mapping[str, Any], path: Path) -> Path:
-    """Speed against intensity with the fitted v = k (I - I_th) (the paper's Fig. 1b)."""
+    """Speed against intensity with the fitted v = k (I - I_th) (the paper's Fig. 1b): the
+    fit drawn over the usable levels only, levels not used marked, the fit's values with their
+    standard errors in the legend."""
     levels = data["levels"]
-    x = [_num(lv["intensity_w_mm2"]) for lv in levels]
-    y = [_num(lv["speed_um_s"]) for lv in levels]
-    err = [_num(lv["speed_se_um_s"]) for lv in levels]
-    fig, ax = plt.subplots(figsize=(5.5, 3.8))
-    ax.errorbar(x, y, yerr=err, fmt="o", ms=4, capsize=2, label="measured (± SE)")
+    used = [lv for lv in levels if lv.get("usable", True)]
+    unused = [lv for lv in levels if not lv.get("usable", True)]
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for group, style, label in ((used, "o", "speed at a level (error bars: SE)"),
+                                (unused, "x", "not used: particle lost or too few steps")):
+        if group:
+            ax.errorbar([_num(lv["intensity_w_mm2"]) for lv in group],
+                        [_num(lv["speed_um_s"]) for lv in group],
+                        yerr=[_num(lv["speed_se_um_s"]) for lv in group], fmt=style, ms=5,
+                        capsize=2, color="tab:blue" if style == "o" else "tab:red",
+                        label=label)
+    cut = [lv for lv in used if lv.get("cut_short")]
+    if cut:
+        ax.plot([_num(lv["intensity_w_mm2"]) for lv in cut],
+                [_num(lv["speed_um_s"]) for lv in cut], "s", mfc="none", ms=10,
+                color="tab:orange", label="cut short at the field's edge")
     threshold, slope = data["threshold_w_mm2"], data["slope_um_s_per_w_mm2"]
-    grid = [min(x), threshold, max(x)]
-    ax.plot(grid, [max(g - threshold, 0.0) * slope for g in grid], "-",
-            label=f"v = {slope:.3f} (I - {threshold:.3f})")
-    ax.set_xlabel("I (W/mm²)")
-    ax.set_ylabel("v (µm/s)")
-    ax.set_title(f"propulsion calibration, {data.get('created_utc', '')[:10]}")
+    xs = [_num(lv["intensity_w_mm2"]) for lv in used] or [threshold]
+    grid = sorted({min(xs), threshold, max(xs)} if min(xs) < threshold else {threshold, max(xs)})
+    ax.plot(grid, [max(g - threshold, 0.0) * slope for g in grid], "-", color="0.2",
+            label=f"fit: k = {slope:.3f} ± {data.get('slope_se_um_s_per_w_mm2', math.nan):.3f} "
+            f"µm/s per W/mm²,\nI_th = {threshold:.3f} ± "
+            f"{data.get('threshold_se_w_mm2', math.nan):.3f} W/mm²")
+    ax.axhline(0.0, color="0.6", lw=0.8)
+    ax.set_xlabel("intensity I (W/mm²)")
+    ax.set_ylabel("speed along p, v (µm/s)")
+    ax.set_title(f"Propulsion calibration ({data.get('rig', '?')} rig, "
+                 f"{data.get('created_utc', '')[:10]}, {data.get('dwell_s', 0) / 60:g} min a "
+                 "level)", fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
     return _save(fig, path)
 

@@ -71,6 +71,10 @@ class ReplayResult:
     damaged_frames: int = 0
     bad_step_lines: list[int] = field(default_factory=list)
     damage: list[str] = field(default_factory=list)
+    settings: dict[str, Any] = field(default_factory=dict)
+    start_um: list[float] | None = None
+    target_um: list[float] | None = None
+    target_diameter_um: float | None = None
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -88,6 +92,11 @@ class ReplayResult:
             out["bad_step_lines"] = len(self.bad_step_lines)
         if self.damage:
             out["damage"] = list(self.damage)
+        if self.settings:
+            out["settings"] = self.settings
+        if self.start_um is not None:
+            out |= {"start_um": self.start_um, "target_um": self.target_um,
+                    "target_diameter_um": self.target_diameter_um}
         return out
 
 
@@ -151,7 +160,11 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
     tracker = Tracker(settings)
     if start.get("tracker_px") is not None:  # where the loop's tracker was when ticks began
         tracker.follow(*start["tracker_px"])
-    result = ReplayResult(compared=0)
+    result = ReplayResult(compared=0, start_um=list(r0), target_um=list(r_t),
+                          target_diameter_um=config.target.diameter_um, settings={
+        "source": str(run_dir), "imaging": settings.model_dump(mode="json"),
+        "imaging_changed": imaging is not None, "pixel_size_um": pixel,
+        "period_s": config.loop.period_s})
     rows: list[dict[str, Any]] = []
     points: list[NDArray[np.float64]] = []
     steps = read_steps(run_dir, result.bad_step_lines)
@@ -258,11 +271,16 @@ def _describe(status: Any, x: Any, y: Any, phi: float | None, note: Any) -> str:
 def replay_file(path: Path, imaging: ImagingSettings, pixel_size_um: float,
                 period_s: float | None, out_dir: Path) -> ReplayResult:
     """Replay a foreign recording (image, TIFF, folder, video); see the module docstring."""
-    dt = period_s or _period_from(path) or 0.5
+    fps_period = _period_from(path)
+    dt = period_s or fps_period or 0.5
     tracker = Tracker(imaging)
     rows: list[dict[str, Any]] = []
     points: list[NDArray[np.float64]] = []
-    result = ReplayResult()
+    result = ReplayResult(settings={
+        "source": str(path), "imaging": imaging.model_dump(mode="json"),
+        "pixel_size_um": pixel_size_um, "period_s": dt,
+        "period_from": "--period" if period_s else "the video's frame rate" if fps_period
+        else "the default (0.5 s)"})
     frames: Iterator[NDArray[Any]] = iter_frames(path, result.damage)
     for index, frame in enumerate(frames):
         detection = tracker.update(frame)

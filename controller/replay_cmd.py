@@ -6,7 +6,7 @@ import argparse
 import csv
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ def main(args: argparse.Namespace) -> int:
     if not path.exists():
         raise InputFileError(f"{path}: no such file or folder")
     if is_run_dir(path):
-        out = Path(args.out) if args.out else path / "replay"
+        out = Path(args.out) if args.out else _fresh(path / "replay")
         prepare_root(out, "--out")
         changed = imaging_overrides(args)
         recorded = None
@@ -45,7 +45,7 @@ def main(args: argparse.Namespace) -> int:
         if "particle_diameter_px" not in config.imaging.model_fields_set:  # follow the pixels
             base = base.model_copy(update={"particle_diameter_px":
                                            config.sim.diameter_um / pixel})
-        out = Path(args.out) if args.out else Path.cwd() / f"{path.stem}-replay"
+        out = Path(args.out) if args.out else _fresh(Path.cwd() / f"{path.stem}-replay")
         prepare_root(out, "--out")
         result = replay_file(path, settings_from(args, base, "replay"), pixel, args.period, out)
     if args.json:
@@ -57,6 +57,16 @@ def main(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _fresh(out: Path) -> Path:
+    """``out``, or ``out-2``, ``out-3``, ... when it already holds a replay: a default folder
+    is never overwritten (``--out`` is, when given)."""
+    candidate, n = out, 1
+    while candidate.exists() and any(candidate.iterdir()):
+        n += 1
+        candidate = out.with_name(f"{out.name}-{n}")
+    return candidate
+
+
 def _report(result: ReplayResult) -> str:
     def num(v: float | None, unit: str, digits: int = 2) -> str:
         return "-" if v is None or not math.isfinite(v) else f"{v:.{digits}f} {unit}"
@@ -64,7 +74,7 @@ def _report(result: ReplayResult) -> str:
     lines = [f"frames {result.frames}, particle found in {result.found}",
              f"S {num(result.path_um, 'µm', 1)}, D {num(result.deviation_um, 'µm')}, "
              f"T {num(result.time_to_target_s, 's', 1)}, E {num(result.energy_j_mm2, 'J/mm²', 1)}",
-             f"trajectory: {result.trajectory}"]
+             f"wrote {result.trajectory} and summary.json beside it"]
     if result.compared is not None:
         lines.append(f"decisions: {result.compared} compared, {len(result.mismatches)} differ"
                      + (f", {result.approximate} approximate (whole-frame analysis, ROI crop "
@@ -127,19 +137,55 @@ def _plot_run(run_dir: Path, out: Path) -> list[Path]:
     start: dict[str, Any] = header["start"] if isinstance(header.get("start"), dict) else {}
     try:
         name = str(header["config"]["strategy"]["name"])
+        alpha0 = float(header["config"]["strategy"]["alpha0_deg"])
         diameter = float(header["config"]["target"]["diameter_um"])
     except (KeyError, TypeError, ValueError):
         raise InputFileError(f"{run_dir / 'run.json'}: not a navctl run header") from None
+    uses_alpha0 = name not in ("off", "always-on")
+    strategy = f"{name} {alpha0:g}°" if uses_alpha0 else name
+    target = start.get("target_um")
+    summary = _summary_of(run_dir / "summary.json")
+    caption = (f"{strategy}; {summary.get('outcome', 'no summary (the run did not end)')}: "
+               + _figures_text(summary))
     return [
         plots.trajectory([s["x_um"] for s in seen], [s["y_um"] for s in seen],
-                         out / "trajectory.png", start_um=start.get("r0_um"),
-                         target_um=start.get("target_um"),
-                         target_diameter_um=diameter,
-                         title=f"{name}: {run_dir.name}"),
-        plots.speed_and_intensity([s["t_s"] for s in steps], [s["v_um_s"] for s in steps],
-                                  [s["intensity_w_mm2"] for s in steps],
-                                  out / "speed_intensity.png", title=name),
+                         out / "trajectory.png", t_s=[s["t_s"] for s in seen],
+                         start_um=start.get("r0_um"), target_um=target,
+                         target_diameter_um=diameter, title=f"{strategy}: {run_dir.name}",
+                         caption=caption),
+        plots.decisions([s["t_s"] for s in steps],
+                        [s.get("distance_um", math.nan) for s in steps],
+                        [_angle_to_target(s, target) for s in steps],
+                        [s["intensity_w_mm2"] > 0 for s in steps], out / "decisions.png",
+                        alpha0_deg=alpha0 if uses_alpha0 else None,
+                        title=f"{strategy}: {run_dir.name}"),
     ]
+
+
+def _summary_of(path: Path) -> dict[str, Any]:
+    try:
+        return read_json_object(path)
+    except InputFileError:
+        return {}
+
+
+def _figures_text(summary: Mapping[str, Any]) -> str:
+    def num(key: str, unit: str, digits: int) -> str:
+        value = summary.get(key)
+        return f"{value:.{digits}f} {unit}" if isinstance(value, float | int) else "-"
+
+    return (f"T {num('T_s', 's', 0)}, D {num('D_um', 'µm', 2)}, E {num('E_J_mm2', 'J/mm²', 1)}, "
+            f"S {num('S_um', 'µm', 1)}")
+
+
+def _angle_to_target(step: Mapping[str, Any], target: Sequence[float] | None) -> float:
+    """The angle (°) between p and the direction from the particle to the target, or NaN."""
+    values = [step.get(k) for k in ("p_x", "p_y", "x_um", "y_um")]
+    if target is None or not all(isinstance(v, float | int) for v in values):
+        return math.nan
+    px, py, x, y = (float(v) for v in values)  # type: ignore[arg-type]
+    dx, dy = target[0] - x, target[1] - y
+    return math.degrees(math.atan2(abs(px * dy - py * dx), px * dx + py * dy))
 
 
 def _plot_trajectory_csv(path: Path, out: Path) -> list[Path]:
@@ -151,8 +197,15 @@ def _plot_trajectory_csv(path: Path, out: Path) -> list[Path]:
         raise InputFileError(f"{path}: not a replay's trajectory.csv ({exc})") from None
     if not rows:
         raise InputFileError(f"{path}: no detected positions to plot")
-    return [plots.trajectory(x, y, out / "trajectory.png", start_um=(x[0], y[0]),
-                             title=path.parent.name)]
+    t = [float(r["t_s"]) if r.get("t_s") else math.nan for r in rows]
+    summary = _summary_of(path.with_name("summary.json"))  # the replay's, beside it
+    start, target = summary.get("start_um"), summary.get("target_um")
+    return [plots.trajectory(x, y, out / "trajectory.png", t_s=t,
+                             start_um=start if start is not None else (x[0], y[0]),
+                             target_um=target,
+                             target_diameter_um=float(summary.get("target_diameter_um", 4.2)),
+                             title=f"replay: {path.parent.name}",
+                             caption="replay: " + _figures_text(summary))]
 
 
 def _calibration_kind(path: Path) -> str | None:
@@ -199,15 +252,16 @@ def _plot_rows(path: Path, out: Path) -> list[Path]:
             series: dict[str, list[dict[str, Any]]] = {}
             other = "distance_um" if key == "alpha0_deg" else "alpha0_deg"
             for r in rows:
-                series.setdefault(f"{r['strategy']}, {other.split('_')[0]} {r[other]:g}",
-                                  []).append(r)
+                fixed = (f"l = {r[other]:g} µm" if other == "distance_um"
+                         else f"alpha0 = {r[other]:g}°")
+                series.setdefault(f"{r['strategy']}, {fixed}", []).append(r)
             written.append(plots.merit_curves(series, key, list(plots.FIGURES),
                                               out / f"merit_vs_{key.split('_')[0]}.png",
-                                              x_label=label))
+                                              x_label=label, arrived=True))
     if len(rows) > 1:
-        labels = [f"{r['strategy']} {r['alpha0_deg']:g}° l={r['distance_um']:g}" for r in rows]
+        labels = [f"{r['strategy']} {r['alpha0_deg']:g}°" for r in rows]
         written.append(plots.fingerprint(rows, labels, out / "fingerprint.png",
-                                         "figures of merit / mean over the conditions"))
+                                         "Figures of merit / their mean over the conditions"))
     if not written:
         raise InputFileError(f"{path}: one condition only; nothing to compare")
     return written

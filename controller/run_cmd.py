@@ -68,7 +68,9 @@ def summary_table(result: RunResult, config: RigConfig) -> str:
 
     safe = result.safe_off
     rows = [
-        ("strategy", f"{config.strategy.name} (alpha0 {config.strategy.alpha0_deg:g}°)"),
+        ("strategy", config.strategy.name + (f" (alpha0 {config.strategy.alpha0_deg:g}°)"
+                                             if config.strategy.name not in ("off", "always-on")
+                                             else "")),
         ("outcome", f"{result.outcome.value}: {result.reason}"),
         ("time to target T", num(result.time_to_target_s, 1, "s")),
         ("path deviation D", num(result.deviation_um, 2, "µm")),

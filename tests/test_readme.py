@@ -1,0 +1,49 @@
+"""Every cheap example of the README runs as written.
+
+The examples are the lines of the README's ``sh`` blocks that start with ``navctl``, ``mkdir``,
+``cp`` or ``python -m``; those whose comment says ``needs the rig``, ``slow`` or ``until
+Ctrl-C`` are left out. They run in order, in a scratch copy of what they read (the samples in
+tests/data and rig.example.toml), with the installed ``navctl`` first on PATH, and must exit 0.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SKIP = ("needs the rig", "slow", "until Ctrl-C")
+
+
+def examples() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    lines = []
+    for block in re.findall(r"```sh\n(.*?)```", text, flags=re.S):
+        for line in block.splitlines():
+            command = line.split("  #")[0].strip()
+            if re.match(r"(navctl|mkdir|cp|python -m) ", command) and not any(
+                    marker in line for marker in SKIP):
+                lines.append(command)
+    return lines
+
+
+def test_the_readme_has_examples_and_marks_the_others():
+    found = examples()
+    assert len(found) >= 15 and any(c.startswith("navctl replay") for c in found)
+
+
+def test_every_cheap_readme_example_runs_as_written(tmp_path):
+    shutil.copytree(ROOT / "tests" / "data", tmp_path / "tests" / "data")
+    shutil.copy(ROOT / "rig.example.toml", tmp_path)
+    env = os.environ | {"PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    for command in examples():
+        result = subprocess.run(command, shell=True, cwd=tmp_path, env=env, text=True,
+                                capture_output=True, timeout=300)
+        assert result.returncode == 0, f"{command}\n{result.stderr[-1500:]}"
+        assert "Traceback" not in result.stderr, command
