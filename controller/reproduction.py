@@ -244,9 +244,9 @@ def section_tables(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Clai
               "D smallest; T, E, S above 1"),
     ]
     plots.fingerprint(t30, labels30, figures / "fingerprint_30um.png",
-                      "l = 30 µm: figures of merit / mean over strategies")
+                      "Figures of merit / their mean over the strategies")
     plots.fingerprint(t100, labels100, figures / "fingerprint_100um.png",
-                      "l = 100 µm: figures of merit / mean over strategies")
+                      "Figures of merit / their mean over the strategies")
     text = "\n".join([
         "**l = 30 µm** (mean ± std over 600 runs)", "", _table(t30, labels30), "",
         "![fingerprint, l = 30 µm](figures/fingerprint_30um.png)", "",

@@ -9,6 +9,9 @@ import numpy as np
 import pytest
 
 from controller.calibrate import (
+    CalibrationError,
+    Field,
+    Level,
     Track,
     fit_hinge,
     fit_levels,
@@ -149,3 +152,45 @@ def test_orientation_from_a_recorded_run(capsys, tmp_path):
     assert main(["plot", str(out)]) == 0
     pngs = capsys.readouterr().out.split()
     assert len(pngs) == 2 and all(p.endswith(".png") for p in pngs)
+
+
+def level(intensity, speed, found=1000, frames=1000, steps=999, cut=False):
+    return Level(intensity, speed, 0.005, steps, frames, found, speed, 0.027, frames, cut, 0.0)
+
+
+def test_a_level_that_lost_the_particle_is_flagged_and_left_out_of_the_fit():
+    truth = [level(i, 0.5 * max(i - 0.28, 0)) for i in (0.1, 0.3, 0.4, 0.5, 0.6)]
+    lost = level(0.68, 0.01, found=200)  # the particle left: a wrong, low speed
+    fit = fit_levels([*truth, lost])
+    assert not lost.usable and "particle lost: found in 200 of 1000" in lost.note()
+    assert fit.slope_um_s_per_w_mm2 == pytest.approx(0.5, rel=1e-3)
+    assert fit.max_intensity_w_mm2 == 0.6  # the fit says nothing beyond the usable levels
+    short = level(0.5, 0.11, steps=10)
+    assert not short.usable and "only 10 usable steps" in short.note()
+    with pytest.raises(CalibrationError, match="only 2 of 4 levels are usable"):
+        fit_levels([truth[0], truth[3], lost, short])
+
+
+def test_the_particle_is_steered_back_to_the_middle_before_a_level(tmp_path):
+    config = load_config(None, {"seed": 1, "sim": {"width_px": 320, "height_px": 256,
+                                                   "start_px": [40.0, 40.0]}})
+    rig = build_rig(config)
+    rig.camera.open()
+    rig.illumination.arm()
+    try:
+        levels = measure_levels(rig.camera, rig.illumination,
+                                Tracker(config.imaging_settings()), (0.68, 0.1), 20.0, 0.5,
+                                0.305, 1.45, rig.clock, rig.sleep)
+    finally:
+        assert rig.illumination.safe_off().confirmed
+    field = Field(320, 256)
+    assert levels[0].return_s == 0  # the first level starts where the particle is
+    assert levels[1].return_s > 0  # near the corner after it: brought back before the next
+    assert field.from_centre(*rig.sim.position_px) < field.leave_px  # ... and still there
+
+
+def test_too_few_usable_levels_exit_1_saying_why(capsys, tmp_path):
+    code = main(["calibrate", "propulsion", "--intensities", "0.1", "0.68", "--dwell", "20",
+                 "--out", str(tmp_path / "c.json")])
+    assert code == 1 and not (tmp_path / "c.json").exists()
+    assert "levels are usable, at least 3" in capsys.readouterr().err

@@ -102,7 +102,7 @@ def test_a_foreign_avi_with_a_known_path_gives_the_right_s(capsys, tmp_path):
 def test_plots_of_a_run_a_replay_and_a_sweep(capsys, tmp_path, committed_run):
     assert main(["plot", str(committed_run)]) == 0
     written = [Path(p) for p in capsys.readouterr().out.split()]
-    assert {p.name for p in written} == {"trajectory.png", "speed_intensity.png"}
+    assert {p.name for p in written} == {"trajectory.png", "decisions.png"}
     main(["replay", str(committed_run)])
     capsys.readouterr()
     assert main(["plot", str(committed_run / "replay" / "trajectory.csv")]) == 0

@@ -35,10 +35,10 @@ DRIFT_STEP_PX = (1.5, 0.5)
 DRIFT_FRAMES = 30
 
 
-def make_run() -> Path:
-    target = HERE / "run_onoff"
+def make_run(where: Path = HERE) -> Path:
+    target = where / "run_onoff"
     shutil.rmtree(target, ignore_errors=True)
-    scratch = HERE / "_scratch"
+    scratch = where / "_scratch"
     shutil.rmtree(scratch, ignore_errors=True)
     config = load_config(None, RUN_CONFIG)
     result = build_loop(config, build_rig(config), scratch).run()
@@ -55,12 +55,12 @@ def make_run() -> Path:
     return target
 
 
-def make_drift() -> Path:
+def make_drift(where: Path = HERE) -> Path:
     renderer = Renderer(CameraModel(128, 96), rng=np.random.default_rng(3))
     frames = [renderer.render([ParticleView(30 + DRIFT_STEP_PX[0] * k, 40 + DRIFT_STEP_PX[1] * k,
                                             math.radians(20), 0.1)])
               for k in range(DRIFT_FRAMES + 1)]
-    path = HERE / "drift.tif"
+    path = where / "drift.tif"
     tifffile.imwrite(path, np.stack(frames), photometric="minisblack")
     return path
 
