@@ -63,7 +63,7 @@ def merit_curves(
     rows = -(-len(keys) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5.6 * cols, 3.4 * rows + 0.4),
                              squeeze=False)
-    spread = "± SE" if error == "sem" else "band: ± std"
+    spread = "± SE" if error == "sem" else "(band: ± std)"
     for ax, key in zip(axes.flat, keys, strict=False):
         for label, rows_ in series.items():
             ordered = sorted(rows_, key=lambda r: r[x_key])
