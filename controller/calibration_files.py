@@ -1,7 +1,8 @@
 """Calibration files: their format, reading them back, and the propulsion procedure's defaults.
 
 A light module (json only), so that reading a config that names calibration files, and the
-command line's defaults, import nothing heavy. The procedures are in :mod:`controller.calibrate`.
+command line's defaults, import nothing heavy. The procedures are in
+:mod:`controller.offline.calibrate`.
 """
 
 from __future__ import annotations

@@ -28,8 +28,9 @@ from hardware.errors import ConfigError
 from hardware.illumination import OpticalCalibration
 from hardware.serial_port import SerialSettings
 from imaging import ImagingSettings
+from sim_camera.physics import PARTICLE_DIAMETER_UM
 from sim_camera.settings import SimRigSettings
-from strategies import NAMES, PARTICLE_DIAMETER_UM
+from strategies import NAMES
 
 #: Every model: frozen, no unknown keys, no NaN or infinity in any float (each field also has a
 #: sane range: a value outside it would hang a run or exhaust memory, not just look odd).

@@ -28,6 +28,8 @@ from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
+#: Diameter of the paper's particle (and so of its target circle), in µm.
+PARTICLE_DIAMETER_UM = 4.2
 #: The paper's measured diffusion coefficients of the 4.2 µm particle.
 PAPER_D_T_UM2_S = 0.027
 PAPER_D_R_1_S = 1.0 / 120.0

@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim_camera import _render_kernel
-from strategies import PARTICLE_DIAMETER_UM
+from sim_camera.physics import PARTICLE_DIAMETER_UM
 
 
 @dataclass(frozen=True)

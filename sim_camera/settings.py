@@ -12,8 +12,7 @@ from typing import TYPE_CHECKING, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hardware.illumination import OpticalCalibration
-from sim_camera.physics import PAPER_D_R_1_S, PAPER_D_T_UM2_S
-from strategies import PARTICLE_DIAMETER_UM
+from sim_camera.physics import PAPER_D_R_1_S, PAPER_D_T_UM2_S, PARTICLE_DIAMETER_UM
 
 if TYPE_CHECKING:
     from sim_camera.render import Appearance, CameraModel

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from strategies.params import PARTICLE_DIAMETER_UM, StrategyParams
+from strategies.params import StrategyParams
 
 if TYPE_CHECKING:
     from strategies.registry import STRATEGIES, Strategy, get_strategy
@@ -24,8 +24,7 @@ if TYPE_CHECKING:
 #: help and the config's check use it).
 NAMES = ("onoff", "linscl", "mindev", "always-on", "off")
 
-__all__ = ["NAMES", "PARTICLE_DIAMETER_UM", "STRATEGIES", "Strategy", "StrategyParams",
-           "get_strategy"]
+__all__ = ["NAMES", "STRATEGIES", "Strategy", "StrategyParams", "get_strategy"]
 
 
 def __getattr__(name: str) -> Any:

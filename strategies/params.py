@@ -10,8 +10,6 @@ if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
-#: Diameter of the paper's particle and of its target circle, in µm.
-PARTICLE_DIAMETER_UM = 4.2
 #: The paper's time-optimal OnOff cone at l = 30 µm, 63 degrees.
 DEFAULT_ALPHA0_RAD = math.radians(63.0)
 
@@ -27,4 +25,4 @@ class StrategyParams:
 
     v_max_um_s: float = 0.2
     alpha0_rad: float | NDArray[np.float64] = DEFAULT_ALPHA0_RAD
-    target_diameter_um: float = PARTICLE_DIAMETER_UM
+    target_diameter_um: float = 4.2  # the paper's target circle; callers pass the configured one

@@ -10,7 +10,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from strategies import NAMES
 from strategies.laws import always_on_law, linscl_law, mindev_law, off_law, onoff_law
 from strategies.params import StrategyParams
 
@@ -78,10 +77,6 @@ STRATEGIES: MappingProxyType[str, Strategy] = MappingProxyType({
         Strategy("off", off_law, 4, uses_alpha0=False),
     )
 })
-
-
-if tuple(STRATEGIES) != NAMES:
-    raise ImportError("strategies.NAMES must list the registry's strategies in order")
 
 
 def get_strategy(name: str) -> Strategy:

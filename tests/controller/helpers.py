@@ -6,8 +6,8 @@ from pathlib import Path
 from typing import Any
 
 from controller.config import load_config
-from controller.loop import ControlLoop
-from controller.rig_factory import Rig, build_loop, build_rig
+from controller.live.loop import ControlLoop
+from controller.live.rig_factory import Rig, build_loop, build_rig
 
 
 def small(**overrides: Any) -> dict[str, Any]:

@@ -8,7 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from controller.calibrate import (
+from controller.commands.cli import main
+from controller.config import load_config
+from controller.live.rig_factory import build_rig
+from controller.offline.calibrate import (
     CalibrationError,
     Field,
     Level,
@@ -20,9 +23,6 @@ from controller.calibrate import (
     orientation_from_run,
     speed_along_p,
 )
-from controller.cli import main
-from controller.config import load_config
-from controller.rig_factory import build_rig
 from imaging import Tracker
 from tests.controller.helpers import make_loop
 

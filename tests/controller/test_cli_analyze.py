@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import tifffile
 
-from controller.cli import main
+from controller.commands.cli import main
 from sim_camera.render import CameraModel, ParticleView, Renderer
 
 

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from controller.cli import main
+from controller.commands.cli import main
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from pydantic import BaseModel
 
-from controller.cli import main
+from controller.commands.cli import main
 from controller.config import RigConfig, load_config, to_toml
 from hardware.errors import ConfigError
 

@@ -9,8 +9,8 @@ import numba
 import numpy as np
 import pytest
 
-from controller import _kernel
-from controller.ensemble import Condition, EnsembleSettings, simulate
+from controller.studies import _kernel
+from controller.studies.ensemble import Condition, EnsembleSettings, simulate
 from hardware.calibration import PropulsionCalibration
 from sim_camera.physics import DiffusionParams
 from strategies import STRATEGIES, StrategyParams

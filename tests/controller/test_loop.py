@@ -10,9 +10,9 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from controller.ensemble import Condition, EnsembleSettings, simulate
-from controller.loop import RunState
-from controller.recording import read_steps
+from controller.live.loop import RunState
+from controller.live.recording import read_steps
+from controller.studies.ensemble import Condition, EnsembleSettings, simulate
 from hardware.errors import CameraTimeoutError
 from hardware.protocols import Frame
 from sim_camera.devices import Fault

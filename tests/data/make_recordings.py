@@ -20,7 +20,7 @@ import numpy as np
 import tifffile
 
 from controller.config import load_config
-from controller.rig_factory import build_loop, build_rig
+from controller.live.rig_factory import build_loop, build_rig
 from sim_camera.render import CameraModel, ParticleView, Renderer
 
 HERE = Path(__file__).resolve().parent

@@ -17,8 +17,8 @@ from hypothesis import strategies as st
 from pydantic import BaseModel
 
 from controller.config import RigConfig, load_config
-from controller.loop import RunState
-from controller.rig_factory import StartFailed, build_loop, build_rig
+from controller.live.loop import RunState
+from controller.live.rig_factory import StartFailed, build_loop, build_rig
 from hardware.errors import ConfigError
 
 SKIPPED = {"laser.port", "aod.port", "camera.source", "propulsion_calibration",

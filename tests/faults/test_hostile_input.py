@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import tifffile
 
-from controller.cli import main
+from controller.commands.cli import main
 from sim_camera.devices import PtyServer, SimCobolt, SimMPDS
 from tests.controller.helpers import make_loop
 

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from controller.cli import main
-from controller.loop import RunState
-from controller.recording import FRAME_QUEUE, read_steps
+from controller.commands.cli import main
+from controller.live.loop import RunState
+from controller.live.recording import FRAME_QUEUE, read_steps
 from sim_camera.devices import PtyServer, SimCobolt
 from sim_camera.render import ParticleView
 from tests.controller.helpers import make_loop
@@ -30,7 +30,7 @@ SMALL_RIG = "[sim]\nwidth_px = 256\nheight_px = 192\nstart_px = [60.0, 96.0]\n"
 def test_sigkill_leaves_a_recording_readable_up_to_the_last_full_tick(tmp_path, capsys):
     rig = tmp_path / "rig.toml"
     rig.write_text(SMALL_RIG)
-    cmd = [sys.executable, "-m", "controller.cli", "--strategy", "onoff", "--realtime",
+    cmd = [sys.executable, "-m", "controller.commands", "--strategy", "onoff", "--realtime",
            "--period", "0.05", "--config", str(rig), "--record", str(tmp_path / "rec")]
     with subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                           env=os.environ | {"PYTHONUNBUFFERED": "1"}) as proc:
@@ -196,7 +196,7 @@ def test_a_bug_outside_the_loop_is_one_line_naming_it_and_its_traceback(
     def broken(args):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr("controller.analyze_cmd.main", broken)
+    monkeypatch.setattr("controller.commands.analyze.main", broken)
     assert main(["analyze", "x.tif"] + (["--debug"] if debug else [])) == 1
     err = capsys.readouterr().err
     last = err.strip().splitlines()[-1]

@@ -12,10 +12,13 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from controller import logs
+from controller.commands import logs
+from controller.commands.config import resolve
 from controller.config import RigConfig
-from controller.config_cmd import resolve
-from controller.loop import RunResult, RunState
+from controller.live.loop import RunResult, RunState
+from controller.live.recording import prepare_root
+from controller.live.rig_factory import StartFailed, build_loop, build_rig
+from controller.live.signals import RunAborted, SignalGuard
 from controller.output import (
     EXIT_FAILED,
     EXIT_OK,
@@ -24,9 +27,6 @@ from controller.output import (
     EXIT_USAGE,
     print_json,
 )
-from controller.recording import prepare_root
-from controller.rig_factory import StartFailed, build_loop, build_rig
-from controller.signals import RunAborted, SignalGuard
 from hardware.errors import ConfigError, InputFileError, PortError
 
 log = logging.getLogger("navctl")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import itertools
 
-from controller.ensemble import Condition, ConditionResult, EnsembleSettings, simulate
 from controller.output import EXIT_OK, UsageError, print_json
 from controller.progress import Progress
+from controller.studies.ensemble import Condition, ConditionResult, EnsembleSettings, simulate
 from sim_camera.physics import DiffusionParams
 
 

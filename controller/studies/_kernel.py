@@ -60,7 +60,8 @@ _intensity = _jit(intensity_for_speed)
 _step_terms = _jit(step_terms)
 
 if [s.code for s in STRATEGIES.values()] != [0, 1, 2, 3, 4] or len(STRATEGIES) != 5:
-    raise ImportError("controller._kernel dispatches on strategy codes 0..4: extend _speed()")
+    raise ImportError("controller.studies._kernel dispatches on strategy codes 0..4: "
+                      "extend _speed()")
 
 
 _U53 = 1.0 / 9007199254740992.0  # 2**-53: a uniform double from the top 53 bits

@@ -37,8 +37,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controller.calibration_files import FORMAT
+from controller.live.recording import read_json_object, read_steps, versions
 from controller.output import json_safe
-from controller.recording import read_json_object, read_steps, versions
 from hardware.calibration import PropulsionCalibration
 from hardware.errors import CameraTimeoutError, InputFileError, NavctlError
 from hardware.illumination import Illumination

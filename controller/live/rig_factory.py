@@ -19,9 +19,9 @@ from pathlib import Path
 from typing import Any
 
 from controller.config import RigConfig
-from controller.loop import ControlLoop
-from controller.recording import Recorder
-from controller.signals import RunAborted, SignalGuard
+from controller.live.loop import ControlLoop
+from controller.live.recording import Recorder
+from controller.live.signals import RunAborted, SignalGuard
 from hardware.aod import MPDSDeflector
 from hardware.cameras import FileCamera, OpenCVCamera
 from hardware.errors import ConfigError, HardwareError, WrongDeviceError

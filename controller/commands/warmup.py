@@ -19,7 +19,7 @@ def warm_up_all() -> dict[str, float]:
 
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    from controller.ensemble import Condition, EnsembleSettings, simulate
+    from controller.studies.ensemble import Condition, EnsembleSettings, simulate
 
     simulate([Condition("onoff", 63.0, 30.0)], EnsembleSettings(runs=1, max_duration_s=1.0),
              seed=0)

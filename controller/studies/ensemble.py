@@ -7,11 +7,12 @@ E, and the particle moves one Euler-Maruyama step (sim_camera.physics). A run ar
 centre is inside the target circle, |r - r_T| <= sigma_T / 2, checked after every step; runs that
 have not arrived by ``max_duration_s`` count as not arrived and are left out of the statistics.
 
-The runs execute in a compiled kernel (:mod:`controller._kernel`) that calls the same strategy,
-physics and merit functions as the rest of navctl. Seeding: the runs of a condition are split
-into blocks of ``RUNS_PER_STREAM``, and each block gets its own random stream, seeded from a
-child of SeedSequence(seed, condition). A condition's numbers therefore depend only on the seed
-and the condition itself, not on the other conditions of a sweep or on the number of cores.
+The runs execute in a compiled kernel (:mod:`controller.studies._kernel`) that calls the same
+strategy, physics and merit functions as the rest of navctl. Seeding: the runs of a condition
+are split into blocks of ``RUNS_PER_STREAM``, and each block gets its own random stream, seeded
+from a child of SeedSequence(seed, condition). A condition's numbers therefore depend only on
+the seed and the condition itself, not on the other conditions of a sweep or on the number of
+cores.
 """
 
 from __future__ import annotations
@@ -27,11 +28,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller import _kernel
 from controller.merit import FiguresOfMerit, figures_from_sums
+from controller.studies import _kernel
 from hardware.calibration import PropulsionCalibration
-from sim_camera.physics import DiffusionParams
-from strategies import PARTICLE_DIAMETER_UM, get_strategy
+from sim_camera.physics import PARTICLE_DIAMETER_UM, DiffusionParams
+from strategies import get_strategy
 
 FloatArray = NDArray[np.float64]
 

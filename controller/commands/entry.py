@@ -1,6 +1,6 @@
 """The ``navctl`` console script: SIGINT and SIGTERM are handled from its first line on.
 
-This module imports only :mod:`controller.signals` (the standard library's ``signal``) before
+This module imports only :mod:`controller.live.signals` (the standard library's ``signal``) before
 it installs the guard, so that a signal during the imports of the command line, the parser or
 the command itself ends with one line and exit 130/143, never a KeyboardInterrupt traceback or
 death by the signal. (What no Python code can cover: the interpreter's own start, some tens of
@@ -12,7 +12,7 @@ from __future__ import annotations
 import signal
 import sys
 
-from controller.signals import RunAborted, SignalGuard
+from controller.live.signals import RunAborted, SignalGuard
 
 
 def main() -> int:
@@ -20,7 +20,7 @@ def main() -> int:
     # the interpreter shuts down must not kill it (it is only remembered by then).
     guard = SignalGuard().__enter__()
     try:
-        from controller.cli import main as command_line
+        from controller.commands.cli import main as command_line
 
         return command_line(guard=guard)
     except RunAborted as exc:  # during the imports, before the command line took over

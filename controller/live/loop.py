@@ -39,9 +39,9 @@ from typing import Any
 import numpy as np
 
 from controller.config import LoopConfig, TargetConfig
+from controller.live.recording import Recorder
+from controller.live.signals import RunAborted, SignalGuard
 from controller.merit import MeritAccumulator
-from controller.recording import Recorder
-from controller.signals import RunAborted, SignalGuard
 from hardware.calibration import PropulsionCalibration
 from hardware.errors import CameraTimeoutError, ConfigError, HardwareError
 from hardware.illumination import Illumination, SafeOffReport

@@ -10,12 +10,12 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from controller import plots
-from controller.analyze_cmd import imaging_overrides, settings_from
+from controller.commands.analyze import imaging_overrides, settings_from
 from controller.config import load_config
+from controller.live.recording import prepare_root, read_json_object, read_steps
+from controller.offline import plots
+from controller.offline.replay import ReplayResult, is_run_dir, replay_file, replay_run
 from controller.output import EXIT_OK, print_json
-from controller.recording import prepare_root, read_json_object, read_steps
-from controller.replay import ReplayResult, is_run_dir, replay_file, replay_run
 from hardware.errors import InputFileError
 from imaging import ImagingSettings
 

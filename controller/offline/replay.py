@@ -5,7 +5,7 @@ Run directories: each recorded frame (an ROI crop, or the full frame) is put bac
 of the original frame size, at its recorded origin, and given to a :class:`~imaging.Tracker`
 in the order the loop saw them; the tracker's window lies inside the crop whenever the loop
 analysed a window, so that detection is exactly the loop's. The decision is then made by the
-same :class:`~controller.loop.Decider` the loop used, from the recorded start, target, strategy
+same :class:`~controller.live.loop.Decider` the loop used, from the recorded start, target, strategy
 and settings. With unchanged settings every decision matches; with other imaging settings
 (``--threshold`` ...) the report lists the ticks whose decision changed, and how. Ticks on
 which the loop analysed the whole frame while only a crop was recorded cannot be reproduced
@@ -33,10 +33,10 @@ import tifffile
 from numpy.typing import NDArray
 
 from controller.config import RigConfig
-from controller.loop import Decider
+from controller.live.loop import Decider
+from controller.live.recording import read_json_object, read_steps
 from controller.merit import from_trajectory
 from controller.output import json_safe
-from controller.recording import read_json_object, read_steps
 from hardware.errors import InputFileError
 from hardware.files import iter_frames, to_grey, video_fps
 from imaging import Detection, ImagingSettings, Tracker

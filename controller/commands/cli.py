@@ -19,7 +19,8 @@ from collections.abc import Sequence
 from importlib import import_module
 from typing import Any, NoReturn
 
-from controller.logs import Console, write_traceback
+from controller.commands.logs import Console, write_traceback
+from controller.live.signals import RunAborted, SignalGuard
 from controller.output import (
     EXIT_FAILED,
     EXIT_OK,
@@ -28,7 +29,6 @@ from controller.output import (
     EXIT_USAGE,
     UsageError,
 )
-from controller.signals import RunAborted, SignalGuard
 from hardware.errors import ConfigError, HardwareError, InputFileError, NavctlError, PortError
 from strategies import NAMES
 
@@ -146,7 +146,7 @@ def _add_simulate(sub: Any) -> None:
     p.add_argument("--max-duration", type=positive_seconds, default=6 * 3600.0, metavar="S",
                    help="time limit of a run in s (default 21600, six hours)")
     p.add_argument("--json", action="store_true", help="print one JSON line per condition")
-    p.set_defaults(command="controller.simulate_cmd:main")
+    p.set_defaults(command="controller.commands.simulate:main")
 
 
 def fraction(text: str) -> float:
@@ -185,7 +185,7 @@ def _add_analyze(sub: Any) -> None:
                    help="follow one particle from frame to frame (a window around the last "
                    "position; the nearest particle when there are several)")
     p.add_argument("--json", action="store_true", help="print one JSON line per frame")
-    p.set_defaults(command="controller.analyze_cmd:main")
+    p.set_defaults(command="controller.commands.analyze:main")
 
 
 def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True,
@@ -226,7 +226,7 @@ def _add_run(sub: Any) -> None:
         "orientation, ask the strategy for the speed and set the laser intensity. With no "
         "hardware configured it runs the simulated rig in virtual time.")
     _add_run_flags(p)
-    p.set_defaults(command="controller.run_cmd:main")
+    p.set_defaults(command="controller.commands.run:main")
 
 
 def _add_config(sub: Any) -> None:
@@ -235,7 +235,7 @@ def _add_config(sub: Any) -> None:
                        "--config FILE, then the flags) as TOML.")
     p.add_argument("--show", action="store_true", help="print the resolved config (default)")
     _add_run_flags(p, for_run=False)
-    p.set_defaults(command="controller.config_cmd:show_config")
+    p.set_defaults(command="controller.commands.config:show_config")
 
 
 def _add_replay(sub: Any) -> None:
@@ -256,7 +256,7 @@ def _add_replay(sub: Any) -> None:
     p.add_argument("--out", metavar="DIR", help="where to write (default: RUN/replay, or "
                    "./NAME-replay for a foreign recording)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(command="controller.replay_cmd:main")
+    p.set_defaults(command="controller.commands.replay:main")
 
 
 def _add_plot(sub: Any) -> None:
@@ -267,7 +267,7 @@ def _add_plot(sub: Any) -> None:
         "navctl simulate --json lines (figure-of-merit curves, normalised fingerprint).")
     p.add_argument("path", metavar="PATH")
     p.add_argument("--out", metavar="DIR", help="where to write the PNGs")
-    p.set_defaults(command="controller.replay_cmd:plot")
+    p.set_defaults(command="controller.commands.replay:plot")
 
 
 def _add_calibrate(sub: Any) -> None:
@@ -291,7 +291,7 @@ def _add_calibrate(sub: Any) -> None:
                       help="the calibration file to write (default ./propulsion-calibration.json)")
     _add_run_flags(prop, for_run=False, steering=False)
     prop.add_argument("--json", action="store_true", help="print one JSON object")
-    prop.set_defaults(command="controller.calibrate_cmd:propulsion")
+    prop.set_defaults(command="controller.commands.calibrate:propulsion")
     orient = kinds.add_parser(
         "orientation", help="in-plane |p|, speed versus |p|, p against the motion",
         description="From a run directory (or a recording): the |p| in px of an in-plane "
@@ -303,7 +303,7 @@ def _add_calibrate(sub: Any) -> None:
     orient.add_argument("--config", metavar="FILE")
     orient.add_argument("--out", metavar="FILE", default="orientation-calibration.json")
     orient.add_argument("--json", action="store_true", help="print one JSON object")
-    orient.set_defaults(command="controller.calibrate_cmd:orientation")
+    orient.set_defaults(command="controller.commands.calibrate:orientation")
 
 
 def _add_warmup(sub: Any) -> None:
@@ -312,7 +312,7 @@ def _add_warmup(sub: Any) -> None:
         description="Compile, or load from numba's cache, the ensemble kernel, the imaging "
         "kernels and the renderer's kernel, so that the first run or simulation starts at once. "
         "The compiled code is cached beside the installed sources.")
-    p.set_defaults(command="controller.warmup:main")
+    p.set_defaults(command="controller.commands.warmup:main")
 
 
 class _Version(argparse.Action):
@@ -422,9 +422,3 @@ def _fail(exc: BaseException, code: int, debug: bool = False) -> int:
     text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     print(text if text.startswith("navctl") else f"navctl: error: {text}", file=sys.stderr)
     return code
-
-
-if __name__ == "__main__":  # python -m controller.cli: as the console script does
-    from controller.entry import main as console_script
-
-    sys.exit(console_script())

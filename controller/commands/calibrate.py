@@ -11,7 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from controller.calibrate import (
+from controller.commands.config import resolve
+from controller.live.rig_factory import StartFailed, build_rig
+from controller.live.signals import SignalGuard
+from controller.offline.calibrate import (
     fit_levels,
     measure_levels,
     orientation_from_frames,
@@ -19,12 +22,9 @@ from controller.calibrate import (
     write_orientation,
     write_propulsion,
 )
-from controller.config_cmd import resolve
+from controller.offline.replay import is_run_dir
 from controller.output import EXIT_OK, print_json
 from controller.progress import Progress
-from controller.replay import is_run_dir
-from controller.rig_factory import StartFailed, build_rig
-from controller.signals import SignalGuard
 from hardware.errors import InputFileError
 from hardware.files import iter_frames, video_fps
 from imaging import Tracker

@@ -1,0 +1,122 @@
+"""The layout the README describes: the rooms, and the arrows between them, read from the
+imports of every module (module-level and function-level alike; ``if TYPE_CHECKING:`` imports
+are for the type checker and do not count)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("controller", "hardware", "imaging", "strategies", "sim_camera")
+SHARED = {"controller", "controller.config", "controller.merit", "controller.output",
+          "controller.progress", "controller.calibration_files"}
+#: Which rooms a room may import, besides its own (README, Layout). Keys are module prefixes.
+ALLOWED = {
+    "strategies": set(),
+    "imaging": set(),
+    "hardware": set(),
+    "sim_camera": {"hardware"},
+    "controller.shared": {"hardware", "imaging", "strategies", "sim_camera"},
+    "controller.live": {"controller.shared", "hardware", "imaging", "strategies", "sim_camera"},
+    "controller.offline": {"controller.live", "controller.shared", "hardware", "imaging",
+                           "strategies", "sim_camera"},
+    "controller.studies": {"controller.offline", "controller.shared", "hardware", "imaging",
+                           "strategies", "sim_camera"},
+    "controller.commands": {"controller.live", "controller.offline", "controller.studies",
+                            "controller.shared", "hardware", "imaging", "strategies",
+                            "sim_camera"},
+}
+
+
+def modules() -> dict[str, Path]:
+    found = {}
+    for package in PACKAGES:
+        for path in (ROOT / package).rglob("*.py"):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+            found[name] = path
+    return found
+
+
+def _type_checking(node: ast.AST) -> bool:
+    return isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
+
+
+def imports(path: Path, known: set[str]) -> set[str]:
+    """The product modules ``path`` imports."""
+    out: set[str] = set()
+
+    def visit(node: ast.AST) -> None:
+        if _type_checking(node):
+            return
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names if a.name.split(".")[0] in PACKAGES)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0 \
+                and node.module.split(".")[0] in PACKAGES:
+            for alias in node.names:
+                child = f"{node.module}.{alias.name}"
+                out.add(child if child in known else node.module)
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(ast.parse(path.read_text()))
+    return out
+
+
+def room(module: str) -> str:
+    if module.startswith("controller."):
+        if module in SHARED:
+            return "controller.shared"
+        return ".".join(module.split(".")[:2])
+    return "controller.shared" if module == "controller" else module.split(".")[0]
+
+
+def graph() -> dict[str, set[str]]:
+    found = modules()
+    return {name: imports(path, set(found)) - {name} for name, path in found.items()}
+
+
+def test_there_is_no_import_circle():
+    edges = graph()
+    state: dict[str, int] = {}  # 1: on the path, 2: done
+
+    def visit(node: str, path: list[str]) -> None:
+        state[node] = 1
+        for nxt in sorted(edges.get(node, ())):
+            if state.get(nxt) == 1:
+                raise AssertionError("import circle: " + " -> ".join(
+                    path[path.index(nxt):] + [node, nxt]) if nxt in path else f"{node}->{nxt}")
+            if nxt not in state:
+                visit(nxt, [*path, node])
+        state[node] = 2
+
+    for node in sorted(edges):
+        if node not in state:
+            visit(node, [])
+
+
+def test_every_arrow_points_the_way_the_readme_says():
+    wrong = []
+    for module, targets in graph().items():
+        mine = room(module)
+        for target in targets:
+            theirs = room(target)
+            if theirs != mine and theirs not in ALLOWED[mine]:
+                wrong.append(f"{module} -> {target} ({mine} -> {theirs})")
+    assert not wrong, "\n".join(wrong)
+
+
+def test_no_package_directory_holds_more_than_ten_modules():
+    for package in PACKAGES:
+        for folder in [ROOT / package, *(p for p in (ROOT / package).rglob("*")
+                                          if p.is_dir() and p.name != "__pycache__")]:
+            names = [p.name for p in folder.glob("*.py")
+                     if p.name not in ("__init__.py", "__main__.py")]
+            assert len(names) <= 10, f"{folder.relative_to(ROOT)}: {len(names)} modules"
+
+
+def test_the_strategy_names_match_the_registry():
+    from strategies import NAMES, STRATEGIES
+
+    assert tuple(STRATEGIES) == NAMES
