@@ -85,8 +85,8 @@ def test_there_is_no_import_circle():
         state[node] = 1
         for nxt in sorted(edges.get(node, ())):
             if state.get(nxt) == 1:
-                raise AssertionError("import circle: " + " -> ".join(
-                    path[path.index(nxt):] + [node, nxt]) if nxt in path else f"{node}->{nxt}")
+                cycle = [*path[path.index(nxt):], node, nxt] if nxt in path else [node, nxt]
+                raise AssertionError("import circle: " + " -> ".join(cycle))
             if nxt not in state:
                 visit(nxt, [*path, node])
         state[node] = 2
