@@ -118,6 +118,9 @@ class TargetConfig(BaseModel):
                                  description="0 = +x (columns), 90 = +y (rows, down)")
     position_um: tuple[float, float] | None = Field(
         None, description="an absolute target in image µm instead (x, y)")
+    waypoints_um: tuple[tuple[float, float], ...] | None = Field(
+        None, min_length=1, max_length=100, description="a path instead: the particle is "
+        "steered to each point in turn (image µm); T, D, E, S cover the whole path")
     diameter_um: float = Field(PARTICLE_DIAMETER_UM, gt=0.0, le=1000.0)
     wait_for_alignment: bool = Field(False, description="blank until p points at the target")
     alignment_tolerance_deg: float = Field(15.0, gt=0.0, le=180.0)

@@ -15,6 +15,7 @@ replay, so there is one definition of each figure.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -119,6 +120,15 @@ class MeritAccumulator:
     def result(self) -> FiguresOfMerit:
         """The figures so far. D is NaN for a particle that has made no step."""
         return figures_from_sums(self.steps, self._sum_y2, self._energy, self._path, self.dt_s)
+
+
+def combined(parts: Sequence[MeritAccumulator]) -> FiguresOfMerit:
+    """The figures of a run made of several legs (one accumulator each, one particle): T, E
+    and S add up, D is the rms deviation over all steps, each from its own leg's line."""
+    steps = np.sum([p.steps for p in parts], axis=0)
+    return figures_from_sums(steps, np.sum([p._sum_y2 for p in parts], axis=0),
+                             np.sum([p._energy for p in parts], axis=0),
+                             np.sum([p._path for p in parts], axis=0), parts[0].dt_s)
 
 
 def from_trajectory(

@@ -216,6 +216,12 @@ def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True,
     if for_run:
         p.add_argument("--record", metavar="DIR",
                        help="record the run in a new run directory inside DIR")
+        p.add_argument("--view", metavar="[HOST:]PORT",
+                       help="serve a live view of the run in the browser (HOST defaults to "
+                       "127.0.0.1, PORT 0 picks a free one); the run keeps real time")
+        p.add_argument("--pick-target", action="store_true",
+                       help="with --view: wait, light off, until the target (or a path of "
+                       "waypoints) is clicked on the image")
         p.add_argument("--json", action="store_true", help="print one JSON object at the end")
 
 

@@ -15,7 +15,7 @@ from typing import Any, TextIO
 from controller.commands import logs
 from controller.commands.config import resolve
 from controller.config import RigConfig
-from controller.live.loop import RunResult, RunState
+from controller.live.loop import ControlLoop, RunResult, RunState
 from controller.live.recording import prepare_root
 from controller.live.rig_factory import StartFailed, build_loop, build_rig
 from controller.live.signals import RunAborted, SignalGuard
@@ -93,9 +93,19 @@ def main(args: argparse.Namespace) -> int:
     record = Path(args.record) if args.record else None
     if record is not None:
         prepare_root(record)  # a path that cannot hold a recording: exit 2, nothing opened
+    view_at = getattr(args, "view", None)
+    if getattr(args, "pick_target", False) and view_at is None:
+        raise ConfigError("--pick-target needs --view [HOST:]PORT: the target is picked there")
+    if view_at is not None:  # someone watches: the run keeps real time
+        config = config.model_copy(update={"realtime": True})
     with contextlib.ExitStack() as stack:
         guard = getattr(args, "guard", None) or stack.enter_context(SignalGuard())
-        result = _run(config, record, guard, getattr(args, "console", None))
+        live = Live(view_at, getattr(args, "pick_target", False)) if view_at else None
+        try:
+            result = _run(config, record, guard, getattr(args, "console", None), live)
+        finally:
+            if live is not None:
+                live.close()
     if result.usage_error is not None:  # bad input found only once the run began: one line
         print(f"navctl: error: {result.usage_error}", file=sys.stderr)
         if result.safe_off is not None and not result.safe_off.confirmed:
@@ -108,8 +118,54 @@ def main(args: argparse.Namespace) -> int:
     return exit_code(result)
 
 
+class Live:
+    """The live view of a run: its server (started at once, so the page can be opened while
+    the devices come up) and the control it hands the loop."""
+
+    def __init__(self, address: str, pick_target: bool) -> None:
+        from controller.live.control import LiveControl
+        from controller.view.server import ViewServer, is_loopback, parse_address
+
+        host, port = parse_address(address)
+        self.control = LiveControl()
+        self.pick_target = pick_target
+        self.loop: ControlLoop | None = None
+        self.server = ViewServer(host, port, self.control, self._state, self._info,
+                                 self._field)
+        self.server.start()
+        if not is_loopback(host):
+            print(f"navctl: warning: the live view listens on {host}, not only on this "
+                  "machine; anyone who can reach it and has the URL's token can stop the run "
+                  "or set its target", file=sys.stderr)
+        print(f"view: {self.server.url}", file=sys.stderr, flush=True)
+
+    def _state(self) -> str:
+        return self.loop.state.value if self.loop is not None else "idle"
+
+    def _info(self) -> dict[str, Any]:
+        if self.loop is None:
+            return {"pixel_size_um": 1.0, "waypoints_um": []}
+        return self.loop.view_info()
+
+    def _field(self) -> tuple[float, float] | None:
+        loop = self.loop
+        return loop.field_um() if loop is not None and loop.frame_shape is not None else None
+
+    def attach(self, loop: ControlLoop) -> dict[str, Any]:
+        self.loop = loop
+        return {"control": self.control, "publish": self.server.publish,
+                "pick_target": self.pick_target}
+
+    def close(self, result: RunResult | None = None) -> None:
+        if result is not None:
+            self.server.finish(result.summary())
+            self.server.stop(linger_s=0.5)  # the page fetches the summary, keeps the frame
+        else:
+            self.server.stop()
+
+
 def _run(config: RigConfig, record: Path | None, guard: SignalGuard,
-         console: logs.Console | None) -> RunResult:
+         console: logs.Console | None, live: Live | None = None) -> RunResult:
     """Bring the rig up and run the loop; a start that fails becomes a result too (with what
     the release of the devices read back), except for bad input, which is raised."""
     try:
@@ -126,6 +182,9 @@ def _run(config: RigConfig, record: Path | None, guard: SignalGuard,
     status = StatusLine()
     try:
         loop = build_loop(config, rig, record, on_step=status, guard=guard)
+        if live is not None:  # the view's control and publish, on the loop it watches
+            for name, value in live.attach(loop).items():
+                setattr(loop, name, value)
     except BaseException:  # the recording could not be made: switch off, release, report
         guard.shielded = True
         rig.illumination.safe_off()
@@ -134,7 +193,10 @@ def _run(config: RigConfig, record: Path | None, guard: SignalGuard,
     handler = (logs.run_log(loop.recorder.path / "navctl.log", console)
                if loop.recorder is not None else None)
     try:
-        return loop.run()
+        result = loop.run()
+        if live is not None:
+            live.close(result)
+        return result
     finally:
         status.finish()
         if handler is not None:

@@ -37,11 +37,13 @@ from enum import StrEnum
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from controller.config import LoopConfig, TargetConfig
+from controller.live.control import LiveControl
 from controller.live.recording import Recorder
 from controller.live.signals import RunAborted, SignalGuard
-from controller.merit import MeritAccumulator
+from controller.merit import MeritAccumulator, combined
 from hardware.calibration import PropulsionCalibration
 from hardware.errors import CameraTimeoutError, ConfigError, HardwareError
 from hardware.illumination import Illumination, SafeOffReport
@@ -54,6 +56,7 @@ log = logging.getLogger(__name__)
 
 class RunState(StrEnum):
     IDLE = "idle"
+    WAITING = "waiting"  # tracking, light off, until the live view sets the target
     RUNNING = "running"
     REACHED = "reached"
     TIMEOUT = "timeout"
@@ -130,6 +133,7 @@ class RunResult:
     target_um: tuple[float, float] | None = None
     usage_error: str | None = None
     signal: int | None = None
+    legs: list[dict[str, Any]] | None = None
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -141,7 +145,7 @@ class RunResult:
             "latency_ms": self.latency_ms, "record_dir": self.record_dir,
             "start_um": self.start_um, "target_um": self.target_um,
             "safe_off": self.safe_off.as_dict() if self.safe_off else None,
-        }
+        } | ({"legs": self.legs} if self.legs is not None else {})
 
 
 class ControlLoop:
@@ -166,6 +170,9 @@ class ControlLoop:
         on_step: Callable[[dict[str, Any]], None] | None = None,
         guard: SignalGuard | None = None,
         clean_up: Callable[[], None] | None = None,
+        control: LiveControl | None = None,
+        pick_target: bool = False,
+        publish: Callable[[dict[str, Any], NDArray[Any] | None], None] | None = None,
     ) -> None:
         self.camera, self.illumination = camera, illumination
         self.strategy, self.params, self.calibration = strategy, params, calibration
@@ -175,6 +182,13 @@ class ControlLoop:
         self.clock, self.sleep, self.perf = clock, sleep, perf_counter
         self.recorder, self.on_step, self.guard = recorder, on_step, guard
         self.clean_up = clean_up
+        #: the live view: its requests, and where each tick's step and frame are handed over
+        self.control, self.pick_target, self.publish = control, pick_target, publish
+        #: the targets of the run, in order (one, or the waypoints of a path)
+        self.targets: list[np.ndarray] = []
+        self.legs: list[dict[str, Any]] = []  # one per target reached or being steered to
+        self._leg_merits: list[MeritAccumulator] = []
+        self.frame_shape: tuple[int, int] | None = None
         self.tracker = Tracker(imaging)
         self.state = RunState.IDLE
         self.r0: np.ndarray | None = None
@@ -188,6 +202,7 @@ class ControlLoop:
         self._last_seen_t = -math.inf
         self._prev_r: np.ndarray | None = None
         self._prev: tuple[float, float] | None = None  # (grab time, intensity) of the last tick
+        self._decided_in_leg = 0
         self._t0 = 0.0
 
     # -- the run -----------------------------------------------------------------------------
@@ -199,6 +214,9 @@ class ControlLoop:
             warm_up()  # compiled kernels ready before any light is on
             self.camera.open()
             self._acquire()
+            if self.pick_target:
+                self._wait_for_targets()
+            self._start_leg(0, self.r0)  # type: ignore[arg-type]
             if self.target_config.wait_for_alignment:
                 self._align()
             self.illumination.arm()
@@ -246,9 +264,22 @@ class ControlLoop:
                 log.warning("teardown: closing the devices failed: %s", exc, exc_info=True)
         return report
 
+    def _legs_summary(self, elapsed: float) -> list[dict[str, Any]]:
+        """Per-leg T, D, E, S (T None for a leg not finished)."""
+        out = []
+        for k, (leg, merit) in enumerate(zip(self.legs, self._leg_merits, strict=True)):
+            figures = merit.result()
+            following = self.legs[k + 1]["energy_at_start"] if k + 1 < len(self.legs) \
+                else self.energy_j_mm2
+            out.append({"target_um": leg["target_um"], "r0_um": leg["r0_um"],
+                        "T_s": leg.get("T_s"), "D_um": float(figures.deviation_um[0]),
+                        "E_J_mm2": following - leg["energy_at_start"],
+                        "S_um": float(figures.path_um[0])})
+        return out
+
     def _result(self, outcome: RunState, reason: str, report: SafeOffReport | None,
                 usage: str | None, aborted: int | None) -> RunResult:
-        merit = self.merit.result() if self.merit is not None else None
+        merit = combined(self._leg_merits) if self._leg_merits else None
         lat = np.asarray(self.latencies_ms) if self.latencies_ms else np.zeros(1)
         elapsed = (self._prev[0] - self._t0) if self._prev is not None else 0.0
         result = RunResult(
@@ -266,6 +297,7 @@ class ControlLoop:
             start_um=tuple(map(float, self.r0)) if self.r0 is not None else None,  # type: ignore[arg-type]
             target_um=tuple(map(float, self.r_t)) if self.r_t is not None else None,  # type: ignore[arg-type]
             usage_error=usage, signal=aborted,
+            legs=self._legs_summary(elapsed) if len(self.targets) > 1 else None,
         )
         if self.recorder is not None:
             try:
@@ -276,10 +308,17 @@ class ControlLoop:
 
     # -- start ---------------------------------------------------------------------------------
 
+    def _check_stop(self) -> None:
+        """A stop asked for by the live view ends the run as SIGINT would."""
+        if self.control is not None and (why := self.control.stop_reason) is not None:
+            raise RunAborted(signal.SIGINT, why)
+
     def _acquire(self) -> None:
-        """Find the particle; r0 is where it is, the target follows from the config."""
+        """Find the particle; r0 is where it is, the targets follow from the config (or, with
+        ``pick_target``, come from the live view)."""
         deadline = self.clock() + self.config.lost_timeout_s
         while True:
+            self._check_stop()
             frame = self._fresh_frame()
             detection = self.tracker.update(frame.image) if frame is not None else None
             if detection is not None and detection.found:
@@ -291,32 +330,114 @@ class ControlLoop:
             self.sleep(self.config.period_s)
         assert frame is not None
         self.r0 = np.array([detection.x_px, detection.y_px]) * self.pixel_size_um
+        self.frame_shape = frame.image.shape
+        self._last_seen_t = self.clock()
+        if not self.pick_target:
+            self._set_targets(self._configured_targets())
+
+    def _configured_targets(self) -> list[np.ndarray]:
+        assert self.r0 is not None
         tc = self.target_config
+        if tc.waypoints_um:
+            return [np.array(w, dtype=float) for w in tc.waypoints_um]
         if tc.position_um is not None:
-            self.r_t = np.array(tc.position_um, dtype=float)
-        else:
-            theta = math.radians(tc.direction_deg)
-            self.r_t = self.r0 + tc.distance_um * np.array([math.cos(theta), math.sin(theta)])
-        height, width = frame.image.shape
-        tx, ty = self.r_t / self.pixel_size_um
-        if not (0 <= tx <= width - 1 and 0 <= ty <= height - 1):
-            raise ConfigError(
-                f"the target at ({self.r_t[0]:.1f}, {self.r_t[1]:.1f}) µm is outside the "
-                f"camera's field (0..{(width - 1) * self.pixel_size_um:.0f} x "
-                f"0..{(height - 1) * self.pixel_size_um:.0f} µm) for a start at "
-                f"({self.r0[0]:.1f}, {self.r0[1]:.1f}) µm; choose a shorter distance or "
-                "another direction")
-        if np.hypot(*(self.r_t - self.r0)) <= tc.diameter_um / 2:
-            raise ConfigError("the target is where the particle already is")
-        self.merit = MeritAccumulator(self.r0, self.r_t, self.config.period_s)
-        self.decider = Decider(self.strategy, self.params, self.r0, self.r_t, self.pixel_size_um,
+            return [np.array(tc.position_um, dtype=float)]
+        theta = math.radians(tc.direction_deg)
+        return [self.r0 + tc.distance_um * np.array([math.cos(theta), math.sin(theta)])]
+
+    def view_info(self) -> dict[str, Any]:
+        """What the live view shows beside the frame (read from the view's thread)."""
+        return {"strategy": self.strategy.name, "alpha0_deg": math.degrees(
+                    float(self.params.alpha0_rad)) if self.strategy.uses_alpha0 else None,
+                "pixel_size_um": self.pixel_size_um,
+                "r0_um": self.r0.tolist() if self.r0 is not None else None,
+                "waypoints_um": [t.tolist() for t in self.targets],
+                "leg": len(self.legs) - 1, "target_diameter_um": self.target_config.diameter_um,
+                "latency_p99_ms": float(np.percentile(self.latencies_ms[-600:], 99))
+                if self.latencies_ms else None}
+
+    def field_um(self) -> tuple[float, float]:
+        """The camera's field: the largest x and y (µm) a target may have."""
+        assert self.frame_shape is not None
+        height, width = self.frame_shape
+        return (width - 1) * self.pixel_size_um, (height - 1) * self.pixel_size_um
+
+    def _set_targets(self, targets: list[np.ndarray]) -> None:
+        """Check the targets (inside the field, each away from where the particle will be
+        when it starts for it) and keep them; ConfigError (bad input) otherwise."""
+        assert self.r0 is not None
+        x_max, y_max = self.field_um()
+        previous = self.r0
+        for k, target in enumerate(targets):
+            if not (np.all(np.isfinite(target)) and 0 <= target[0] <= x_max
+                    and 0 <= target[1] <= y_max):
+                raise ConfigError(
+                    f"the target at ({target[0]:.1f}, {target[1]:.1f}) µm is outside the "
+                    f"camera's field (0..{x_max:.0f} x 0..{y_max:.0f} µm) for a start at "
+                    f"({self.r0[0]:.1f}, {self.r0[1]:.1f}) µm; choose a shorter distance or "
+                    "another direction")
+            if np.hypot(*(target - previous)) <= self.target_config.diameter_um / 2:
+                raise ConfigError(f"target {k + 1} is where the particle already is"
+                                  if k else "the target is where the particle already is")
+            previous = target
+        self.targets = targets
+        self.r_t = targets[0]
+        if self.recorder is not None:
+            self.recorder.update_header(start={
+                "r0_um": self.r0.tolist(), "target_um": targets[0].tolist(),
+                "waypoints_um": [t.tolist() for t in targets],
+                "frame_shape": list(self.frame_shape or ())})
+
+    def _wait_for_targets(self) -> None:
+        """Track the particle with the light off until the live view sets the target(s)."""
+        assert self.control is not None
+        self.state = RunState.WAITING
+        self.control.set_waiting(True)
+        start = self.clock()
+        k = 0
+        while True:
+            self._check_stop()
+            offered = self.control.take_targets()
+            if offered is not None:
+                try:
+                    self._set_targets([np.array(t, dtype=float) for t in offered])
+                except ConfigError as exc:  # refused: say why and wait for another
+                    log.warning("target refused: %s", exc)
+                    self.control.set_waiting(True)
+                    continue
+                return
+            if self.clock() - start >= self.config.max_duration_s:
+                raise _EndOfRun(RunState.TIMEOUT, "no target was chosen within "
+                                f"{self.config.max_duration_s:g} s")
+            frame = self._fresh_frame()
+            detection = self.tracker.update(frame.image) if frame is not None else None
+            if self.publish is not None:
+                step: dict[str, Any] = {"tick": k, "t_s": 0.0, "status": detection.status.value
+                                        if detection else "no_frame", "v_um_s": 0.0,
+                                        "intensity_w_mm2": 0.0, "note": "waiting for a target"}
+                if detection is not None and detection.found:
+                    step |= {"x_px": detection.x_px, "y_px": detection.y_px,
+                             "px_px": detection.px_px, "py_px": detection.py_px}
+                self.publish(step, frame.image if frame is not None else None)
+            k += 1
+            self.sleep(self.config.period_s)
+
+    def _start_leg(self, index: int, r0: np.ndarray) -> None:
+        """Steer from ``r0`` (where the particle is) to target ``index``."""
+        r_t = self.targets[index]
+        self.r_t = r_t
+        self.merit = MeritAccumulator(r0, r_t, self.config.period_s)
+        self._leg_merits.append(self.merit)
+        self.decider = Decider(self.strategy, self.params, r0, r_t, self.pixel_size_um,
                                self.config.in_plane_p_px, self.config.orientation_min_fraction,
                                self.target_config.diameter_um)
-        self._last_seen_t = self.clock()
-        if self.recorder is not None:
-            self.recorder.update_header(start={"r0_um": self.r0.tolist(),
-                                               "target_um": self.r_t.tolist(),
-                                               "frame_shape": list(frame.image.shape)})
+        self.legs.append({"r0_um": r0.tolist(), "target_um": r_t.tolist(),
+                          "first_tick": self.steps, "start_t": None,
+                          "energy_at_start": self.energy_j_mm2})
+        if self.recorder is not None and index > 0:
+            self.recorder.update_header(start=self.recorder.header["start"] | {
+                "legs": [{k: leg[k] for k in ("r0_um", "target_um", "first_tick")}
+                         for leg in self.legs]})
 
     def _align(self) -> None:
         """Keep the beam blanked until p points at the target (the paper's start)."""
@@ -351,6 +472,7 @@ class ControlLoop:
             now = self.clock()
             if now < deadline:
                 self.sleep(deadline - now)
+            self._check_stop()
             ended = self._tick(k, deadline)
             if ended is not None:
                 # raised here, not kept in a variable: an exception held by a frame on its
@@ -397,6 +519,7 @@ class ControlLoop:
         t_analysis = self.clock()
         p_analysis = self.perf()
         decision = self.decider.decide(detection)
+        self._decided_in_leg = len(self.legs) - 1  # recorded: replay decides with that leg's
         r, p, speed, note = decision.r_um, decision.p, decision.speed_um_s, decision.note
         end: tuple[RunState, str] | None = None
         if decision.found:
@@ -406,7 +529,15 @@ class ControlLoop:
                 self.merit.add_step(self._prev_r, r, 0.0)
             self._prev_r = r
             if decision.reached:
-                end = (RunState.REACHED, "inside the target circle")
+                leg = len(self.legs) - 1
+                self.legs[leg]["T_s"] = t_grab - self._t0 - (self.legs[leg]["start_t"] or 0.0)
+                if leg + 1 < len(self.targets):  # a waypoint: on to the next
+                    self._start_leg(leg + 1, r)
+                    self.legs[-1]["start_t"] = t_grab - self._t0
+                    note = f"waypoint {leg + 1} reached"
+                else:
+                    end = (RunState.REACHED, "inside the target circle" if leg == 0 else
+                           f"the last of {leg + 1} waypoints reached")
         elif t_grab - self._last_seen_t >= self.config.lost_timeout_s:
             end = (RunState.LOST, f"particle not seen for "
                                   f"{t_grab - self._last_seen_t:.1f} s ({note})")
@@ -446,10 +577,11 @@ class ControlLoop:
             "window": list(window) if window is not None else None,
             "v_um_s": speed, "intensity_w_mm2": intensity, "note": note,
             "compute_ms": self.latencies_ms[-1], "stage_ms": stage_ms,
-            "overruns": self.overruns,
+            "overruns": self.overruns, "leg": self._decided_in_leg,
         }
         if r is not None and p is not None:
-            step |= {"x_um": float(r[0]), "y_um": float(r[1]), "p_x": float(p[0]),
+            step |= {"target_um": self.r_t.tolist(),
+                     "x_um": float(r[0]), "y_um": float(r[1]), "p_x": float(p[0]),
                      "p_y": float(p[1]),
                      "distance_um": float(np.hypot(*(r - self.r_t))),
                      "deviation_um": float(self.merit.deviation_um(r))}
@@ -465,6 +597,8 @@ class ControlLoop:
             self.recorder.write_step(step)
         if self.on_step is not None:
             self.on_step(step)
+        if self.publish is not None:
+            self.publish(step, frame.image if frame is not None else None)
         if self.recorder is not None and frame is not None and origin is not None:
             # last, so the writer thread works while the loop waits for the next deadline
             self.recorder.write_frame(k, frame.image, origin)

@@ -261,7 +261,9 @@ def calibration_files(config: RigConfig) -> dict[str, Any]:
 
 def build_loop(config: RigConfig, rig: Rig, record_root: Path | None = None,
                on_step: Callable[[dict[str, Any]], None] | None = None,
-               guard: SignalGuard | None = None) -> ControlLoop:
+               guard: SignalGuard | None = None, **live: Any) -> ControlLoop:
+    """The loop of a run on ``rig``; ``live``: the live view's ``control``, ``publish`` and
+    ``pick_target`` (see :class:`ControlLoop`)."""
     strategy = get_strategy(config.strategy.name)
     import math
 
@@ -283,4 +285,4 @@ def build_loop(config: RigConfig, rig: Rig, record_root: Path | None = None,
         rig.camera, rig.illumination, strategy, params, config.calibration,
         config.imaging_settings(), config.loop, config.target, config.camera.pixel_size_um,
         config.camera.timeout_s, rig.clock, rig.sleep, recorder=recorder, on_step=on_step,
-        guard=guard, clean_up=rig.close)
+        guard=guard, clean_up=rig.close, **live)

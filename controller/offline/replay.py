@@ -151,12 +151,19 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
         raise InputFileError(f"{run_dir / 'run.json'}: not a navctl run header "
                              f"({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
     settings = imaging or recorded_imaging
-    decider = Decider(
-        get_strategy(config.strategy.name),
-        StrategyParams(config.strategy.v_max_um_s, math.radians(config.strategy.alpha0_deg),
-                       config.target.diameter_um),
-        r0, r_t, pixel, config.loop.in_plane_p_px, config.loop.orientation_min_fraction,
-        config.target.diameter_um)
+    strategy = get_strategy(config.strategy.name)
+    params = StrategyParams(config.strategy.v_max_um_s, math.radians(config.strategy.alpha0_deg),
+                            config.target.diameter_um)
+    legs = start.get("legs") or [{"r0_um": list(r0), "target_um": list(r_t)}]
+
+    def decider_of(leg: int) -> Decider:
+        """The loop's Decider for each leg of the path (one leg without waypoints)."""
+        spec = legs[min(leg, len(legs) - 1)]
+        return Decider(strategy, params, np.array(spec["r0_um"], float),
+                       np.array(spec["target_um"], float), pixel, config.loop.in_plane_p_px,
+                       config.loop.orientation_min_fraction, config.target.diameter_um)
+
+    deciders: dict[int, Decider] = {}
     tracker = Tracker(settings)
     if start.get("tracker_px") is not None:  # where the loop's tracker was when ticks began
         tracker.follow(*start["tracker_px"])
@@ -205,7 +212,8 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
         if crop.shape != shape and not inside:
             result.approximate += 1  # the loop looked at pixels that were not recorded
         detection = tracker.update(canvas)
-        decision = decider.decide(detection)
+        leg = step.get("leg", 0) if isinstance(step.get("leg"), int) else 0
+        decision = deciders.setdefault(leg, decider_of(leg)).decide(detection)
         result.frames += 1
         result.compared = (result.compared or 0) + 1
         row = _row(step["tick"], t_s, detection, pixel) | {

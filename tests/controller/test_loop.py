@@ -6,6 +6,7 @@ import json
 import math
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -231,3 +232,27 @@ def test_the_recording_holds_every_step_and_frame(tmp_path):
     assert len(frames) == 41
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["outcome"] == "timeout" and summary["safe_off"]["confirmed"]
+
+
+def test_a_path_of_waypoints_is_followed_in_order_and_replays(tmp_path, capsys):
+    """Three waypoints 8 µm apart from the start on the small rig: each reached in turn; the
+    run's figures cover the whole path and the legs have their own; replay redoes every
+    decision with each leg's own start and target."""
+    from controller.commands.cli import main
+
+    start = (60.0 * 0.305, 96.0 * 0.305)
+    points = [[start[0] + 8, start[1]], [start[0] + 8, start[1] + 8], [start[0], start[1] + 8]]
+    loop, _ = make_loop(record=tmp_path, strategy={"name": "onoff"}, seed=2,
+                        target={"waypoints_um": points})
+    result = loop.run()
+    assert result.outcome is RunState.REACHED and result.legs is not None
+    assert [leg["target_um"] for leg in result.legs] == points
+    assert all(leg["T_s"] is not None and leg["T_s"] > 0 for leg in result.legs)
+    assert sum(leg["T_s"] for leg in result.legs) == pytest.approx(result.time_to_target_s)
+    assert sum(leg["S_um"] for leg in result.legs) == pytest.approx(result.path_um)
+    assert sum(leg["E_J_mm2"] for leg in result.legs) == pytest.approx(result.energy_j_mm2)
+    summary = json.loads((Path(result.record_dir) / "summary.json").read_text())
+    assert len(summary["legs"]) == 3
+    assert main(["replay", result.record_dir, "--json", "--out", str(tmp_path / "r")]) == 0
+    replayed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert replayed["decisions"]["mismatched"] == 0
