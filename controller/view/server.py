@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
 import hmac
 import ipaddress
 import json
@@ -128,10 +129,8 @@ class ViewServer:
     def _poke(self) -> None:
         loop, wake = self._loop, self._wake
         if loop is not None and wake is not None:
-            try:
+            with contextlib.suppress(RuntimeError):  # the server has stopped
                 loop.call_soon_threadsafe(wake.set)
-            except RuntimeError:  # the server has stopped
-                pass
 
     # -- the server ----------------------------------------------------------------------------
 
