@@ -19,8 +19,8 @@ from collections.abc import Sequence
 from importlib import import_module
 from typing import Any, NoReturn
 
-from controller.commands.logs import Console, write_traceback
 from controller.live.signals import RunAborted, SignalGuard
+from controller.logs import Console, write_traceback
 from controller.output import (
     EXIT_FAILED,
     EXIT_OK,
@@ -312,6 +312,18 @@ def _add_calibrate(sub: Any) -> None:
     orient.set_defaults(command="controller.commands.calibrate:orientation")
 
 
+def _add_view(sub: Any) -> None:
+    p = sub.add_parser(
+        "view", help="serve the live view's page for a recorded run, with a time slider",
+        description="Serve the page of navctl run --view for a recorded run directory: its "
+        "frames, detections and decisions tick by tick, with a time slider and no control "
+        "that touches a device. Serves until Ctrl-C.")
+    p.add_argument("path", metavar="RUN_DIR")
+    p.add_argument("--view", metavar="[HOST:]PORT", default="0",
+                   help="where to serve (default: a free port on 127.0.0.1)")
+    p.set_defaults(command="controller.commands.view:main")
+
+
 def _add_warmup(sub: Any) -> None:
     p = sub.add_parser(
         "warmup", help="compile navctl's kernels now (the first command otherwise does it)",
@@ -357,6 +369,7 @@ def build_parser() -> _Parser:
     _add_plot(sub)
     _add_calibrate(sub)
     _add_config(sub)
+    _add_view(sub)
     _add_warmup(sub)
     return parser
 

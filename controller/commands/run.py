@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from controller.commands import logs
+from controller import logs
 from controller.commands.config import resolve
 from controller.config import RigConfig
 from controller.live.loop import ControlLoop, RunResult, RunState

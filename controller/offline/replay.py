@@ -200,7 +200,7 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
             continue
         x0, y0 = int(step.get("frame_x0_px", 0)), int(step.get("frame_y0_px", 0))
         try:
-            canvas = _canvas(crop, shape, x0, y0)
+            canvas = canvas_of(crop, shape, x0, y0)
         except ValueError:  # a crop that does not fit the recorded frame: damaged
             result.damaged_frames += 1
             tracker.skip()
@@ -253,7 +253,9 @@ def _write_summary(out_dir: Path, result: ReplayResult) -> None:
     (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
 
 
-def _canvas(crop: NDArray[Any], shape: tuple[int, ...], x0: int, y0: int) -> NDArray[Any]:
+def canvas_of(crop: NDArray[Any], shape: tuple[int, ...], x0: int, y0: int) -> NDArray[Any]:
+    """A recorded crop put back at (x0, y0) on a frame of ``shape`` (the rest: the crop's
+    border's median)."""
     if crop.shape == shape:
         return crop
     border = np.concatenate([crop[0], crop[-1], crop[:, 0], crop[:, -1]])

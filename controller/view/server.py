@@ -80,7 +80,10 @@ class ViewServer:
 
     def __init__(self, host: str, port: int, control: LiveControl | None,
                  state_of: Callable[[], str], info_of: Callable[[], dict[str, Any]],
-                 field_um: Callable[[], tuple[float, float] | None]) -> None:
+                 field_um: Callable[[], tuple[float, float] | None],
+                 recorded: Any = None) -> None:
+        """``recorded``: a :class:`~controller.offline.recorded.RecordedRun` to show tick by
+        tick instead of a live run (``control`` is then None: nothing reaches a device)."""
         try:
             import starlette  # noqa: F401
             import uvicorn  # noqa: F401
@@ -89,6 +92,7 @@ class ViewServer:
         self.host, self.port = host, port
         self.control, self.state_of, self.info_of = control, state_of, info_of
         self.field_um = field_um
+        self.recorded = recorded
         self.token = secrets.token_urlsafe(24)
         self._newest: tuple[dict[str, Any], Any] | None = None
         self._version = 0
@@ -233,6 +237,25 @@ class ViewServer:
             log.warning("target set from the live view: %s µm", points)
             return JSONResponse({"ok": True, "waypoints_um": points})
 
+        async def recording(request: Request) -> Response:
+            if refused := self._refused(request):
+                return refused  # type: ignore[no-any-return]
+            if self.recorded is None:
+                return JSONResponse({"error": "a live run, not a recording"}, 404)
+            return JSONResponse(json_safe(self.recorded.info()))
+
+        async def recorded(request: Request) -> Response:
+            if refused := self._refused(request):
+                return refused  # type: ignore[no-any-return]
+            if self.recorded is None:
+                return JSONResponse({"error": "a live run, not a recording"}, 404)
+            try:
+                tick = int(request.query_params.get("tick", "0"))
+            except ValueError:
+                return JSONResponse({"error": "tick must be a whole number"}, 422)
+            tick = min(max(tick, 0), len(self.recorded) - 1)
+            return JSONResponse(json_safe(self.recorded_snapshot(tick)))
+
         async def events(request: Request) -> Response:
             if refused := self._refused(request):
                 return refused  # type: ignore[no-any-return]
@@ -241,6 +264,7 @@ class ViewServer:
 
         return Starlette(routes=[
             Route("/", index), Route("/api/state", state), Route("/api/events", events),
+            Route("/api/recording", recording), Route("/api/recorded", recorded),
             Route("/api/stop", stop, methods=["POST"]),
             Route("/api/target", target, methods=["POST"]),
         ])
@@ -292,6 +316,36 @@ class ViewServer:
                 "frame": self._encoded(image), "shape": list(getattr(image, "shape", ())),
                 "trajectory_px": list(self._trajectory), "series": list(self._series),
                 "summary": self._final}
+
+    def recorded_snapshot(self, k: int) -> dict[str, Any]:
+        """The snapshot of tick ``k`` of the recording, as the live one would have been."""
+        run = self.recorded
+        step = run.steps[k]
+        image = run.frame(k)
+        last = k == len(run) - 1
+        pixel = run.pixel_size_um
+        seen = step.get("status") == "found" and step.get("x_px") is not None
+        state = {"state": (run.summary or {}).get("outcome", "running") if last else "running",
+                 "t_s": step["t_s"],
+                 "position_um": [step["x_px"] * pixel, step["y_px"] * pixel] if seen else None,
+                 "p": [step["p_x"], step["p_y"]] if step.get("p_x") is not None else None,
+                 "target_um": step.get("target_um") or run.start.get("target_um"),
+                 "waypoints_um": run.info()["waypoints_um"], "speed_um_s": step["v_um_s"],
+                 "intensity_w_mm2": step["intensity_w_mm2"], "steps": k + 1,
+                 "overruns": step.get("overruns", 0)}
+        frame = None
+        if image is not None:
+            import cv2
+            import numpy as np
+
+            frame8 = image if image.dtype == np.uint8 else (image >> 8).astype(np.uint8)
+            ok, data = cv2.imencode(".jpg", frame8, [cv2.IMWRITE_JPEG_QUALITY, 85])
+            frame = base64.b64encode(data.tobytes()).decode() if ok else None
+        return {"state": state, "step": {k_: v for k_, v in step.items() if k_ != "stage_ms"},
+                "info": run.info() | {"leg": step.get("leg", 0)}, "frame": frame,
+                "shape": list(image.shape) if image is not None else list(run.shape or ()),
+                "trajectory_px": run.trajectory_px(k), "series": run.series(k),
+                "summary": run.summary if last else None}
 
     def _encoded(self, image: Any) -> str | None:
         """The frame as base64 JPEG, encoded once per snapshot whoever asks."""

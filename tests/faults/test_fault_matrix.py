@@ -18,10 +18,10 @@ from typing import Any
 
 import pytest
 
-from controller.commands.logs import Console
 from controller.commands.run import exit_code
 from controller.live.loop import RunState
 from controller.live.recording import read_steps
+from controller.logs import Console
 from sim_camera.devices import Fault
 from sim_camera.rig import CameraFault
 from tests.controller.helpers import make_loop

@@ -277,3 +277,29 @@ def test_without_the_extra_the_view_is_one_line_saying_how_to_install(tmp_path):
                           cwd=tmp_path, timeout=60, env=os.environ)
     assert proc.returncode == 2 and "pip install 'navctl[view]'" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_recorded_run_in_the_view_with_its_time_slider(browser, tmp_path):
+    data = Path(__file__).resolve().parents[1] / "data" / "run_onoff"
+    proc = subprocess.Popen([NAVCTL, "view", str(data)], stderr=subprocess.PIPE, text=True,
+                            cwd=tmp_path)
+    try:
+        line = proc.stderr.readline()  # type: ignore[union-attr]
+        match = re.search(r"view: (\S+)", line)
+        assert match is not None, line
+        page = browser.new_page(viewport={"width": 1100, "height": 700})
+        page.goto(match.group(1))
+        page.wait_for_function("window.navctlView.recorded && window.navctlView.last")
+        assert not page.locator("#stop").is_visible()  # nothing here reaches a device
+        first = page.evaluate("window.navctlView.last.step.tick")
+        page.locator("#tick").fill("60")  # the slider
+        page.wait_for_function("window.navctlView.last.step.tick === 60")
+        drawn = page.evaluate(DRAWN)
+        assert first == 0 and abs(drawn["dx"]) <= 2 and abs(drawn["dy"]) <= 2
+        page.locator("#tick").fill("80")
+        page.wait_for_function("window.navctlView.last.summary !== null")
+        assert "timeout" in page.locator("#summary").inner_text()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 130
+        proc.stderr.close()  # type: ignore[union-attr]
