@@ -10,8 +10,12 @@
 2. Deadline error (when a tick starts minus its deadline, on time.monotonic), p50 and p99,
    over ``--realtime-s`` seconds of real-time ticks at 0.5 s, with full-frame recording.
 
-Goals (issue 5): p99 tick compute <= 2 ms beside the 500 ms period, p99 deadline error
-<= 1 ms, no overruns.
+3. With the live view (``--view-s`` seconds each, real time at 0.1 s, ROI recording): no
+   view; the view with one client reading every snapshot; the view with a client that
+   connects and never reads. Tick compute p50/p99 and deadline error p50/p99, in one run.
+
+Goals: p99 tick compute <= 2 ms beside the 500 ms period, p99 deadline error <= 1 ms, no
+overruns; the view adds at most 0.5 ms to the p99 and causes no overruns.
 """
 
 from __future__ import annotations
@@ -71,14 +75,76 @@ def one_run(frames: str, ticks: int, realtime: bool, root: Path | None) -> dict[
     return out
 
 
+def view_run(client: str, seconds: float, root: Path) -> dict[str, Any]:
+    """A real-time run at 0.1 s with no view, or the view and a ``reading`` or ``stalled``
+    client."""
+    import http.client
+    import socket
+    import threading
+
+    from controller.live.control import LiveControl
+    from controller.view.server import ViewServer
+
+    period = 0.1
+    config = load_config(None, {
+        "strategy": {"name": "onoff"}, "seed": 7, "realtime": True,
+        "target": {"distance_um": 150.0}, "loop": {"max_duration_s": seconds, "period_s": period},
+        "recording": {"frames": "roi"}})
+    rig = build_rig(config)
+    loop = build_loop(config, rig, root)
+    server = None
+    reader_stop = threading.Event()
+    if client != "none":
+        server = ViewServer("127.0.0.1", 0, LiveControl(), lambda: loop.state.value,
+                            loop.view_info, lambda: None)
+        loop.publish = server.publish
+        server.start()
+        netloc = f"127.0.0.1:{server.port}"
+        if client == "reading":
+            def read() -> None:
+                conn = http.client.HTTPConnection(netloc, timeout=10)
+                conn.request("GET", "/api/events", headers={
+                    "Host": netloc, "Authorization": f"Bearer {server.token}"})
+                response = conn.getresponse()
+                while not reader_stop.is_set() and response.readline():
+                    pass
+                conn.close()
+
+            threading.Thread(target=read, daemon=True).start()
+        else:
+            stalled = socket.create_connection(("127.0.0.1", server.port))
+            stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            stalled.sendall(f"GET /api/events HTTP/1.1\r\nHost: {netloc}\r\nAuthorization: "
+                            f"Bearer {server.token}\r\n\r\n".encode())
+    result = loop.run()
+    reader_stop.set()
+    if server is not None:
+        server.stop()
+    compute = np.asarray(loop.latencies_ms[1:])
+    steps = read_steps(Path(result.record_dir))[1:]  # type: ignore[arg-type]
+    errors = np.array([s["t_start"] - s["t_deadline"] for s in steps]) * 1e3
+    return {"ticks": result.steps, "overruns": result.overruns,
+            "compute_ms": {"p50": float(np.percentile(compute, 50)),
+                           "p99": float(np.percentile(compute, 99))},
+            "deadline_error_ms": {"p50": float(np.percentile(errors, 50)),
+                                  "p99": float(np.percentile(errors, 99))}}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0].replace("\n", " "))
     parser.add_argument("--ticks", type=int, default=2000)
     parser.add_argument("--realtime-s", type=float, default=120.0)
+    parser.add_argument("--view-s", type=float, default=30.0,
+                        help="seconds of each live-view run (0: skip them)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "loop.json")
     args = parser.parse_args()
     results: dict[str, Any] = {}
+    views: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
+        if args.view_s > 0:
+            print(f"live-view runs of {args.view_s:g} s each ...", file=sys.stderr, flush=True)
+            for client in ("none", "reading", "stalled"):
+                views[client] = view_run(client, args.view_s, Path(tmp) / f"view-{client}")
         for frames in ("none", "roi", "full"):
             results[f"virtual, recording {frames}"] = one_run(frames, args.ticks, False,
                                                               Path(tmp) / frames)
@@ -101,8 +167,17 @@ def main() -> int:
     print("real time, per stage (from the recorded monotonic timestamps):")
     for name, v in results["real time, recording full"]["stages_ms"].items():
         print(f"  {name:48} p50 {v['p50']:.3f} ms  p99 {v['p99']:.3f} ms")
+    if views:
+        base99 = views["none"]["compute_ms"]["p99"]
+        print("live view, real time at 0.1 s, ROI recording, same run:")
+        for client, r in views.items():
+            c, d = r["compute_ms"], r["deadline_error_ms"]
+            print(f"  {('no view' if client == 'none' else 'view, ' + client + ' client'):28} "
+                  f"ticks {r['ticks']:4d}  compute p50 {c['p50']:.2f} p99 {c['p99']:.2f} ms "
+                  f"(p99 {c['p99'] - base99:+.2f} ms)  deadline error p50 {d['p50']:.3f} p99 "
+                  f"{d['p99']:.3f} ms  overruns {r['overruns']}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"benchmark": "loop", "results": results,
+    args.out.write_text(json.dumps({"benchmark": "loop", "results": results, "view": views,
                                     "period_s": 0.5}, indent=2))
     print(f"wrote {args.out}")
     return 0
