@@ -90,10 +90,15 @@ class AodConfig(SerialDeviceConfig):
 
 class CameraConfig(BaseModel):
     model_config = _STRICT
-    source: str = Field("sim", min_length=1,
-                        description="sim | opencv:N | a recording (TIFF, folder, video)")
+    source: str = Field("sim", min_length=1, description="sim | opencv:N | mmcore:CONFIG | "
+                        "a recording (TIFF, folder, video)")
     timeout_s: float = Field(1.0, gt=0.0, le=60.0)
-    pixel_size_um: float = Field(0.305, ge=0.01, le=100.0)
+    pixel_size_um: float = Field(0.305, ge=0.01, le=100.0, description="set here, it wins "
+                                 "over a Micro-Manager configuration's pixel size")
+    mm_device: str | None = Field(None, min_length=1, description="mmcore: the camera device "
+                                  "(default: the configuration's core camera)")
+    exposure_ms: float | None = Field(None, gt=0.0, le=60_000.0,
+                                      description="mmcore: the camera's exposure")
 
 
 class StrategyConfig(BaseModel):
@@ -205,7 +210,8 @@ class RigConfig(BaseModel):
     @property
     def real_hardware(self) -> bool:
         """A real serial device or a live camera: the run must keep real time."""
-        return bool(self.laser.port or self.aod.port or self.camera.source.startswith("opencv:"))
+        return bool(self.laser.port or self.aod.port
+                    or self.camera.source.startswith(("opencv:", "mmcore:")))
 
     def imaging_settings(self) -> ImagingSettings:
         """The imaging settings, with the particle diameter in px following the pixel size

@@ -17,6 +17,7 @@ as commanded. Positions: world µm = pixel coordinates x ``pixel_size_um`` (imag
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable
 from enum import StrEnum
@@ -68,7 +69,9 @@ class SimRig:
         self.laser.on_change = self.aod.on_change = self.sync
         self.commanded_intensity = commanded_intensity
         self.time_s = clock()
-        self.light_s = 0.0  # how long light above the threshold has reached the particle
+        self.light_s = 0.0
+        #: held while the physics advances (a Micro-Manager camera renders from its own thread)
+        self.lock = threading.RLock()  # how long light above the threshold has reached the particle
 
     # -- the light and the physics -------------------------------------------------------------
 
@@ -86,6 +89,10 @@ class SimRig:
 
     def sync(self) -> None:
         """Advance the particle to the clock's present with the light on until now."""
+        with self.lock:
+            self._sync()
+
+    def _sync(self) -> None:
         now = self.clock()
         if self.time_s >= now - 1e-12:
             return

@@ -49,6 +49,8 @@ class Rig:
     sleep: Callable[[float], None]
     sim: SimRig | None = None
     closers: list[Callable[[], None]] = field(default_factory=list)
+    pixel_size_um: float = 0.305
+    pixel_size_from: str = "camera.pixel_size_um"
 
     def close(self) -> None:
         for close in self.closers:
@@ -78,6 +80,21 @@ def _camera(config: RigConfig, sim: SimRig | None, clock: Callable[[], float],
     if source == "sim":
         assert sim is not None
         return sim.camera(config.camera.timeout_s)
+    if source.startswith("mmcore:"):
+        from hardware.mmcore import MMCoreCamera, require_extra
+
+        require_extra()
+        cfg = source.removeprefix("mmcore:")
+        if not Path(cfg).is_file():
+            raise ConfigError(f"camera {source!r}: no Micro-Manager configuration file {cfg!r}")
+        if sim is not None:  # a simulated laser or AOD: the sim device renders their particle
+            from sim_camera import mm_device
+
+            mm_device.attach(sim)
+        camera = MMCoreCamera(cfg, config.camera.mm_device, config.camera.exposure_ms, clock,
+                              config.camera.timeout_s)
+        camera.load()  # a configuration that does not load: bad input, nothing else opened
+        return camera
     if source.startswith("opencv:"):
         try:
             index = int(source.removeprefix("opencv:"))
@@ -129,9 +146,16 @@ def build_rig(config: RigConfig, guard: SignalGuard | None = None) -> Rig:
         clock, sleep = vc, vc.sleep
     else:
         clock, sleep = time.monotonic, time.sleep
+    mmcore = config.camera.source.startswith("mmcore:")
+    needs_sim = config.simulated_camera or (mmcore and not (config.laser.port and
+                                                             config.aod.port))
     sim = (SimRig(config.sim_settings(), seed=config.seed, clock=clock, sleep=sleep)
-           if config.simulated_camera else None)
+           if needs_sim else None)
     camera = _camera(config, sim, clock, sleep)  # bad input: nothing has been opened yet
+    pixel, pixel_from = config.camera.pixel_size_um, "camera.pixel_size_um"
+    mm_pixel = getattr(camera, "pixel_size_um", None) if mmcore else None
+    if mm_pixel and "pixel_size_um" not in config.camera.model_fields_set:
+        pixel, pixel_from = float(mm_pixel), "the Micro-Manager configuration"
     laser: CoboltLaser | None = None
     aod: MPDSDeflector | None = None
     failures: dict[str, BaseException] = {}
@@ -160,7 +184,8 @@ def build_rig(config: RigConfig, guard: SignalGuard | None = None) -> Rig:
                 # mixed mode: the simulated particle follows the commanded light
                 sim.commanded_intensity = lambda: illumination.intensity_w_mm2
             closers: list[Callable[[], None]] = [aod.close, laser.close]  # AOD off first
-            return Rig(camera, laser, aod, illumination, clock, sleep, sim, closers)
+            return Rig(camera, laser, aod, illumination, clock, sleep, sim, closers, pixel,
+                       pixel_from)
     except BaseException as exc:  # a signal, or a value the devices refuse (Illumination)
         failures.setdefault("start", exc)
     if guard is not None:
@@ -168,6 +193,8 @@ def build_rig(config: RigConfig, guard: SignalGuard | None = None) -> Rig:
     report = _release(config, laser, aod, failures)
     if sim is not None:
         sim.close()
+    with contextlib.suppress(Exception):
+        camera.close()
     cause = failures.get("start") or next(iter(failures.values()))
     raise StartFailed(cause, report) from cause
 
@@ -276,13 +303,13 @@ def build_loop(config: RigConfig, rig: Rig, record_root: Path | None = None,
             "imaging": config.imaging_settings().model_dump(mode="json"),
             "calibration": config.calibration.model_dump(mode="json"),
             "calibration_files": calibration_files(config),
-            "pixel_size_um": config.camera.pixel_size_um,
+            "pixel_size_um": rig.pixel_size_um, "pixel_size_from": rig.pixel_size_from,
             "period_s": config.loop.period_s,
             "simulated": {"camera": config.simulated_camera, "laser": not config.laser.port,
                           "aod": not config.aod.port},
         }, config.recording.frames, config.recording.roi_size_px)
     return ControlLoop(
         rig.camera, rig.illumination, strategy, params, config.calibration,
-        config.imaging_settings(), config.loop, config.target, config.camera.pixel_size_um,
+        config.imaging_settings(), config.loop, config.target, rig.pixel_size_um,
         config.camera.timeout_s, rig.clock, rig.sleep, recorder=recorder, on_step=on_step,
         guard=guard, clean_up=rig.close, **live)
