@@ -13,9 +13,11 @@ own log lines are silenced: navctl reports each problem itself, once.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import re
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +66,63 @@ def image_files(folder: Path) -> list[Path]:
     """The image files in ``folder``, in natural order."""
     return sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES
                    and p.is_file()), key=_natural_key)
+
+
+@dataclass(frozen=True)
+class RecordingInfo:
+    """What a recording says of itself (OME-TIFF metadata): the pixel size (µm), the time of
+    each frame (s, from each plane's DeltaT) or the interval between frames (s, from
+    TimeIncrement), where it has them."""
+
+    pixel_size_um: float | None = None
+    times_s: tuple[float, ...] | None = None
+    interval_s: float | None = None
+
+
+_UNITS = {"µm": 1.0, "um": 1.0, "nm": 1e-3, "mm": 1e3, "m": 1e6,
+          "s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, "min": 60.0}
+
+
+def recording_info(path: str | Path) -> RecordingInfo:
+    """The OME metadata of an OME-TIFF (as pymmcore-plus's writer and others write it); an
+    empty RecordingInfo for any other file, or OME-XML that does not parse."""
+    import xml.etree.ElementTree as ET
+
+    path = Path(path)
+    if path.is_dir() or path.suffix.lower() not in TIFF_SUFFIXES:
+        return RecordingInfo()
+    try:
+        with tifffile.TiffFile(path) as tif:
+            xml = tif.ome_metadata
+        if not xml:
+            return RecordingInfo()
+        pixels = ET.fromstring(xml).find(".//{*}Pixels")
+    except (tifffile.TiffFileError, OSError, ValueError, ET.ParseError):
+        return RecordingInfo()
+    if pixels is None:
+        return RecordingInfo()
+
+    def value(node: Any, key: str, default_unit: str, least: float = 0.0) -> float | None:
+        """The attribute in µm or s; None when missing, unreadable or not above ``least``
+        (a time may be 0, a size may not)."""
+        text = node.get(key)
+        if text is None:
+            return None
+        try:
+            number = float(text) * _UNITS[node.get(f"{key}Unit", default_unit)]
+        except (ValueError, KeyError):
+            return None
+        return number if np.isfinite(number) and number >= least else None
+
+    planes = sorted((int(p.get("TheT", 0)), value(p, "DeltaT", "s"))
+                    for p in pixels.findall("{*}Plane") if p.get("DeltaT") is not None)
+    times: tuple[float, ...] | None = tuple(t for _, t in planes if t is not None)
+    if not times or len(times) != len(planes):
+        times = None
+    if times is not None and any(b < a for a, b in itertools.pairwise(times)):
+        times = None  # not one time series: not to be trusted as frame times
+    return RecordingInfo(value(pixels, "PhysicalSizeX", "µm", 1e-9), times,
+                         value(pixels, "TimeIncrement", "s", 1e-9))
 
 
 def check_frame_source(path: str | Path) -> None:

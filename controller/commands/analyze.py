@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 
 from pydantic import ValidationError
 
 from controller.config import describe
 from controller.output import EXIT_OK, UsageError, print_json
-from hardware.files import iter_frames
+from hardware.files import iter_frames, recording_info
 from imaging import Detection, ImagingSettings, Tracker, analyze
 
 _FLAGS = {"relative_threshold": "--threshold", "fixed_threshold": "--fixed-threshold",
@@ -41,10 +42,24 @@ def settings_from(args: argparse.Namespace, base: ImagingSettings | None = None,
 def main(args: argparse.Namespace) -> int:
     settings = settings_from(args)
     tracker = Tracker(settings) if args.track else None
+    info = recording_info(args.path)
+    said = []
+    if info.times_s or info.interval_s:
+        said.append("frame times from the OME metadata ("
+                    f"{'plane DeltaT' if info.times_s else 'TimeIncrement'})")
+    if info.pixel_size_um:
+        said.append(f"pixel size {info.pixel_size_um:g} µm in the OME metadata")
+    if said:  # say what the file told, once
+        print(f"navctl: {'; '.join(said)}", file=sys.stderr)
     for index, frame in enumerate(iter_frames(args.path)):
         detection = tracker.update(frame) if tracker else analyze(frame, settings)
         if args.json:
-            print_json({"frame": index} | detection.as_dict())
+            row = {"frame": index} | detection.as_dict()
+            if info.times_s is not None and index < len(info.times_s):
+                row["t_s"] = info.times_s[index] - info.times_s[0]
+            elif info.interval_s is not None:
+                row["t_s"] = index * info.interval_s
+            print_json(row)
             continue
         if index == 0:
             print(f"{'frame':>6} {'status':>10} {'x_px':>9} {'y_px':>9} {'|p| px':>7} "

@@ -17,6 +17,7 @@ from controller.offline import plots
 from controller.offline.replay import ReplayResult, is_run_dir, replay_file, replay_run
 from controller.output import EXIT_OK, print_json
 from hardware.errors import InputFileError
+from hardware.files import recording_info
 from imaging import ImagingSettings
 
 
@@ -40,14 +41,19 @@ def main(args: argparse.Namespace) -> int:
                             out)
     else:
         config = load_config(Path(args.config) if args.config else None)
-        pixel = args.pixel_size_um or config.camera.pixel_size_um
+        ome_pixel = recording_info(path).pixel_size_um
+        pixel = args.pixel_size_um or ome_pixel or config.camera.pixel_size_um
+        pixel_from = ("--pixel-size-um" if args.pixel_size_um else
+                      "the OME metadata (PhysicalSizeX)" if ome_pixel else
+                      "camera.pixel_size_um of the config")
         base = config.imaging_settings()
         if "particle_diameter_px" not in config.imaging.model_fields_set:  # follow the pixels
             base = base.model_copy(update={"particle_diameter_px":
                                            config.sim.diameter_um / pixel})
         out = Path(args.out) if args.out else _fresh(Path.cwd() / f"{path.stem}-replay")
         prepare_root(out, "--out")
-        result = replay_file(path, settings_from(args, base, "replay"), pixel, args.period, out)
+        result = replay_file(path, settings_from(args, base, "replay"), pixel, args.period, out,
+                             pixel_from)
     if args.json:
         print_json(result.summary())
     else:

@@ -38,7 +38,7 @@ from controller.live.recording import read_json_object, read_steps
 from controller.merit import from_trajectory
 from controller.output import json_safe
 from hardware.errors import InputFileError
-from hardware.files import iter_frames, to_grey, video_fps
+from hardware.files import iter_frames, recording_info, to_grey, video_fps
 from imaging import Detection, ImagingSettings, Tracker
 from strategies import StrategyParams, get_strategy
 
@@ -278,24 +278,42 @@ def _describe(status: Any, x: Any, y: Any, phi: float | None, note: Any) -> str:
     return f"{status}{where}{heading}{f' ({note})' if note else ''}"
 
 
+def frame_clock(path: Path, period_s: float | None
+                ) -> tuple[float, tuple[float, ...] | None, str]:
+    """(frame interval, each frame's time or None, where they came from): ``--period``, else
+    the OME metadata's plane DeltaT or TimeIncrement, else a video's frame rate, else 0.5 s."""
+    info = recording_info(path)
+    if period_s:
+        return period_s, None, "--period"
+    if info.times_s is not None and len(info.times_s) >= 2:
+        steps = np.diff(info.times_s)
+        return float(np.median(steps)), info.times_s, "the OME metadata (plane DeltaT)"
+    if info.interval_s is not None:
+        return info.interval_s, None, "the OME metadata (TimeIncrement)"
+    if (fps_period := _period_from(path)) is not None:
+        return fps_period, None, "the video's frame rate"
+    return 0.5, None, "the default (0.5 s)"
+
+
 def replay_file(path: Path, imaging: ImagingSettings, pixel_size_um: float,
-                period_s: float | None, out_dir: Path) -> ReplayResult:
+                period_s: float | None, out_dir: Path,
+                pixel_size_from: str = "--pixel-size-um") -> ReplayResult:
     """Replay a foreign recording (image, TIFF, folder, video); see the module docstring."""
-    fps_period = _period_from(path)
-    dt = period_s or fps_period or 0.5
+    dt, times, period_from = frame_clock(path, period_s)
     tracker = Tracker(imaging)
     rows: list[dict[str, Any]] = []
     points: list[NDArray[np.float64]] = []
     result = ReplayResult(settings={
         "source": str(path), "imaging": imaging.model_dump(mode="json"),
-        "pixel_size_um": pixel_size_um, "period_s": dt,
-        "period_from": "--period" if period_s else "the video's frame rate" if fps_period
-        else "the default (0.5 s)"})
+        "pixel_size_um": pixel_size_um, "pixel_size_from": pixel_size_from, "period_s": dt,
+        "period_from": period_from})
     frames: Iterator[NDArray[Any]] = iter_frames(path, result.damage)
     for index, frame in enumerate(frames):
         detection = tracker.update(frame)
         result.frames += 1
-        rows.append(_row(index, index * dt, detection, pixel_size_um))
+        t_s = times[index] - times[0] if times is not None and index < len(times) \
+            else index * dt
+        rows.append(_row(index, t_s, detection, pixel_size_um))
         if detection.found:
             result.found += 1
             points.append(np.array([detection.x_px, detection.y_px]) * pixel_size_um)
