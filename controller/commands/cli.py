@@ -260,7 +260,8 @@ def _add_replay(sub: Any) -> None:
     _add_imaging_flags(p)
     p.add_argument("--config", metavar="FILE", help="defaults for foreign recordings")
     p.add_argument("--out", metavar="DIR", help="where to write (default: RUN/replay, or "
-                   "./NAME-replay for a foreign recording)")
+                   "./NAME-replay for a foreign recording; -2, -3, ... rather than over an "
+                   "earlier replay)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(command="controller.commands.replay:main")
 
@@ -268,9 +269,10 @@ def _add_replay(sub: Any) -> None:
 def _add_plot(sub: Any) -> None:
     p = sub.add_parser(
         "plot", help="draw PNG figures of a run, a replay, or a simulate sweep",
-        description="PATH is a run directory (trajectory with the start, the direct path and "
-        "the target to scale; v and I over time), a replay's trajectory.csv, or a file of "
-        "navctl simulate --json lines (figure-of-merit curves, normalised fingerprint).")
+        description="PATH is a run directory (the trajectory coloured by time, with the start, "
+        "the direct path and the target to scale; the distance, the angle to the target and "
+        "the duty cycle over time), a replay's trajectory.csv, a calibration file, or a file "
+        "of navctl simulate --json lines (figure-of-merit curves, fingerprints).")
     p.add_argument("path", metavar="PATH")
     p.add_argument("--out", metavar="DIR", help="where to write the PNGs")
     p.set_defaults(command="controller.commands.replay:plot")

@@ -203,7 +203,7 @@ def test_a_picked_target_starts_the_run_towards_it(browser, start_run):
     page = open_page(browser, run)
     state = run.wait_state("waiting")
     assert state["intensity_w_mm2"] == 0.0
-    time.sleep(0.5)
+    time.sleep(0.3)  # three ticks
     assert run.state()["state"] == "waiting"  # nothing happens until the pick
     x, y = state["position_um"][0] + 12.0, state["position_um"][1] - 5.0
     click_at_um(page, x, y)
