@@ -69,3 +69,40 @@ def test_without_the_extra_mmcore_is_one_line_saying_how_to_install(tmp_path):
                           cwd=tmp_path, timeout=60, env=os.environ)
     assert proc.returncode == 2 and "pip install 'navctl[micromanager]'" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("explicit", [False, True])
+def test_the_configurations_pixel_size_is_used_unless_set_in_navctls(capsys, tmp_path,
+                                                                    monkeypatch, explicit):
+    """A configuration with a pixel size (defined here through the API: a Python camera's
+    preset cannot be declared in a file that UniMMCore matches) gives the run its pixel size,
+    unless camera.pixel_size_um is set; run.json records which."""
+    from hardware import mmcore
+
+    made = mmcore.unimmcore
+
+    def with_a_pixel_size():
+        core = made()
+        load = core.loadSystemConfiguration
+
+        def load_and_define(path: str) -> None:
+            load(path)
+            core.definePixelSizeConfig("Res0")
+            core.setPixelSizeUm("Res0", 0.25)
+
+        core.loadSystemConfiguration = load_and_define
+        return core
+
+    monkeypatch.setattr(mmcore, "unimmcore", with_a_pixel_size)
+    (tmp_path / "rig.toml").write_text(FAST + ("pixel_size_um = 0.305\n" if explicit else ""))
+    code, _, _ = run_json(capsys, "--strategy", "onoff", "--camera", f"mmcore:{SHIPPED}",
+                          "--config", "rig.toml", "--distance", "6", "--period", "0.2",
+                          "--max-duration", "2", "--record", "rec", "--json")
+    header = json.loads(next((tmp_path / "rec").glob("*/run.json")).read_text())
+    assert code in (0, 1)
+    if explicit:
+        assert header["pixel_size_um"] == 0.305
+        assert header["pixel_size_from"] == "camera.pixel_size_um"
+    else:
+        assert header["pixel_size_um"] == 0.25
+        assert header["pixel_size_from"] == "the Micro-Manager configuration"
