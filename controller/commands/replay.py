@@ -19,6 +19,7 @@ from controller.output import EXIT_OK, print_json
 from hardware.errors import InputFileError
 from hardware.files import recording_info
 from imaging import ImagingSettings
+from strategies.laws import angle
 
 
 def main(args: argparse.Namespace) -> int:
@@ -190,8 +191,7 @@ def _angle_to_target(step: Mapping[str, Any], target: Sequence[float] | None) ->
     if target is None or not all(isinstance(v, float | int) for v in values):
         return math.nan
     px, py, x, y = (float(v) for v in values)  # type: ignore[arg-type]
-    dx, dy = target[0] - x, target[1] - y
-    return math.degrees(math.atan2(abs(px * dy - py * dx), px * dx + py * dy))
+    return math.degrees(float(angle(px, py, target[0] - x, target[1] - y)))  # the laws' own
 
 
 def _plot_trajectory_csv(path: Path, out: Path) -> list[Path]:

@@ -10,13 +10,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import tifffile
 from numpy.typing import NDArray
 
 from controller.live.recording import read_json_object, read_steps
-from controller.offline.replay import canvas_of, is_run_dir
+from controller.offline.replay import canvas_of, is_run_dir, read_crop
 from hardware.errors import InputFileError
-from hardware.files import to_grey
 
 
 class RecordedRun:
@@ -50,14 +48,13 @@ class RecordedRun:
         """The frame of step ``k`` on a canvas of the recorded size, or None (not recorded,
         damaged)."""
         step = self.steps[k]
-        path = self.path / "frames" / f"{step['tick']:06d}.tif"
         try:
-            crop = to_grey(tifffile.imread(path), str(path))
+            crop = read_crop(self.path, step)
             if self.shape is None:
                 return crop
             return canvas_of(crop, self.shape, int(step.get("frame_x0_px", 0)),
                              int(step.get("frame_y0_px", 0)))
-        except (OSError, ValueError, KeyError, InputFileError):
+        except (FileNotFoundError, InputFileError, ValueError):  # ValueError: does not fit
             return None
 
     def info(self) -> dict[str, Any]:

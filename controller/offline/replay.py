@@ -187,14 +187,13 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
         prev_t, prev_intensity = t_s, float(step["intensity_w_mm2"])
         if step.get("frame_index") is None:
             continue  # no fresh frame that tick: nothing to redo
-        frame_file = run_dir / "frames" / f"{step['tick']:06d}.tif"
-        if not frame_file.is_file():
+        try:
+            crop = read_crop(run_dir, step)
+        except FileNotFoundError:
             result.missing_frames += 1
             tracker.skip()  # the particle moved on meanwhile
             continue
-        try:
-            crop = to_grey(tifffile.imread(frame_file), str(frame_file))
-        except (OSError, ValueError, KeyError, InputFileError, tifffile.TiffFileError):
+        except InputFileError:
             result.damaged_frames += 1  # junk or cut short: like a missing frame
             tracker.skip()
             continue
@@ -251,6 +250,20 @@ def _write_summary(out_dir: Path, result: ReplayResult) -> None:
     path: the folder may be moved or shared)."""
     summary = result.summary() | {"trajectory": "trajectory.csv"}
     (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
+
+
+def read_crop(run_dir: Path, step: dict[str, Any]) -> NDArray[Any]:
+    """The recorded frame (or crop) of ``step``: FileNotFoundError when it was not recorded
+    (or is lost), InputFileError when its file is damaged."""
+    path = run_dir / "frames" / f"{step['tick']:06d}.tif"
+    if not path.is_file():
+        raise FileNotFoundError(path)
+    try:
+        return to_grey(tifffile.imread(path), str(path))
+    except InputFileError:
+        raise
+    except (OSError, ValueError, KeyError, tifffile.TiffFileError) as exc:
+        raise InputFileError(f"{path}: a damaged frame ({exc})") from None
 
 
 def canvas_of(crop: NDArray[Any], shape: tuple[int, ...], x0: int, y0: int) -> NDArray[Any]:

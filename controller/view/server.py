@@ -293,20 +293,11 @@ class ViewServer:
     def state(self) -> dict[str, Any]:
         """The contract's state object (DESIGN.md, Live view)."""
         step = self._newest[0] if self._newest is not None else {}
-        seen = step.get("x_px") is not None and step.get("status") == "found"
         info = self.info_of()
-        pixel = info["pixel_size_um"]
         waypoints = info.get("waypoints_um") or []
-        return {
-            "state": self.state_of(), "t_s": step.get("t_s", 0.0),
-            "position_um": [step["x_px"] * pixel, step["y_px"] * pixel] if seen else None,
-            "p": [step["p_x"], step["p_y"]] if step.get("p_x") is not None else None,
-            "target_um": step.get("target_um") or (waypoints[0] if waypoints else None),
-            "waypoints_um": waypoints, "speed_um_s": step.get("v_um_s", 0.0),
-            "intensity_w_mm2": step.get("intensity_w_mm2", 0.0),
-            "steps": step.get("tick", -1) + 1 if step else 0,
-            "overruns": step.get("overruns", 0),
-        }
+        return contract_state(self.state_of(), step, info["pixel_size_um"], waypoints,
+                              waypoints[0] if waypoints else None,
+                              step.get("tick", -1) + 1 if step else 0)
 
     def snapshot(self) -> dict[str, Any]:
         step, image = self._newest if self._newest is not None else ({}, None)
@@ -323,24 +314,10 @@ class ViewServer:
         step = run.steps[k]
         image = run.frame(k)
         last = k == len(run) - 1
-        pixel = run.pixel_size_um
-        seen = step.get("status") == "found" and step.get("x_px") is not None
-        state = {"state": (run.summary or {}).get("outcome", "running") if last else "running",
-                 "t_s": step["t_s"],
-                 "position_um": [step["x_px"] * pixel, step["y_px"] * pixel] if seen else None,
-                 "p": [step["p_x"], step["p_y"]] if step.get("p_x") is not None else None,
-                 "target_um": step.get("target_um") or run.start.get("target_um"),
-                 "waypoints_um": run.info()["waypoints_um"], "speed_um_s": step["v_um_s"],
-                 "intensity_w_mm2": step["intensity_w_mm2"], "steps": k + 1,
-                 "overruns": step.get("overruns", 0)}
-        frame = None
-        if image is not None:
-            import cv2
-            import numpy as np
-
-            frame8 = image if image.dtype == np.uint8 else (image >> 8).astype(np.uint8)
-            ok, data = cv2.imencode(".jpg", frame8, [cv2.IMWRITE_JPEG_QUALITY, 85])
-            frame = base64.b64encode(data.tobytes()).decode() if ok else None
+        state = contract_state(
+            (run.summary or {}).get("outcome", "running") if last else "running", step,
+            run.pixel_size_um, run.info()["waypoints_um"], run.start.get("target_um"), k + 1)
+        frame = jpeg_base64(image, quality=85) if image is not None else None
         return {"state": state, "step": {k_: v for k_, v in step.items() if k_ != "stage_ms"},
                 "info": run.info() | {"leg": step.get("leg", 0)}, "frame": frame,
                 "shape": list(image.shape) if image is not None else list(run.shape or ()),
@@ -353,10 +330,32 @@ class ViewServer:
             return self._jpeg[1]
         version = self._version
         if self._jpeg[0] != version:
-            import cv2
-            import numpy as np
-
-            frame = image if image.dtype == np.uint8 else (image >> 8).astype(np.uint8)
-            ok, data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, 80])
-            self._jpeg = (version, base64.b64encode(data.tobytes()).decode() if ok else None)
+            self._jpeg = (version, jpeg_base64(image, quality=80))
         return self._jpeg[1]
+
+
+def contract_state(state: str, step: dict[str, Any], pixel_size_um: float,
+                   waypoints_um: list[Any], target_um: Any, steps: int) -> dict[str, Any]:
+    """The contract's state object of ``step`` (DESIGN.md, Live view); ``target_um`` is the
+    target when the step names none."""
+    seen = step.get("x_px") is not None and step.get("status") == "found"
+    return {
+        "state": state, "t_s": step.get("t_s", 0.0),
+        "position_um": [step["x_px"] * pixel_size_um, step["y_px"] * pixel_size_um] if seen
+        else None,
+        "p": [step["p_x"], step["p_y"]] if step.get("p_x") is not None else None,
+        "target_um": step.get("target_um") or target_um, "waypoints_um": waypoints_um,
+        "speed_um_s": step.get("v_um_s", 0.0),
+        "intensity_w_mm2": step.get("intensity_w_mm2", 0.0), "steps": steps,
+        "overruns": step.get("overruns", 0),
+    }
+
+
+def jpeg_base64(image: Any, quality: int) -> str | None:
+    """A frame as base64 JPEG (16-bit frames by their top 8 bits); None if it cannot be."""
+    import cv2
+    import numpy as np
+
+    frame = image if image.dtype == np.uint8 else (image >> 8).astype(np.uint8)
+    ok, data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return base64.b64encode(data.tobytes()).decode() if ok else None
