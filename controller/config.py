@@ -23,6 +23,7 @@ from pydantic import (
     model_validator,
 )
 
+from controller.policy_files import check_strategy_name
 from hardware.calibration import PropulsionCalibration
 from hardware.errors import ConfigError
 from hardware.illumination import OpticalCalibration
@@ -30,7 +31,6 @@ from hardware.serial_port import SerialSettings
 from imaging import ImagingSettings
 from sim_camera.physics import PARTICLE_DIAMETER_UM
 from sim_camera.settings import SimRigSettings
-from strategies import NAMES
 
 #: Every model: frozen, no unknown keys, no NaN or infinity in any float (each field also has a
 #: sane range: a value outside it would hang a run or exhaust memory, not just look odd).
@@ -110,9 +110,7 @@ class StrategyConfig(BaseModel):
     @field_validator("name")
     @classmethod
     def _known(cls, name: str) -> str:
-        if name not in NAMES:
-            raise ValueError(f"unknown strategy {name!r}; choose one of: {', '.join(NAMES)}")
-        return name
+        return check_strategy_name(name)
 
 
 class TargetConfig(BaseModel):

@@ -57,7 +57,7 @@ class SimRig:
         self.truth = PropulsionCalibration(
             threshold_w_mm2=s.threshold_w_mm2, slope_um_s_per_w_mm2=s.slope_um_s_per_w_mm2,
             max_intensity_w_mm2=max(10.0, s.threshold_w_mm2 * 2))
-        self.diffusion = DiffusionParams(s.d_t_um2_s, s.d_r_1_s)
+        self.diffusion = DiffusionParams(s.d_t_um2_s, s.d_r_1_s, s.epsilon)
         start = s.start_px or (0.25 * s.width_px, 0.5 * s.height_px)
         self.state = ParticleState.create(np.array(start) * s.pixel_size_um,
                                           math.radians(s.start_phi_deg),

@@ -41,6 +41,8 @@ class SimRigSettings(BaseModel):
     d_t_um2_s: float = Field(PAPER_D_T_UM2_S, ge=0.0, le=100.0)
     d_r_1_s: float = Field(PAPER_D_R_1_S, ge=0.0, le=100.0)
     diameter_um: float = Field(PARTICLE_DIAMETER_UM, gt=0.0, le=100.0)
+    epsilon: float = Field(1.0, ge=0.0, le=1000.0, description="rotation control: D_R* = "
+                           "epsilon D_R while the light is off (1 = none, as in the lab)")
     optics: OpticalCalibration = Field(default_factory=OpticalCalibration,
                                        description="the true optics of the simulated rig")
     laser_max_power_w: float = Field(0.3, gt=0.0, le=100.0,

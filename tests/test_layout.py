@@ -10,7 +10,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("controller", "hardware", "imaging", "strategies", "sim_camera")
 SHARED = {"controller", "controller.config", "controller.merit", "controller.output",
-          "controller.logs", "controller.progress", "controller.calibration_files"}
+          "controller.logs", "controller.progress", "controller.calibration_files",
+          "controller.policy_files"}
 #: Which rooms a room may import, besides its own (README, Layout). Keys are module prefixes.
 ALLOWED = {
     "strategies": set(),

@@ -1,9 +1,10 @@
 """Every cheap example of the README runs as written.
 
 The examples are the lines of the README's ``sh`` blocks that start with ``navctl``, ``mkdir``,
-``cp`` or ``python -m``; those whose comment says ``needs the rig``, ``slow`` or ``until
-Ctrl-C`` are left out. They run in order, in a scratch copy of what they read (the samples in
-tests/data and rig.example.toml), with the installed ``navctl`` first on PATH, and must exit 0.
+``cp`` or ``python -m``; those whose comment says ``needs the rig``, ``slow``, ``on a
+cluster`` or ``until Ctrl-C`` are left out. They run in order, in a scratch copy of what they
+read (the samples in tests/data and rig.example.toml), with the installed ``navctl`` first on
+PATH, and must exit 0.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SKIP = ("needs the rig", "slow", "until Ctrl-C")
+SKIP = ("needs the rig", "slow", "until Ctrl-C", "on a cluster")
 
 
 def examples() -> list[str]:

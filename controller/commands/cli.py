@@ -29,8 +29,11 @@ from controller.output import (
     EXIT_USAGE,
     UsageError,
 )
+from controller.policy_files import check_strategy_name
 from hardware.errors import ConfigError, HardwareError, InputFileError, NavctlError, PortError
 from strategies import NAMES
+
+STRATEGY_HELP = f"one of: {', '.join(NAMES)}, or policy:NAME (shipped) | policy:FILE.json"
 
 log = logging.getLogger("navctl")
 
@@ -67,11 +70,10 @@ def integer(text: str) -> int:
 
 
 def strategy_name(text: str) -> str:
-    if text not in NAMES:
-        raise argparse.ArgumentTypeError(
-            f"unknown strategy {text!r}; choose one of: {', '.join(NAMES)}"
-        )
-    return text
+    try:
+        return check_strategy_name(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def alpha0_deg(text: str) -> float:
@@ -125,28 +127,80 @@ def seed_value(text: str) -> int:
 
 # -- sub-commands ----------------------------------------------------------------------------
 
+def _add_study_flags(p: argparse.ArgumentParser) -> None:
+    """The flags that set a study's physics (their config keys: STUDY_FLAGS), its seed and
+    where it runs."""
+    p.add_argument("--config", metavar="FILE", help="a rig.toml: its [sim] physics, "
+                   "calibration, strategy.v_max_um_s, target.diameter_um, loop.period_s and "
+                   "loop.max_duration_s are the study's (the flags win)")
+    p.add_argument("--seed", type=seed_value, help="random seed (default 0)")
+    p.add_argument("--dt", type=number, metavar="S",
+                   help="sampling period in s, 0.01 to 60 (default 0.5)")
+    p.add_argument("--epsilon", type=number, metavar="E",
+                   help="rotation-control factor: D_R* = E D_R while v = 0 (default 1)")
+    p.add_argument("--max-duration", type=number, metavar="S",
+                   help="time limit of a run in s, at most a week (default 21600, six hours)")
+    p.add_argument("--d-t", type=number, metavar="UM2_S",
+                   help="translational diffusion in µm²/s (default 0.027)")
+    p.add_argument("--d-r", type=number, metavar="1_S",
+                   help="rotational diffusion in 1/s (default 1/120)")
+    p.add_argument("--v-max", type=number, metavar="UM_S",
+                   help="the speed at full propulsion in µm/s (default 0.2)")
+    p.add_argument("--target-diameter", type=number, metavar="UM",
+                   help="diameter of the target circle in µm (default 4.2)")
+    p.add_argument("--scheduler", metavar="ADDR",
+                   help="run on Dask: tcp://HOST:PORT of a scheduler, or local:N for N local "
+                   "worker processes (needs navctl[cluster]; default: in this process)")
+
+
 def _add_simulate(sub: Any) -> None:
     p = sub.add_parser(
         "simulate", help="run the vectorised ensemble (the paper's simulation study)",
         description="Simulate many independent runs per condition. Lists given to --alpha0 and "
-        "--distance make a sweep: one condition per (alpha0, distance) pair.",
+        "--distance make a sweep: one condition per (alpha0, distance) pair. Every condition "
+        "at one distance sees the same noise (common random numbers).",
     )
-    p.add_argument("--strategy", type=strategy_name, required=True,
-                   help=f"one of: {', '.join(NAMES)}")
+    p.add_argument("--strategy", type=strategy_name, required=True, help=STRATEGY_HELP)
     p.add_argument("--alpha0", type=alpha0_deg, nargs="+", default=[63.0], metavar="DEG",
                    help="OnOff/LinScl cone half-angle in degrees, (0, 180] (default 63)")
     p.add_argument("--distance", type=distance_um, nargs="+", default=[30.0], metavar="UM",
                    help="start-to-target distance l in µm (default 30)")
     p.add_argument("--runs", type=count, default=600, help="runs per condition (default 600)")
-    p.add_argument("--seed", type=seed_value, default=0, help="random seed (default 0)")
-    p.add_argument("--dt", type=positive_seconds, default=0.5, metavar="S",
-                   help="sampling period in s (default 0.5)")
-    p.add_argument("--epsilon", type=nonnegative, default=1.0, metavar="E",
-                   help="rotation-control factor: D_R* = E D_R while v = 0 (default 1)")
-    p.add_argument("--max-duration", type=positive_seconds, default=6 * 3600.0, metavar="S",
-                   help="time limit of a run in s (default 21600, six hours)")
+    _add_study_flags(p)
     p.add_argument("--json", action="store_true", help="print one JSON line per condition")
-    p.set_defaults(command="controller.commands.simulate:main")
+    p.set_defaults(command="controller.commands.studies:simulate")
+
+
+def _add_optimize(sub: Any) -> None:
+    p = sub.add_parser(
+        "optimize", help="find the policy table that minimises T + W_d D + W_e E",
+        description="Search a family of policy tables with the cross-entropy method, every "
+        "candidate evaluated by the ensemble on the same noise, for the table that minimises "
+        "mean(T_s + W_d D_um + W_e E_J_mm2) over the distances (a run that does not arrive "
+        "counts T as the time limit). The winner is evaluated again on fresh seeds and written "
+        "as a navctl-policy/1 file with its provenance.")
+    p.add_argument("--distance", type=distance_um, nargs="+", default=[30.0], metavar="UM",
+                   help="the distances l in µm to optimise over (default 30)")
+    p.add_argument("--weight-d", type=number, default=0.0, metavar="W",
+                   help="seconds that one µm of D is worth, >= 0 (default 0: fastest)")
+    p.add_argument("--weight-e", type=number, default=0.0, metavar="W",
+                   help="seconds that one J/mm² of E is worth, >= 0 (default 0)")
+    p.add_argument("--runs", type=count, default=400,
+                   help="runs per distance and candidate (default 400; the winner is "
+                   "evaluated again on 3x as many fresh runs)")
+    p.add_argument("--budget-s", type=number, default=300.0, metavar="S",
+                   help="the search's budget: simulated particle-steps worth S seconds at a "
+                   "fixed nominal rate, so that a seed gives the same policy on any machine "
+                   "(default 300)")
+    p.add_argument("--start", type=strategy_name, metavar="STRATEGY",
+                   help="the starting point: policy:NAME|FILE of the same family (default: "
+                   "OnOff 63 written in the family)")
+    p.add_argument("--name", metavar="NAME", help="the table's name (default: from the file)")
+    p.add_argument("--out", metavar="FILE", default="policy.json",
+                   help="the policy file to write (default ./policy.json)")
+    _add_study_flags(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    p.set_defaults(command="controller.commands.studies:optimize")
 
 
 def fraction(text: str) -> float:
@@ -193,7 +247,7 @@ def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True,
     """The flags of a run; without ``steering`` (a calibration) only those of the rig."""
     p.add_argument("--config", metavar="FILE", help="a rig.toml (see rig.example.toml)")
     if steering:
-        p.add_argument("--strategy", type=strategy_name, help=f"one of: {', '.join(NAMES)}")
+        p.add_argument("--strategy", type=strategy_name, help=STRATEGY_HELP)
         p.add_argument("--alpha0", type=number, metavar="DEG",
                        help="cone half-angle in degrees, (0, 180]; MinDev uses it for its "
                        "OnOff case, off and always-on ignore it (default 63)")
@@ -366,6 +420,7 @@ def build_parser() -> _Parser:
     sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
     _add_run(sub)
     _add_simulate(sub)
+    _add_optimize(sub)
     _add_analyze(sub)
     _add_replay(sub)
     _add_plot(sub)

@@ -9,6 +9,7 @@ from typing import Any
 
 from controller.config import RigConfig, load_config, to_toml
 from controller.output import EXIT_OK
+from controller.policy_files import table_of
 
 #: The config key each run flag sets: one rule for both (the config's), and an error names the
 #: flag when the flag gave the value.
@@ -19,12 +20,19 @@ FLAGS = {
     "loop.period_s": "--period", "seed": "--seed", "realtime": "--realtime",
 }
 
+#: Likewise for the study flags of simulate and optimize.
+STUDY_FLAGS = {
+    "seed": "--seed", "loop.period_s": "--dt", "sim.epsilon": "--epsilon",
+    "loop.max_duration_s": "--max-duration", "sim.d_t_um2_s": "--d-t", "sim.d_r_1_s": "--d-r",
+    "strategy.v_max_um_s": "--v-max", "target.diameter_um": "--target-diameter",
+}
 
-def overrides(args: argparse.Namespace) -> dict[str, Any]:
+
+def overrides(args: argparse.Namespace, flags: dict[str, str] = FLAGS) -> dict[str, Any]:
     """The config values the command line sets (as a nested dict); a command without some of
     the run flags (calibrate orientation) sets only those it has."""
     out: dict[str, Any] = {}
-    for path, flag in FLAGS.items():
+    for path, flag in flags.items():
         value = getattr(args, flag.removeprefix("--").replace("-", "_"), None)
         if value is None or value is False:
             continue
@@ -38,7 +46,17 @@ def overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def resolve(args: argparse.Namespace) -> RigConfig:
     config = getattr(args, "config", None)
-    return load_config(Path(config) if config else None, overrides(args), FLAGS)
+    resolved = load_config(Path(config) if config else None, overrides(args), FLAGS)
+    table_of(resolved.strategy.name)  # a policy table that does not load: exit 2, before a device
+    return resolved
+
+
+def resolve_study(args: argparse.Namespace) -> RigConfig:
+    """The configuration of a study (simulate, optimize): defaults, --config, the study
+    flags."""
+    config = getattr(args, "config", None)
+    return load_config(Path(config) if config else None, overrides(args, STUDY_FLAGS),
+                       STUDY_FLAGS)
 
 
 def show_config(args: argparse.Namespace) -> int:

@@ -50,6 +50,7 @@ from hardware.illumination import Illumination, SafeOffReport
 from hardware.protocols import Camera, Frame
 from imaging import Detection, ImagingSettings, Tracker, warm_up
 from strategies import Strategy, StrategyParams
+from strategies.policy import Policy
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +78,7 @@ class Decider:
     """What the loop does with a detection, as one pure function of it (so replay can redo
     exactly the loop's decisions from the recorded frames)."""
 
-    strategy: Strategy
+    strategy: Strategy | Policy
     params: StrategyParams
     r0: np.ndarray
     r_t: np.ndarray
@@ -155,7 +156,7 @@ class ControlLoop:
         self,
         camera: Camera,
         illumination: Illumination,
-        strategy: Strategy,
+        strategy: Strategy | Policy,
         params: StrategyParams,
         calibration: PropulsionCalibration,
         imaging: ImagingSettings,
@@ -347,7 +348,10 @@ class ControlLoop:
 
     def view_info(self) -> dict[str, Any]:
         """What the live view shows beside the frame (read from the view's thread)."""
-        return {"strategy": self.strategy.name, "alpha0_deg": math.degrees(
+        strategy = self.strategy.name
+        if isinstance(self.strategy, Policy):  # the table's own name, not a long path
+            strategy = f"policy {self.strategy.table.name}"
+        return {"strategy": strategy, "alpha0_deg": math.degrees(
                     float(self.params.alpha0_rad)) if self.strategy.uses_alpha0 else None,
                 "pixel_size_um": self.pixel_size_um,
                 "r0_um": self.r0.tolist() if self.r0 is not None else None,

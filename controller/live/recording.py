@@ -76,6 +76,13 @@ def versions() -> dict[str, str]:
     return out
 
 
+def folder_label(strategy: str) -> str:
+    """The strategy as part of a folder name: ``policy:PATH`` becomes ``policy-STEM``."""
+    if strategy.startswith("policy:"):
+        strategy = "policy-" + Path(strategy.removeprefix("policy:")).stem
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in strategy) or "run"
+
+
 def prepare_root(root: Path, flag: str = "--record") -> None:
     """Make the folder ``root`` (to record runs or write results in) or say why it cannot be
     one (ConfigError naming ``flag``): checked before anything is opened or computed."""
@@ -141,7 +148,7 @@ class Recorder:
                  frames: str = "roi", roi_size_px: int = 64) -> None:
         root.mkdir(parents=True, exist_ok=True)
         stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
-        base = f"run-{stamp}-{label}"
+        base = f"run-{stamp}-{folder_label(label)}"
         path, n = root / base, 1
         while True:
             try:

@@ -22,6 +22,7 @@ from controller.config import RigConfig
 from controller.live.loop import ControlLoop
 from controller.live.recording import Recorder
 from controller.live.signals import RunAborted, SignalGuard
+from controller.policy_files import resolve_strategy
 from hardware.aod import MPDSDeflector
 from hardware.cameras import FileCamera, OpenCVCamera
 from hardware.errors import ConfigError, HardwareError, WrongDeviceError
@@ -32,7 +33,8 @@ from hardware.protocols import Camera
 from sim_camera.clock import VirtualClock
 from sim_camera.devices import SimCobolt, SimMPDS, SimSerial
 from sim_camera.rig import SimRig
-from strategies import StrategyParams, get_strategy
+from strategies import StrategyParams
+from strategies.policy import Policy
 
 log = logging.getLogger(__name__)
 
@@ -291,7 +293,7 @@ def build_loop(config: RigConfig, rig: Rig, record_root: Path | None = None,
                guard: SignalGuard | None = None, **live: Any) -> ControlLoop:
     """The loop of a run on ``rig``; ``live``: the live view's ``control``, ``publish`` and
     ``pick_target`` (see :class:`ControlLoop`)."""
-    strategy = get_strategy(config.strategy.name)
+    strategy = resolve_strategy(config.strategy.name)
     import math
 
     params = StrategyParams(config.strategy.v_max_um_s, math.radians(config.strategy.alpha0_deg),
@@ -303,6 +305,7 @@ def build_loop(config: RigConfig, rig: Rig, record_root: Path | None = None,
             "imaging": config.imaging_settings().model_dump(mode="json"),
             "calibration": config.calibration.model_dump(mode="json"),
             "calibration_files": calibration_files(config),
+            "policy": strategy.table.to_mapping() if isinstance(strategy, Policy) else None,
             "pixel_size_um": rig.pixel_size_um, "pixel_size_from": rig.pixel_size_from,
             "period_s": config.loop.period_s,
             "simulated": {"camera": config.simulated_camera, "laser": not config.laser.port,

@@ -37,10 +37,11 @@ from controller.live.loop import Decider
 from controller.live.recording import read_json_object, read_steps
 from controller.merit import from_trajectory
 from controller.output import json_safe
+from controller.policy_files import resolve_strategy
 from hardware.errors import InputFileError
 from hardware.files import iter_frames, recording_info, to_grey, video_fps
 from imaging import Detection, ImagingSettings, Tracker
-from strategies import StrategyParams, get_strategy
+from strategies import StrategyParams
 
 
 @dataclass
@@ -151,7 +152,7 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
         raise InputFileError(f"{run_dir / 'run.json'}: not a navctl run header "
                              f"({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
     settings = imaging or recorded_imaging
-    strategy = get_strategy(config.strategy.name)
+    strategy = resolve_strategy(config.strategy.name, header.get("policy"))
     params = StrategyParams(config.strategy.v_max_um_s, math.radians(config.strategy.alpha0_deg),
                             config.target.diameter_um)
     legs = start.get("legs") or [{"r0_um": list(r0), "target_um": list(r_t)}]

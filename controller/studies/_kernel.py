@@ -26,10 +26,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 import strategies.laws
+import strategies.policy
 from controller.merit import step_terms
 from hardware.calibration import intensity_for_speed
 from sim_camera.physics import advance
 from strategies import STRATEGIES
+from strategies.policy import POLICY_CODE, CompiledPolicy
 
 _jit = numba.njit(cache=True, error_model="numpy")
 
@@ -55,13 +57,18 @@ _linscl = _laws[STRATEGIES["linscl"].law.__name__]
 _mindev = _laws[STRATEGIES["mindev"].law.__name__]
 _always_on = _laws[STRATEGIES["always-on"].law.__name__]
 _off = _laws[STRATEGIES["off"].law.__name__]
+_policy = _jit_module(strategies.policy)[strategies.policy.policy_speed.__name__]
 _advance = _jit(advance)
 _intensity = _jit(intensity_for_speed)
 _step_terms = _jit(step_terms)
 
-if [s.code for s in STRATEGIES.values()] != [0, 1, 2, 3, 4] or len(STRATEGIES) != 5:
-    raise ImportError("controller.studies._kernel dispatches on strategy codes 0..4: "
-                      "extend _speed()")
+if [s.code for s in STRATEGIES.values()] != [0, 1, 2, 3, 4] or POLICY_CODE != 5:
+    raise ImportError("controller.studies._kernel dispatches on strategy codes 0..4 and the "
+                      "policy code 5: extend _speed()")
+
+#: The policy arguments of a named strategy (never looked at: the kernel dispatches on the code).
+NO_POLICY = CompiledPolicy(np.zeros(0, np.int64), np.zeros(0), np.zeros(1, np.int64),
+                           np.zeros(0, np.int64), np.zeros(1))
 
 
 _U53 = 1.0 / 9007199254740992.0  # 2**-53: a uniform double from the top 53 bits
@@ -99,7 +106,12 @@ def _normal_pair(s):  # type: ignore[no-untyped-def]
 
 
 @_jit
-def _speed(code, x, y, px, py, xt, yt, v_max, alpha0, sigma_t):  # type: ignore[no-untyped-def]
+def _speed(  # type: ignore[no-untyped-def]
+    code, x, y, px, py, xt, yt, v_max, alpha0, sigma_t, features, edges, offsets, strides, values,
+):
+    if code == 5:
+        return _policy(x, y, px, py, 0.0, 0.0, xt, yt, v_max, features, edges, offsets,
+                       strides, values)
     if code == 0:
         return _onoff(x, y, px, py, 0.0, 0.0, xt, yt, v_max, alpha0, sigma_t)
     if code == 1:
@@ -113,8 +125,8 @@ def _speed(code, x, y, px, py, xt, yt, v_max, alpha0, sigma_t):  # type: ignore[
 
 @_jit
 def _run_block(  # type: ignore[no-untyped-def]
-    seed, lo, hi, code, xt, yt, alpha0, v_max, sigma_t, dt, d_t, d_r, epsilon,
-    threshold, slope, max_intensity, max_steps,
+    seed, lo, hi, code, features, edges, offsets, strides, values, xt, yt, alpha0, v_max,
+    sigma_t, dt, d_t, d_r, epsilon, threshold, slope, max_intensity, max_steps,
     steps, arrived, sum_y2, energy, path, stop,
 ):
     radius2 = 0.25 * sigma_t * sigma_t
@@ -129,7 +141,8 @@ def _run_block(  # type: ignore[no-untyped-def]
                 return
             c = math.cos(psi)
             px, py = math.cos(phi) * c, math.sin(phi) * c
-            v = _speed(code, x, y, px, py, xt[i], yt[i], v_max, alpha0[i], sigma_t)
+            v = _speed(code, x, y, px, py, xt[i], yt[i], v_max, alpha0[i], sigma_t, features,
+                       edges, offsets, strides, values)
             intensity = _intensity(v, threshold, slope, max_intensity)
             zx, zy = _normal_pair(state)
             zphi, zpsi = _normal_pair(state)
@@ -150,14 +163,16 @@ def _run_block(  # type: ignore[no-untyped-def]
 
 @numba.njit(parallel=True, cache=True, error_model="numpy", nogil=True)
 def run_blocks(  # type: ignore[no-untyped-def]
-    seeds, bounds, code, xt, yt, alpha0, v_max, sigma_t, dt, d_t, d_r, epsilon,
-    threshold, slope, max_intensity, max_steps,
+    seeds, bounds, code, features, edges, offsets, strides, values, xt, yt, alpha0, v_max,
+    sigma_t, dt, d_t, d_r, epsilon, threshold, slope, max_intensity, max_steps,
     steps, arrived, sum_y2, energy, path, stop,
 ):
     """Run the runs bounds[b]:bounds[b+1] with the stream seeded by seeds[b] (4 x uint64), for
     every block b, in parallel.
 
     Every run starts at (0, 0), in the plane, pointing at its target (xt[i], yt[i]) (µm).
+    ``code`` is the strategy's; the five arrays after it are a policy table's
+    (:class:`strategies.policy.CompiledPolicy`, :data:`NO_POLICY` for a named strategy).
     Results go to the output arrays (steps, arrived, sum of y^2, energy, path length). It
     releases the GIL, and every run looks at ``stop[0]`` every 4096 steps and returns when it
     is set, so a caller in another thread can stop it within milliseconds (the results are
@@ -165,8 +180,9 @@ def run_blocks(  # type: ignore[no-untyped-def]
     """
     for b in numba.prange(bounds.shape[0] - 1):
         block = np.int64(b)  # prange counts in uint64; index in int64 (no unsafe casts)
-        _run_block(seeds[block], bounds[block], bounds[block + 1], code, xt, yt, alpha0, v_max,
-                   sigma_t, dt, d_t, d_r, epsilon, threshold, slope, max_intensity, max_steps,
+        _run_block(seeds[block], bounds[block], bounds[block + 1], code, features, edges,
+                   offsets, strides, values, xt, yt, alpha0, v_max, sigma_t, dt, d_t, d_r,
+                   epsilon, threshold, slope, max_intensity, max_steps,
                    steps, arrived, sum_y2, energy, path, stop)
 
 

@@ -23,7 +23,7 @@ import threading
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,14 +32,19 @@ from controller.merit import FiguresOfMerit, figures_from_sums
 from controller.studies import _kernel
 from hardware.calibration import PropulsionCalibration
 from sim_camera.physics import PARTICLE_DIAMETER_UM, DiffusionParams
-from strategies import get_strategy
+from strategies import Strategy, get_strategy
+from strategies.policy import CompiledPolicy, Policy, PolicyTable
+
+if TYPE_CHECKING:
+    from controller.config import RigConfig
 
 FloatArray = NDArray[np.float64]
 
 #: Runs that share one random stream (see the module docstring).
 RUNS_PER_STREAM = 16
-#: Blocks per kernel call; progress is reported between calls.
-_BLOCKS_PER_CALL = 64
+#: Blocks per task (one kernel call; progress is reported between tasks, and a Dask cluster
+#: spreads the tasks over its workers).
+BLOCKS_PER_TASK = 16
 #: The sane ranges of a study's settings (a value outside would run for ever or not fit).
 MAX_RUNS = 10_000_000
 MIN_DT_S, MAX_DT_S = 1e-3, 3600.0
@@ -56,6 +61,8 @@ class Condition:
     strategy: str
     alpha0_deg: float = 63.0
     distance_um: float = 30.0
+    #: The table of a ``policy:`` strategy (loaded by the caller).
+    policy: PolicyTable | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -91,6 +98,29 @@ class EnsembleSettings:
                 f"gives ({self.calibration.max_speed_um_s:.4g} µm/s)"
             )
 
+    @classmethod
+    def from_config(cls, config: RigConfig, runs: int) -> EnsembleSettings:
+        """A study with a rig's physics: [sim]'s diffusion and epsilon, its calibration,
+        strategy.v_max_um_s, target.diameter_um and direction, loop.period_s as dt and
+        loop.max_duration_s as the time limit (every one the paper's by default)."""
+        return cls(
+            runs=runs, dt_s=config.loop.period_s, max_duration_s=config.loop.max_duration_s,
+            v_max_um_s=config.strategy.v_max_um_s, target_diameter_um=config.target.diameter_um,
+            target_direction_rad=math.radians(config.target.direction_deg),
+            diffusion=DiffusionParams(config.sim.d_t_um2_s, config.sim.d_r_1_s,
+                                      config.sim.epsilon),
+            calibration=config.calibration)
+
+    def physics(self) -> dict[str, float]:
+        """The settings that decide the numbers, for a file's provenance."""
+        return {"dt_s": self.dt_s, "max_duration_s": self.max_duration_s,
+                "v_max_um_s": self.v_max_um_s, "target_diameter_um": self.target_diameter_um,
+                "d_t_um2_s": self.diffusion.translational_um2_s,
+                "d_r_1_s": self.diffusion.rotational_1_s, "epsilon": self.diffusion.epsilon,
+                "threshold_w_mm2": self.calibration.threshold_w_mm2,
+                "slope_um_s_per_w_mm2": self.calibration.slope_um_s_per_w_mm2,
+                "max_intensity_w_mm2": self.calibration.max_intensity_w_mm2}
+
     @property
     def max_steps(self) -> int:
         """Number of steps in the time limit."""
@@ -105,6 +135,8 @@ class ConditionResult:
     settings: EnsembleSettings
     arrived: NDArray[np.bool_]
     merit: FiguresOfMerit
+    #: The figures of every run, arrived or not (T then stops at the time limit).
+    every_run: FiguresOfMerit | None = None
 
     @property
     def arrived_fraction(self) -> float:
@@ -144,43 +176,94 @@ def mean_std(values: FloatArray) -> dict[str, float | None]:
 ProgressFn = Callable[[int, int], None]
 """progress(runs_done, runs_total)."""
 
+Outputs = tuple[NDArray[np.int64], NDArray[np.bool_], FloatArray, FloatArray, FloatArray]
+"""A kernel call's results per run: steps, arrived, sum of y^2, energy, path."""
+
+
+@dataclass(frozen=True)
+class Task:
+    """One kernel call: consecutive blocks of runs of one strategy, self-contained and
+    picklable, so that it runs the same in this process or on a Dask worker.
+
+    ``bounds[b]:bounds[b + 1]`` are the runs of block b (``bounds[0] == 0``), drawn from the
+    stream seeded by ``seeds[b]``; ``xt``, ``yt`` (µm) and ``alpha0`` (rad) are per run.
+    """
+
+    code: int
+    policy: CompiledPolicy
+    xt: FloatArray
+    yt: FloatArray
+    alpha0: FloatArray
+    seeds: NDArray[np.uint64]
+    bounds: NDArray[np.int64]
+    settings: EnsembleSettings
+
+    @property
+    def runs(self) -> int:
+        return int(self.bounds[-1])
+
+
+def run_task(task: Task, stop: NDArray[np.uint8] | None = None,
+             threads: int | None = None) -> Outputs:
+    """Run one task's runs in the calling thread, on ``threads`` of numba's threads (default:
+    every core numba is allowed)."""
+    if threads is not None:  # numba's setting is per calling thread
+        import numba
+
+        numba.set_num_threads(threads)
+    s = task.settings
+    out = _kernel.empty_outputs(task.runs)
+    _kernel.run_blocks(
+        task.seeds, task.bounds, task.code, *task.policy, task.xt, task.yt, task.alpha0,
+        s.v_max_um_s, s.target_diameter_um, s.dt_s, s.diffusion.translational_um2_s,
+        s.diffusion.rotational_1_s, s.diffusion.epsilon, s.calibration.threshold_w_mm2,
+        s.calibration.slope_um_s_per_w_mm2, s.calibration.max_intensity_w_mm2, s.max_steps,
+        *out, np.zeros(1, np.uint8) if stop is None else stop)
+    return out
+
+
+Executor = Callable[[Sequence[Task], Callable[[int], None]], list[Outputs]]
+"""executor(tasks, done) -> the tasks' outputs in order; calls done(i) as task i finishes."""
+
+
+def run_here(tasks: Sequence[Task], done: Callable[[int], None]) -> list[Outputs]:
+    """The in-process executor: one task after the other, each on every core, interruptible."""
+    results = []
+    for i, task in enumerate(tasks):
+        results.append(_interruptible(run_task, task))
+        done(i)
+    return results
+
 
 def simulate(
     conditions: Sequence[Condition],
     settings: EnsembleSettings,
     seed: int,
     progress: ProgressFn | None = None,
+    executor: Executor = run_here,
 ) -> list[ConditionResult]:
-    """Run ``settings.runs`` runs of every condition; results in the order of ``conditions``."""
+    """Run ``settings.runs`` runs of every condition; results in the order of ``conditions``.
+
+    ``executor`` decides where the tasks run (:func:`run_here`, or a Dask cluster's, see
+    :mod:`controller.studies.cluster`); the numbers are the same wherever they run.
+    """
     for cond in conditions:
         _check_condition(cond, settings)
     runs = settings.runs
     n = runs * len(conditions)
     _check_memory(n)
+    tasks, rows = make_tasks(conditions, settings, seed)
+    finished = [0]
+
+    def done(i: int) -> None:
+        finished[0] += tasks[i].runs
+        if progress is not None:
+            progress(finished[0], n)
+
     steps, arrived, sum_y2, energy, path = _kernel.empty_outputs(n)
-    done = 0
-    for code, indices in _by_strategy(conditions).items():
-        rows = np.concatenate([np.arange(i * runs, (i + 1) * runs) for i in indices])
-        xt, yt, alpha0, seeds, bounds = _batch_inputs(
-            [conditions[i] for i in indices], settings, seed
-        )
-        out = _kernel.empty_outputs(len(rows))
-        for first in range(0, len(seeds), _BLOCKS_PER_CALL):
-            _interruptible(
-                _kernel.run_blocks,
-                seeds[first:first + _BLOCKS_PER_CALL],
-                bounds[first:first + _BLOCKS_PER_CALL + 1],
-                code, xt, yt, alpha0, settings.v_max_um_s, settings.target_diameter_um,
-                settings.dt_s, settings.diffusion.translational_um2_s,
-                settings.diffusion.rotational_1_s, settings.diffusion.epsilon,
-                settings.calibration.threshold_w_mm2, settings.calibration.slope_um_s_per_w_mm2,
-                settings.calibration.max_intensity_w_mm2, settings.max_steps, *out,
-            )
-            done += int(bounds[min(first + _BLOCKS_PER_CALL, len(seeds))] - bounds[first])
-            if progress is not None:
-                progress(done, n)
+    for task_rows, out in zip(rows, executor(tasks, done), strict=True):
         for target, source in zip((steps, arrived, sum_y2, energy, path), out, strict=True):
-            target[rows] = source
+            target[task_rows] = source
 
     results = []
     for i, cond in enumerate(conditions):
@@ -193,19 +276,47 @@ def simulate(
             for name in ("time_s", "deviation_um", "energy_j_mm2", "path_um")
         }
         results.append(ConditionResult(cond, settings, hit,
-                                       FiguresOfMerit(**nan_unless_hit, steps=merit.steps)))
+                                       FiguresOfMerit(**nan_unless_hit, steps=merit.steps),
+                                       every_run=merit))
     return results
 
 
-def _interruptible(kernel: Callable[..., None], *args: Any) -> None:
+def make_tasks(conditions: Sequence[Condition], settings: EnsembleSettings,
+               seed: int) -> tuple[list[Task], list[NDArray[np.int64]]]:
+    """The tasks of a study, and for each the rows of the study's runs it computes (condition
+    i's runs are rows i * runs to (i + 1) * runs)."""
+    runs = settings.runs
+    tasks: list[Task] = []
+    rows: list[NDArray[np.int64]] = []
+    for i, cond in enumerate(conditions):
+        strategy = strategy_of(cond)
+        policy = strategy.arrays if isinstance(strategy, Policy) else _kernel.NO_POLICY
+        seeds, bounds = _block_seeds(cond, runs, seed)
+        theta = settings.target_direction_rad
+        for first in range(0, len(seeds), BLOCKS_PER_TASK):
+            lo, hi = int(bounds[first]), int(bounds[min(first + BLOCKS_PER_TASK, len(seeds))])
+            n = hi - lo
+            tasks.append(Task(
+                strategy.code, policy,
+                np.full(n, cond.distance_um * math.cos(theta)),
+                np.full(n, cond.distance_um * math.sin(theta)),
+                np.full(n, math.radians(cond.alpha0_deg)),
+                seeds[first:first + BLOCKS_PER_TASK],
+                bounds[first:first + BLOCKS_PER_TASK + 1] - lo, settings))
+            rows.append(np.arange(i * runs + lo, i * runs + hi))
+    return tasks, rows
+
+
+def _interruptible(kernel: Callable[..., Outputs], *args: Any) -> Outputs:
     """``kernel(*args, stop)`` in a worker thread, while the main thread waits in short slices,
     so that a signal handler runs within 50 ms and stops the kernel (it polls ``stop``)."""
     stop = np.zeros(1, np.uint8)
     failure: list[BaseException] = []
+    result: list[Outputs] = []
 
     def work() -> None:
         try:
-            kernel(*args, stop)
+            result.append(kernel(*args, stop))
         except BaseException as exc:  # handed to the main thread
             failure.append(exc)
 
@@ -220,6 +331,7 @@ def _interruptible(kernel: Callable[..., None], *args: Any) -> None:
         raise
     if failure:
         raise failure[0]
+    return result[0]
 
 
 def _check_memory(runs: int) -> None:
@@ -235,7 +347,7 @@ def _check_memory(runs: int) -> None:
 
 
 def _check_condition(cond: Condition, settings: EnsembleSettings) -> None:
-    get_strategy(cond.strategy)
+    strategy_of(cond)
     if not (0.0 < cond.alpha0_deg <= 180.0):
         raise ValueError(f"alpha0 must be in (0, 180] degrees, got {cond.alpha0_deg!r}")
     radius = settings.target_diameter_um / 2
@@ -246,37 +358,34 @@ def _check_condition(cond: Condition, settings: EnsembleSettings) -> None:
         )
 
 
-def _by_strategy(conditions: Sequence[Condition]) -> dict[int, list[int]]:
-    """Condition indices grouped by the kernel code of their strategy."""
-    groups: dict[int, list[int]] = {}
-    for i, cond in enumerate(conditions):
-        groups.setdefault(get_strategy(cond.strategy).code, []).append(i)
-    return groups
+def strategy_of(cond: Condition) -> Strategy | Policy:
+    """The strategy of a condition: its policy table, or the named strategy."""
+    if cond.policy is not None:
+        return Policy(cond.strategy, cond.policy)
+    if cond.strategy.startswith("policy:"):
+        raise ValueError(f"{cond.strategy}: the policy table is not loaded (Condition.policy)")
+    return get_strategy(cond.strategy)
 
 
 def condition_seed(seed: int, cond: Condition) -> np.random.SeedSequence:
-    """The seed sequence of one condition: fixed by the seed and the condition alone."""
-    key = f"{cond.strategy}|{cond.alpha0_deg!r}|{cond.distance_um!r}".encode()
-    return np.random.SeedSequence([seed, zlib.crc32(key)])
+    """The seed sequence of one condition: fixed by the seed and the distance alone.
+
+    Every strategy, cone and policy at one distance therefore sees the same noise (common
+    random numbers): two strategies are compared on the same random kicks, which makes their
+    difference far less noisy than either figure (the optimiser relies on it), and a policy
+    that encodes OnOff 63 gives OnOff 63's numbers exactly.
+    """
+    return np.random.SeedSequence([seed, zlib.crc32(f"{cond.distance_um!r}".encode())])
 
 
-def _batch_inputs(
-    batch: Sequence[Condition], settings: EnsembleSettings, seed: int
-) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.uint64], NDArray[np.int64]]:
-    """Per-run targets and alpha0, and the block seeds (blocks x 4 words) and bounds, for one
-    strategy."""
-    runs = settings.runs
-    theta = settings.target_direction_rad
-    distance = np.repeat([c.distance_um for c in batch], runs)
-    alpha0 = np.repeat([math.radians(c.alpha0_deg) for c in batch], runs)
-    seeds: list[NDArray[np.uint64]] = []
-    bounds = [0]
-    for j, cond in enumerate(batch):
-        blocks = -(-runs // RUNS_PER_STREAM)
-        for k, child in enumerate(condition_seed(seed, cond).spawn(blocks)):
-            words = np.asarray(child.generate_state(4, np.uint64), dtype=np.uint64)
-            words[0] |= np.uint64(words.sum() == 0)  # xoshiro's one forbidden state
-            seeds.append(words)
-            bounds.append(j * runs + min((k + 1) * RUNS_PER_STREAM, runs))
-    return (distance * math.cos(theta), distance * math.sin(theta), alpha0,
-            np.asarray(seeds, dtype=np.uint64), np.asarray(bounds, dtype=np.int64))
+def _block_seeds(cond: Condition, runs: int,
+                 seed: int) -> tuple[NDArray[np.uint64], NDArray[np.int64]]:
+    """The block seeds (blocks x 4 words) and bounds (blocks + 1) of one condition's runs."""
+    blocks = -(-runs // RUNS_PER_STREAM)
+    seeds = []
+    for child in condition_seed(seed, cond).spawn(blocks):
+        words = np.asarray(child.generate_state(4, np.uint64), dtype=np.uint64)
+        words[0] |= np.uint64(words.sum() == 0)  # xoshiro's one forbidden state
+        seeds.append(words)
+    bounds = [min(k * RUNS_PER_STREAM, runs) for k in range(blocks + 1)]
+    return np.asarray(seeds, dtype=np.uint64), np.asarray(bounds, dtype=np.int64)

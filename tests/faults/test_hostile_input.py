@@ -179,7 +179,7 @@ def test_aod_channels_out_of_range_are_refused_before_a_real_aod_is_opened(capsy
 # -- simulate ------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("argv, named", [
-    (["--max-duration", "1e308"], "max duration"), (["--runs", "10000000000"], "runs"),
+    (["--max-duration", "1e308"], "--max-duration"), (["--runs", "10000000000"], "runs"),
     (["--dt", "1e-9"], "dt"), (["--runs", "9000000", "--alpha0", *map(str, range(10, 110, 10))],
                                "memory"),
 ])

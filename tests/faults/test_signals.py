@@ -102,7 +102,7 @@ def test_a_signal_at_any_moment_in_virtual_time(tmp_path, first, at_s, second, g
 
 
 def test_a_signal_in_the_middle_of_a_long_simulation(tmp_path):
-    cmd = [NAVCTL, "simulate", "--strategy", "off", "--runs", "3000", "--max-duration", "1e6"]
+    cmd = [NAVCTL, "simulate", "--strategy", "off", "--runs", "3000", "--max-duration", "604800"]
     code, out, err, teardown_s = signalled(cmd, signal.SIGINT, 1.5, signal.SIGINT, 0.01,
                                            tmp_path)
     check_outcome(code, out, err, signal.SIGINT)

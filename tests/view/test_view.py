@@ -166,6 +166,14 @@ def test_the_frame_appears_with_the_detection_drawn_to_scale(browser, start_run)
     assert run.proc.poll() is None  # watching changed nothing
 
 
+def test_the_panel_names_a_policy(browser, start_run):
+    run = start_run("--max-duration", "60", "--strategy", "policy:front-30um-w40")
+    page = open_page(browser, run)
+    page.wait_for_function("document.getElementById('panel').innerText.includes('policy')")
+    assert "policy front-30um-w40" in page.locator("#panel").inner_text()
+    page.close()
+
+
 def test_stop_ends_the_run_within_a_period_with_both_devices_off(browser, start_run):
     run = start_run("--max-duration", "60")
     page = open_page(browser, run)

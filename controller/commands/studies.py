@@ -1,0 +1,198 @@
+"""``navctl simulate`` (the ensemble study) and ``navctl optimize`` (a search over a family of
+policy tables for the best trade-off of T, D and E; the search itself:
+:mod:`controller.studies.optimize`). Both take the physics from the study flags and the
+config (:func:`controller.commands.config.resolve_study`) and run in-process or on Dask."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from controller.commands.config import resolve_study
+from controller.output import EXIT_OK, UsageError, print_json
+from controller.policy_files import table_of, write_policy
+from controller.progress import Progress
+from controller.studies.cluster import connect
+from controller.studies.ensemble import (
+    Condition,
+    ConditionResult,
+    EnsembleSettings,
+    Executor,
+    run_here,
+)
+from controller.studies.ensemble import simulate as run_ensemble
+from controller.studies.family import ConeFamily
+from controller.studies.optimize import Generation, Objective, SearchResult, search
+
+#: The largest budget of a search (nominal seconds): a week.
+MAX_BUDGET_S = 7 * 86_400.0
+#: Progress lines at most this often (s of wall clock; the search itself never looks at it).
+_PROGRESS_EVERY_S = 2.0
+
+
+def where(args: argparse.Namespace) -> contextlib.AbstractContextManager[Executor]:
+    """Where the study runs: the Dask cluster of --scheduler, else in this process."""
+    return connect(args.scheduler) if args.scheduler else contextlib.nullcontext(run_here)
+
+
+def simulate(args: argparse.Namespace) -> int:
+    config = resolve_study(args)
+    table = table_of(args.strategy)
+    try:
+        settings = EnsembleSettings.from_config(config, args.runs)
+        conditions = [Condition(args.strategy, a, d, policy=table)
+                      for a, d in itertools.product(args.alpha0, args.distance)]
+        with where(args) as run:
+            results = run_ensemble(conditions, settings, seed=config.seed,
+                                   progress=Progress("simulate: runs"), executor=run)
+    except ValueError as exc:
+        raise UsageError(f"navctl simulate: {exc}") from None
+    for result in results:
+        if args.json:
+            print_json(result.summary() | {"seed": config.seed})
+    if not args.json:
+        print(format_table(results))
+    return EXIT_OK
+
+
+def _cell(stat: dict[str, float | None], digits: int) -> str:
+    mean, std = stat["mean"], stat["std"]
+    if mean is None:
+        return "-"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}" if std is not None else f"{mean:.{digits}f}"
+
+
+def format_table(results: list[ConditionResult]) -> str:
+    """A plain-text table of the conditions' figures of merit (mean ± std over arrived runs)."""
+    header = ("strategy", "alpha0", "l µm", "runs", "arrived", "T s", "D µm", "E J/mm²", "S µm")
+    rows = [header]
+    for r in results:
+        s = r.summary()
+        rows.append((
+            s["strategy"], f"{s['alpha0_deg']:g}", f"{s['distance_um']:g}", str(s["runs"]),
+            f"{100 * s['arrived_fraction']:.1f} %", _cell(s["T_s"], 0), _cell(s["D_um"], 2),
+            _cell(s["E_J_mm2"], 1), _cell(s["S_um"], 0),
+        ))
+    widths = [max(len(row[i]) for row in rows) for i in range(len(header))]
+    lines = [
+        "  ".join(c.rjust(w) if i else c.ljust(w)
+                  for i, (c, w) in enumerate(zip(row, widths, strict=True)))
+        for row in rows
+    ]
+    lines.insert(1, "-" * len(lines[0]))
+    return "\n".join(lines)
+
+
+
+
+
+def optimize(args: argparse.Namespace) -> int:
+    config = resolve_study(args)
+    out = Path(args.out)
+    if out.is_dir() or not out.parent.is_dir():
+        raise UsageError(f"--out {args.out!r}: must be a file in an existing folder")
+    if not 0.0 < args.budget_s <= MAX_BUDGET_S:
+        raise UsageError(f"--budget-s {args.budget_s!r}: must be seconds in (0, "
+                         f"{MAX_BUDGET_S:g}]")
+    try:
+        objective = Objective(tuple(args.distance), args.weight_d, args.weight_e)
+        settings = EnsembleSettings.from_config(config, args.runs)
+        family, start = _start(args.start)
+    except ValueError as exc:
+        raise UsageError(f"navctl optimize: {exc}") from None
+    name = args.name or out.stem
+    began = time.monotonic()
+    try:
+        with where(args) as run:
+            result = search(family, start, objective, settings, config.seed, args.budget_s,
+                            name, executor=run, report=_progress())
+    except ValueError as exc:
+        raise UsageError(f"navctl optimize: {exc}") from None
+    elapsed = time.monotonic() - began
+    table = family.table(result.cones_deg, name, _description(objective),
+                         _provenance(result, objective, settings, config.seed, args.budget_s))
+    write_policy(out, table)
+    row = _row(result, out, elapsed, config.seed)
+    if args.json:
+        print_json(row)
+    else:
+        print(_summary(row))
+    return EXIT_OK
+
+
+def _start(spec: str | None) -> tuple[ConeFamily, Any]:
+    if spec is None:
+        family = ConeFamily()
+        return family, family.uniform(63.0)
+    table = table_of(spec)
+    if table is None:
+        raise ValueError(f"--start {spec!r}: give policy:NAME or policy:FILE of the cone "
+                         "family (a named strategy is not a table)")
+    return ConeFamily.of_table(table)
+
+
+def _progress() -> Any:
+    last = [-_PROGRESS_EVERY_S]
+
+    def report(g: Generation) -> None:
+        now = time.monotonic()
+        if now - last[0] < _PROGRESS_EVERY_S:
+            return
+        last[0] = now
+        print(f"optimize: generation {g.number}: best {g.best:.1f} (start {g.start:.1f}), "
+              f"{g.evaluations} evaluations, {g.evaluations_per_s:.1f}/s, budget "
+              f"{100 * min(g.budget_used, 1):.0f} %", file=sys.stderr, flush=True)
+
+    return report
+
+
+def _description(objective: Objective) -> str:
+    distances = ", ".join(f"{d:g}" for d in objective.distances_um)
+    return (f"navctl optimize: minimises mean(T + {objective.weight_d:g} D + "
+            f"{objective.weight_e:g} E) at l = {distances} µm")
+
+
+def _provenance(result: SearchResult, objective: Objective, settings: EnsembleSettings,
+                seed: int, budget_s: float) -> dict[str, Any]:
+    from controller.live.recording import versions
+
+    return {
+        "method": "cross-entropy", "physics": settings.physics(),
+        "distances_um": list(objective.distances_um),
+        "weights": {"d_s_per_um": objective.weight_d, "e_s_per_j_mm2": objective.weight_e},
+        "runs": settings.runs, "seed": seed, "budget_nominal_s": budget_s,
+        "evaluations": result.evaluations, "generations": result.generations,
+        "objective_validation": result.validation_objective,
+        "objective_start_validation": result.start_objective, "chosen": result.chosen,
+        "objective_fresh": result.fresh_objective,
+        "fresh_runs": len(result.fresh[0].arrived), "navctl": versions()["navctl"],
+    }
+
+
+def _row(result: SearchResult, out: Path, elapsed_s: float, seed: int) -> dict[str, Any]:
+    return {"objective": result.fresh_objective, **result.figures(), "policy": str(out),
+            "evaluations": result.evaluations, "elapsed_s": elapsed_s,
+            "generations": result.generations,
+            "objective_validation": result.validation_objective,
+            "objective_start_validation": result.start_objective, "chosen": result.chosen,
+            "seed": seed,
+            "per_distance": [r.summary() for r in result.fresh]}
+
+
+def _summary(row: dict[str, Any]) -> str:
+    cell = _cell
+    return "\n".join([
+        f"optimize: wrote {row['policy']} after {row['evaluations']} evaluations in "
+        f"{row['generations']} generations ({row['elapsed_s']:.0f} s)",
+        f"  objective on the validation seed: {row['objective_validation']:.1f} (the "
+        f"{row['chosen']}), start {row['objective_start_validation']:.1f}",
+        f"  fresh seed, {row['per_distance'][0]['runs']} runs per distance: objective "
+        f"{row['objective']:.1f}; T {cell(row['T_s'], 0)} s, D {cell(row['D_um'], 2)} µm, "
+        f"E {cell(row['E_J_mm2'], 1)} J/mm², arrived {100 * row['arrived_fraction']:.1f} %",
+        f"  use it: navctl --strategy policy:{row['policy']}",
+    ])

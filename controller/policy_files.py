@@ -1,0 +1,120 @@
+"""Policy files: ``policy:NAME`` (shipped) and ``policy:PATH``, read, resolved and written.
+
+``--strategy policy:NAME`` names a table shipped in ``strategies/policies/NAME.json``;
+``policy:PATH`` any file (a spec with a slash or ending in ``.json`` is a path). The format is
+:mod:`strategies.policy`'s ``navctl-policy/1``. A run records the table it used in run.json,
+so that a replay decides with the very table of the run, whatever the file holds later.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from hardware.errors import ConfigError
+
+if TYPE_CHECKING:
+    from strategies.policy import Policy, PolicyTable
+    from strategies.registry import Strategy
+
+PREFIX = "policy:"
+
+
+def check_strategy_name(name: str) -> str:
+    """``name`` if it is a strategy's name or ``policy:NAME|PATH`` (the table itself is read
+    when the run starts: a recorded config must load even where the file is gone)."""
+    from strategies import NAMES
+
+    if name in NAMES or (name.startswith(PREFIX) and len(name) > len(PREFIX)):
+        return name
+    raise ValueError(f"unknown strategy {name!r}; choose one of: {', '.join(NAMES)}, "
+                     "policy:NAME (shipped) or policy:FILE.json")
+
+
+def shipped_folder() -> Path:
+    """The folder of the shipped policies (in the installed ``strategies`` package)."""
+    return Path(str(resources.files("strategies") / "policies"))
+
+
+def shipped_names() -> list[str]:
+    """The names of the shipped policies, sorted."""
+    folder = shipped_folder()
+    if not folder.is_dir():
+        return []
+    return sorted(p.name.removesuffix(".json") for p in folder.iterdir()
+                  if p.name.endswith(".json"))
+
+
+def is_path(spec: str) -> bool:
+    return "/" in spec or os.sep in spec or spec.endswith(".json")
+
+
+def read_policy(spec: str) -> PolicyTable:
+    """The table ``spec`` names (``NAME`` or ``PATH``, without the ``policy:`` prefix);
+    ConfigError in one line for a missing, unreadable or invalid table."""
+    from strategies.policy import PolicyTable
+
+    if is_path(spec):
+        source = spec
+        try:
+            text = Path(spec).read_text()
+        except FileNotFoundError:
+            raise ConfigError(f"policy file {spec!r} does not exist") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"policy file {spec!r} cannot be read: {exc}") from None
+    else:
+        names = shipped_names()
+        if spec not in names:
+            raise ConfigError(f"unknown shipped policy {spec!r}; shipped: "
+                              f"{', '.join(names) or 'none'} (or give a path: policy:FILE.json)")
+        source = f"shipped policy {spec!r}"
+        text = (shipped_folder() / f"{spec}.json").read_text()
+    try:
+        return PolicyTable.from_mapping(json.loads(text))
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"{source}: not JSON ({exc})") from None
+    except ValueError as exc:
+        raise ConfigError(f"{source}: not a navctl-policy/1 table: {exc}") from None
+
+
+def table_of(name: str, recorded: Mapping[str, Any] | None = None) -> PolicyTable | None:
+    """The table of strategy ``name`` (None for a named strategy): ``recorded`` (a run's
+    ``policy`` entry) when given, else the file."""
+    if not name.startswith(PREFIX):
+        return None
+    if recorded is not None:
+        from strategies.policy import PolicyTable
+
+        try:
+            return PolicyTable.from_mapping(recorded)
+        except ValueError as exc:
+            raise ConfigError(f"the recorded policy table is damaged: {exc}") from None
+    return read_policy(name.removeprefix(PREFIX))
+
+
+def resolve_strategy(name: str, recorded: Mapping[str, Any] | None = None) -> Strategy | Policy:
+    """The strategy called ``name``: a named one, or a ``policy:`` table (see
+    :func:`table_of`)."""
+    table = table_of(name, recorded)
+    if table is None:
+        from strategies import get_strategy
+
+        return get_strategy(name)
+    from strategies.policy import Policy
+
+    return Policy(name, table)
+
+
+def write_policy(path: Path, table: PolicyTable) -> None:
+    """Write ``table`` to ``path`` whole or not at all (a temporary file, then a rename)."""
+    mapping = table.to_mapping()
+    cells = json.dumps(mapping.pop("speed_fraction"), separators=(",", ":"))
+    text = json.dumps(mapping, indent=1)  # readable, with the cells compact on one line
+    text = text[:text.rindex("}")].rstrip() + f',\n "speed_fraction": {cells}\n}}\n'
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)

@@ -1,0 +1,106 @@
+"""The ensemble on Dask (``--scheduler tcp://HOST:PORT`` or ``local:N``).
+
+The study is cut into the same self-contained tasks as in-process
+(:class:`controller.studies.ensemble.Task`: a few blocks of runs with their own random
+streams), and each runs on a worker with :func:`controller.studies.ensemble.run_task`. A run's
+numbers depend only on its block's seed, so a seed gives the same numbers in-process, on a local
+cluster and on any scheduler. A worker that dies mid-task loses only its tasks: the scheduler
+gives them to another worker (Dask's own rescheduling; a task is given up only after it has
+killed three workers).
+
+The workers must run the same navctl (a lab installs it on the cluster's nodes, see the
+README). ``local:N`` starts N worker processes of one thread each, and each task runs on one
+numba thread, so N workers use N cores (NUMBA_NUM_THREADS in a LocalCluster's environment
+comes too late: the worker has imported numba by then). A remote worker's tasks use what its
+numba allows: start workers with NUMBA_NUM_THREADS=1 and one Dask thread each.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+from controller.studies.ensemble import Executor, Outputs, Task, run_task
+from hardware.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+MAX_LOCAL_WORKERS = 256
+CONNECT_TIMEOUT_S = 20.0
+INSTALL_HINT = "pip install 'navctl[cluster]'"
+
+
+def _distributed() -> Any:
+    try:
+        import distributed
+    except ImportError:
+        raise ConfigError(f"--scheduler needs dask.distributed: {INSTALL_HINT}") from None
+    return distributed
+
+
+def parse_address(address: str) -> tuple[str, int | str]:
+    """("local", N) or ("tcp", address); ConfigError naming what is allowed otherwise."""
+    if address.startswith("local:"):
+        text = address.removeprefix("local:")
+        if not text.isdigit() or not 1 <= int(text) <= MAX_LOCAL_WORKERS:
+            raise ConfigError(f"--scheduler {address!r}: local:N needs a whole number of "
+                              f"workers N in [1, {MAX_LOCAL_WORKERS}]")
+        return "local", int(text)
+    if address.startswith("tcp://") and len(address) > len("tcp://"):
+        return "tcp", address
+    raise ConfigError(f"--scheduler {address!r}: give tcp://HOST:PORT (a Dask scheduler) or "
+                      "local:N (N local worker processes)")
+
+
+@contextlib.contextmanager
+def connect(address: str) -> Iterator[Executor]:
+    """An executor that runs the tasks on the cluster at ``address`` (see the module
+    docstring); the local cluster, if any, is shut down on leaving."""
+    kind, value = parse_address(address)
+    distributed = _distributed()
+    with contextlib.ExitStack() as stack:
+        if kind == "local":
+            cluster = stack.enter_context(distributed.LocalCluster(
+                n_workers=value, threads_per_worker=1, processes=True, dashboard_address=None,
+                silence_logs=logging.ERROR))
+            client = stack.enter_context(distributed.Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(distributed.Client(value,
+                                                                timeout=CONNECT_TIMEOUT_S))
+            except OSError as exc:
+                raise ConfigError(f"--scheduler {value}: no Dask scheduler answers there "
+                                  f"({exc})") from None
+        client.run(load_kernel)  # every worker now, not inside the first tasks
+        log.info("dask: %s, %d workers", address, len(client.scheduler_info()["workers"]))
+        yield executor_of(client, threads=1 if kind == "local" else None)
+
+
+def load_kernel() -> None:
+    """Load (or compile) the ensemble kernel in this process: one run of one step."""
+    from controller.studies.ensemble import Condition, EnsembleSettings, make_tasks
+
+    tasks, _ = make_tasks([Condition("onoff", 63.0, 30.0)],
+                          EnsembleSettings(runs=1, max_duration_s=0.5), seed=0)
+    run_task(tasks[0])
+
+
+def executor_of(client: Any, threads: int | None = None) -> Executor:
+    """An executor on a connected ``distributed.Client``; ``threads``: numba threads per task
+    (default: what the worker's numba allows, NUMBA_NUM_THREADS where it was started)."""
+    distributed = _distributed()
+
+    def run(tasks: Sequence[Task], done: Callable[[int], None]) -> list[Outputs]:
+        futures = client.map(run_task, list(tasks), pure=False, threads=threads)
+        index = {future.key: i for i, future in enumerate(futures)}
+        try:
+            for future in distributed.as_completed(futures):
+                done(index[future.key])
+            return list(client.gather(futures))
+        except BaseException:
+            client.cancel(futures)
+            raise
+
+    return run
