@@ -68,9 +68,11 @@ def scheduler_and_workers(n: int) -> Iterator[tuple[str, list[subprocess.Popen]]
         wait_for_workers(address, n)
         yield address, workers
     finally:
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.terminate()
+        # the workers are killed: a worker's graceful stop after a peer was killed sometimes
+        # takes 20 s (seen, 1 run in 6; not looked into further), and they hold nothing to keep
+        for p in procs[1:]:
+            p.kill()
+        procs[0].terminate()
         for p in procs:
             try:
                 p.wait(timeout=20)
@@ -127,7 +129,10 @@ def test_simulate_and_optimize_take_the_scheduler_flag(capsys, tmp_path):
     ("local:0", "local:N"), ("local:x", "local:N"), ("udp://x", "tcp://HOST:PORT"),
     ("tcp://127.0.0.1:1", "no Dask scheduler"),
 ])
-def test_a_bad_scheduler_is_one_line(capsys, address, named):
+def test_a_bad_scheduler_is_one_line(capsys, monkeypatch, address, named):
+    from controller.studies import cluster
+
+    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT_S", 2.0)  # nothing listens on port 1
     start = time.monotonic()
     code = main(["simulate", "--strategy", "onoff", "--runs", "4", "--scheduler", address])
     err = capsys.readouterr().err

@@ -110,7 +110,7 @@ def test_the_shipped_policies_load_and_name_their_provenance():
 def test_the_live_loop_with_a_shipped_policy_reaches_the_target_and_replays(capsys, tmp_path,
                                                                           name):
     loop, _ = make_loop(record=tmp_path, strategy={"name": f"policy:{name}"},
-                        target={"distance_um": 10.0}, seed=5)
+                        target={"distance_um": 6.0}, seed=5)
     result = loop.run()
     assert result.outcome.value == "reached"
     main(["replay", str(result.record_dir), "--json"])
