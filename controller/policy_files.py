@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Mapping
-from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -37,6 +36,8 @@ def check_strategy_name(name: str) -> str:
 
 def shipped_folder() -> Path:
     """The folder of the shipped policies (in the installed ``strategies`` package)."""
+    from importlib import resources  # 2 ms: only when a shipped policy is looked for
+
     return Path(str(resources.files("strategies") / "policies"))
 
 
