@@ -12,18 +12,17 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Self
+from typing import Any
 
 import cv2
 from numpy.typing import NDArray
 
 from hardware.errors import CameraError, CameraTimeoutError, EndOfStreamError, InputFileError
 from hardware.files import iter_frames, to_grey
-from hardware.protocols import Frame
+from hardware.protocols import Frame, OpensOnEnter
 
 
-class OpenCVCamera:
+class OpenCVCamera(OpensOnEnter):
     """``cv2.VideoCapture`` (a device number, or a path/URL OpenCV opens), read continuously by
     a background thread that keeps only the newest frame."""
 
@@ -113,16 +112,8 @@ class OpenCVCamera:
             self._capture.release()
             self._capture = None
 
-    def __enter__(self) -> Self:
-        self.open()
-        return self
 
-    def __exit__(self, t: type[BaseException] | None, e: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
-
-
-class FileCamera:
+class FileCamera(OpensOnEnter):
     """A recording (image, TIFF, folder, video) played as if live: frame k appears at
     ``open`` + k ``period_s`` on the injected clock; ``grab`` returns the newest frame that has
     appeared (waiting with ``sleep`` for the next one, up to the timeout), skipping and
@@ -185,11 +176,3 @@ class FileCamera:
 
     def close(self) -> None:
         self._frames = None
-
-    def __enter__(self) -> Self:
-        self.open()
-        return self
-
-    def __exit__(self, t: type[BaseException] | None, e: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()

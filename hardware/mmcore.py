@@ -16,12 +16,11 @@ import logging
 import time
 from collections.abc import Callable
 from pathlib import Path
-from types import TracebackType
-from typing import Any, Self
+from typing import Any
 
 from hardware.errors import CameraError, CameraTimeoutError, ConfigError
 from hardware.files import to_grey
-from hardware.protocols import Frame
+from hardware.protocols import Frame, OpensOnEnter
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +47,7 @@ def unimmcore() -> Any:
     return UniMMCore()
 
 
-class MMCoreCamera:
+class MMCoreCamera(OpensOnEnter):
     """A Micro-Manager camera (see the module docstring)."""
 
     def __init__(self, config_path: str | Path, device: str | None = None,
@@ -148,11 +147,3 @@ class MMCoreCamera:
             core.unloadAllDevices()
         except Exception as exc:
             log.warning("Micro-Manager camera: closing failed: %s", exc, exc_info=True)
-
-    def __enter__(self) -> Self:
-        self.open()
-        return self
-
-    def __exit__(self, t: type[BaseException] | None, e: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()

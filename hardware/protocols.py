@@ -38,6 +38,25 @@ class Camera(Protocol):
                  tb: TracebackType | None) -> None: ...
 
 
+class OpensOnEnter:
+    """The context-manager half of :class:`Camera`, for cameras to inherit: ``with camera:``
+    opens it and closes it again, whatever happens inside."""
+
+    def open(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        self.open()
+        return self
+
+    def __exit__(self, t: type[BaseException] | None, e: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
 class Laser(Protocol):
     """Emission on/off and output power. ``set_power_w`` refuses NaN and negative values and
     clamps to ``max_power_w``; emission changes are read back. ``replies_trusted`` is False

@@ -21,14 +21,12 @@ import threading
 import time
 from collections.abc import Callable
 from enum import StrEnum
-from types import TracebackType
-from typing import Self
 
 import numpy as np
 
 from hardware.calibration import PropulsionCalibration
 from hardware.errors import CameraError, CameraTimeoutError
-from hardware.protocols import Frame
+from hardware.protocols import Frame, OpensOnEnter
 from sim_camera.devices import Fault, SimCobolt, SimMPDS, SimSerial
 from sim_camera.physics import DiffusionParams, ParticleState, advance
 from sim_camera.render import ParticleView, Renderer
@@ -155,7 +153,7 @@ class CameraFault(StrEnum):
     LEAVE = "leave"  # the particle is carried out of the field
 
 
-class SimCamera:
+class SimCamera(OpensOnEnter):
     """Renders the rig's particle at every grab (a frame is taken when asked for), with the
     camera faults of :class:`CameraFault` on request."""
 
@@ -218,11 +216,3 @@ class SimCamera:
 
     def close(self) -> None:
         self._open = False
-
-    def __enter__(self) -> Self:
-        self.open()
-        return self
-
-    def __exit__(self, t: type[BaseException] | None, e: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
