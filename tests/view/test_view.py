@@ -223,14 +223,17 @@ def test_a_picked_target_starts_the_run_towards_it(browser, start_run):
 
 
 def test_a_path_of_three_waypoints_is_followed_in_order(browser, start_run):
-    run = start_run("--pick-target", "--max-duration", "120")
+    # the view keeps real time: the three legs took 39-86 s of rig time on an idle machine
+    # (mostly waiting for p to turn into the cone at each bend) and once ran out of 120 s
+    # under CI's load; the test is about the order of the legs, not their speed
+    run = start_run("--pick-target", "--max-duration", "300")
     page = open_page(browser, run)
     x0, y0 = run.wait_state("waiting")["position_um"]
     points = [(x0 + 8, y0), (x0 + 14, y0 + 5), (x0 + 18, y0 + 12)]  # a bend at each
     for point in points:
         click_at_um(page, *point)
     page.click("#confirm")
-    code, summary = run.result(timeout_s=150)
+    code, summary = run.result(timeout_s=330)
     assert code == 0 and summary["outcome"] == "reached", summary["reason"]
     legs = summary["legs"]
     assert len(legs) == 3
