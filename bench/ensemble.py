@@ -1,4 +1,4 @@
-"""Ensemble throughput: particle-steps per second of ``controller.studies.ensemble`` versus a
+"""Ensemble throughput: particle-steps per second of ``navctl.controller.studies.ensemble`` versus a
 plain scalar Python loop of the same model (tests/reference_model.py), measured in the same run.
 
     python bench/ensemble.py [--runs 600] [--repeats 3] [--out bench/results/ensemble.json]
@@ -24,7 +24,7 @@ import numba
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from controller.studies.ensemble import Condition, EnsembleSettings, simulate  # noqa: E402
+from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate  # noqa: E402
 from tests.reference_model import run_once  # noqa: E402
 
 CONDITION = Condition("onoff", 63.0, 30.0)

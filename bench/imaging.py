@@ -4,7 +4,7 @@ one read of the frame, trackpy.locate (if installed) and the paper's 50 ms, in t
     python bench/imaging.py [--frames 400] [--out bench/results/imaging.json]
 
 Frames: 1280 x 1024, 8-bit, one particle at a random place and orientation, noise 5 DN
-(sim_camera.render). Each measurement is the median and 99th percentile of per-frame
+(navctl.sim_camera.render). Each measurement is the median and 99th percentile of per-frame
 wall-clock times after a warm-up; ratios to the floor are what to compare across machines.
 """
 
@@ -25,8 +25,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from imaging import Tracker, analyze  # noqa: E402
-from sim_camera.render import ParticleView, Renderer  # noqa: E402
+from navctl.imaging import Tracker, analyze  # noqa: E402
+from navctl.sim_camera.render import ParticleView, Renderer  # noqa: E402
 
 PAPER_MS = 50.0
 

@@ -32,9 +32,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from controller.config import load_config  # noqa: E402
-from controller.live.recording import read_steps  # noqa: E402
-from controller.live.rig_factory import build_loop, build_rig  # noqa: E402
+from navctl.controller.config import load_config  # noqa: E402
+from navctl.controller.live.recording import read_steps  # noqa: E402
+from navctl.controller.live.rig_factory import build_loop, build_rig  # noqa: E402
 
 
 def one_run(frames: str, ticks: int, realtime: bool, root: Path | None) -> dict[str, Any]:
@@ -82,8 +82,8 @@ def view_run(client: str, seconds: float, root: Path) -> dict[str, Any]:
     import socket
     import threading
 
-    from controller.live.control import LiveControl
-    from controller.view.server import ViewServer
+    from navctl.controller.live.control import LiveControl
+    from navctl.controller.view.server import ViewServer
 
     period = 0.1
     config = load_config(None, {

@@ -24,9 +24,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hardware.mmcore import MMCoreCamera  # noqa: E402
-from sim_camera import mm_device  # noqa: E402
-from sim_camera.rig import SimRig  # noqa: E402
+from navctl.hardware.mmcore import MMCoreCamera  # noqa: E402
+from navctl.sim_camera import mm_device  # noqa: E402
+from navctl.sim_camera.rig import SimRig  # noqa: E402
 
 
 def timed(grab, grabs: int, before=None) -> list[float]:  # type: ignore[no-untyped-def]

@@ -32,16 +32,16 @@ os.environ.setdefault("PYTHONWARNINGS", "ignore")
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
 
-from controller.policy_files import read_policy  # noqa: E402
-from controller.studies.cluster import connect  # noqa: E402
-from controller.studies.ensemble import (  # noqa: E402
+from navctl.controller.policy_files import read_policy  # noqa: E402
+from navctl.controller.studies.cluster import connect  # noqa: E402
+from navctl.controller.studies.ensemble import (  # noqa: E402
     Condition,
     EnsembleSettings,
     run_task,
     simulate,
 )
-from strategies import StrategyParams, get_strategy  # noqa: E402
-from strategies.policy import Policy  # noqa: E402
+from navctl.strategies import StrategyParams, get_strategy  # noqa: E402
+from navctl.strategies.policy import Policy  # noqa: E402
 
 POLICY = "front-30um-w40"
 

@@ -27,9 +27,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from controller.config import load_config  # noqa: E402
-from controller.live.recording import read_steps  # noqa: E402
-from controller.live.rig_factory import build_loop, build_rig  # noqa: E402
+from navctl.controller.config import load_config  # noqa: E402
+from navctl.controller.live.recording import read_steps  # noqa: E402
+from navctl.controller.live.rig_factory import build_loop, build_rig  # noqa: E402
 
 STRATEGIES = ["onoff", "linscl", "mindev", "always-on", "off"]
 

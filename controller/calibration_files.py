@@ -2,7 +2,7 @@
 
 A light module (json only), so that reading a config that names calibration files, and the
 command line's defaults, import nothing heavy. The procedures are in
-:mod:`controller.offline.calibrate`.
+:mod:`navctl.controller.offline.calibrate`.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from hardware.errors import ConfigError
+from navctl.hardware.errors import ConfigError
 
 FORMAT = "navctl-calibration/1"
 

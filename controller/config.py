@@ -23,14 +23,14 @@ from pydantic import (
     model_validator,
 )
 
-from controller.policy_files import check_strategy_name
-from hardware.calibration import PropulsionCalibration
-from hardware.errors import ConfigError
-from hardware.illumination import OpticalCalibration
-from hardware.serial_port import SerialSettings
-from imaging import ImagingSettings
-from sim_camera.physics import PARTICLE_DIAMETER_UM
-from sim_camera.settings import SimRigSettings
+from navctl.controller.policy_files import check_strategy_name
+from navctl.hardware.calibration import PropulsionCalibration
+from navctl.hardware.errors import ConfigError
+from navctl.hardware.illumination import OpticalCalibration
+from navctl.hardware.serial_port import SerialSettings
+from navctl.imaging import ImagingSettings
+from navctl.sim_camera.physics import PARTICLE_DIAMETER_UM
+from navctl.sim_camera.settings import SimRigSettings
 
 #: Every model: frozen, no unknown keys, no NaN or infinity in any float (each field also has a
 #: sane range: a value outside it would hang a run or exhaust memory, not just look odd).
@@ -303,7 +303,7 @@ def load_config(path: Path | None = None, overrides: Mapping[str, Any] | None = 
 def _with_calibration_files(data: dict[str, Any], config_path: Path | None) -> dict[str, Any]:
     """Put the values of the calibration files named in ``data`` where they belong (paths
     are relative to the config file)."""
-    from controller.calibration_files import read_calibration
+    from navctl.controller.calibration_files import read_calibration
 
     base = config_path.parent if config_path is not None else Path.cwd()
     for kind in ("propulsion", "orientation"):

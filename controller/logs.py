@@ -19,7 +19,7 @@ import traceback
 from pathlib import Path
 from typing import TextIO
 
-from hardware.errors import NavctlError
+from navctl.hardware.errors import NavctlError
 
 _FULL = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
 

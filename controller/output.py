@@ -14,7 +14,7 @@ import json
 import math
 from typing import Any
 
-from hardware.errors import ConfigError
+from navctl.hardware.errors import ConfigError
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 2, 130, 143
 

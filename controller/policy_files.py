@@ -2,7 +2,7 @@
 
 ``--strategy policy:NAME`` names a table shipped in ``strategies/policies/NAME.json``;
 ``policy:PATH`` any file (a spec with a slash or ending in ``.json`` is a path). The format is
-:mod:`strategies.policy`'s ``navctl-policy/1``. A run records the table it used in run.json,
+:mod:`navctl.strategies.policy`'s ``navctl-policy/1``. A run records the table it used in run.json,
 so that a replay decides with the very table of the run, whatever the file holds later.
 """
 
@@ -14,11 +14,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from hardware.errors import ConfigError
+from navctl.hardware.errors import ConfigError
 
 if TYPE_CHECKING:
-    from strategies.policy import Policy, PolicyTable
-    from strategies.registry import Strategy
+    from navctl.strategies.policy import Policy, PolicyTable
+    from navctl.strategies.registry import Strategy
 
 PREFIX = "policy:"
 
@@ -26,7 +26,7 @@ PREFIX = "policy:"
 def check_strategy_name(name: str) -> str:
     """``name`` if it is a strategy's name or ``policy:NAME|PATH`` (the table itself is read
     when the run starts: a recorded config must load even where the file is gone)."""
-    from strategies import NAMES
+    from navctl.strategies import NAMES
 
     if name in NAMES or (name.startswith(PREFIX) and len(name) > len(PREFIX)):
         return name
@@ -38,7 +38,7 @@ def shipped_folder() -> Path:
     """The folder of the shipped policies (in the installed ``strategies`` package)."""
     from importlib import resources  # 2 ms: only when a shipped policy is looked for
 
-    return Path(str(resources.files("strategies") / "policies"))
+    return Path(str(resources.files("navctl.strategies") / "policies"))
 
 
 def shipped_names() -> list[str]:
@@ -57,7 +57,7 @@ def is_path(spec: str) -> bool:
 def read_policy(spec: str) -> PolicyTable:
     """The table ``spec`` names (``NAME`` or ``PATH``, without the ``policy:`` prefix);
     ConfigError in one line for a missing, unreadable or invalid table."""
-    from strategies.policy import PolicyTable
+    from navctl.strategies.policy import PolicyTable
 
     if is_path(spec):
         source = spec
@@ -88,7 +88,7 @@ def table_of(name: str, recorded: Mapping[str, Any] | None = None) -> PolicyTabl
     if not name.startswith(PREFIX):
         return None
     if recorded is not None:
-        from strategies.policy import PolicyTable
+        from navctl.strategies.policy import PolicyTable
 
         try:
             return PolicyTable.from_mapping(recorded)
@@ -102,10 +102,10 @@ def resolve_strategy(name: str, recorded: Mapping[str, Any] | None = None) -> St
     :func:`table_of`)."""
     table = table_of(name, recorded)
     if table is None:
-        from strategies import get_strategy
+        from navctl.strategies import get_strategy
 
         return get_strategy(name)
-    from strategies.policy import Policy
+    from navctl.strategies.policy import Policy
 
     return Policy(name, table)
 

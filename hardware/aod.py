@@ -18,9 +18,14 @@ from collections.abc import Sequence
 from types import TracebackType
 from typing import Self
 
-from hardware.errors import DeviceReplyError, DeviceTimeoutError, HardwareError, WrongDeviceError
-from hardware.protocols import ChannelStatus
-from hardware.serial_port import Port, SerialSettings, SerialTransport, open_port
+from navctl.hardware.errors import (
+    DeviceReplyError,
+    DeviceTimeoutError,
+    HardwareError,
+    WrongDeviceError,
+)
+from navctl.hardware.protocols import ChannelStatus
+from navctl.hardware.serial_port import Port, SerialSettings, SerialTransport, open_port
 
 log = logging.getLogger(__name__)
 

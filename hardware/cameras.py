@@ -17,9 +17,9 @@ from typing import Any
 import cv2
 from numpy.typing import NDArray
 
-from hardware.errors import CameraError, CameraTimeoutError, EndOfStreamError, InputFileError
-from hardware.files import iter_frames, to_grey
-from hardware.protocols import Frame, OpensOnEnter
+from navctl.hardware.errors import CameraError, CameraTimeoutError, EndOfStreamError, InputFileError
+from navctl.hardware.files import iter_frames, to_grey
+from navctl.hardware.protocols import Frame, OpensOnEnter
 
 
 class OpenCVCamera(OpensOnEnter):

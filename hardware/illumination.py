@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from hardware.errors import ConfigError, DeviceFaultError, HardwareError
-from hardware.protocols import Deflector, Laser
+from navctl.hardware.errors import ConfigError, DeviceFaultError, HardwareError
+from navctl.hardware.protocols import Deflector, Laser
 
 log = logging.getLogger(__name__)
 

@@ -19,7 +19,7 @@ from abc import ABC, abstractmethod
 from types import TracebackType
 from typing import Self
 
-from hardware.errors import (
+from navctl.hardware.errors import (
     ConfigError,
     DeviceFaultError,
     DeviceReplyError,
@@ -27,7 +27,7 @@ from hardware.errors import (
     HardwareError,
     WrongDeviceError,
 )
-from hardware.serial_port import Port, SerialSettings, SerialTransport, open_port
+from navctl.hardware.serial_port import Port, SerialSettings, SerialTransport, open_port
 
 log = logging.getLogger(__name__)
 

@@ -18,9 +18,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from hardware.errors import CameraError, CameraTimeoutError, ConfigError
-from hardware.files import to_grey
-from hardware.protocols import Frame, OpensOnEnter
+from navctl.hardware.errors import CameraError, CameraTimeoutError, ConfigError
+from navctl.hardware.files import to_grey
+from navctl.hardware.protocols import Frame, OpensOnEnter
 
 log = logging.getLogger(__name__)
 

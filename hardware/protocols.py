@@ -1,5 +1,5 @@
 """What the loop needs from the rig, as Protocols (the devices' shared behaviour lives in the
-base classes of :mod:`hardware.laser` and :mod:`hardware.aod`).
+base classes of :mod:`navctl.hardware.laser` and :mod:`navctl.hardware.aod`).
 
 Units: power in W, RF power in dBm, frequency in MHz, time in s of the injected monotonic clock.
 """

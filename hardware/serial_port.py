@@ -3,7 +3,7 @@
 Ports are opened with ``serial.serial_for_url`` (a device path or any pyserial URL: ``loop://``,
 ``spy://``, a pty), exclusive, with read and write timeouts; a second process on the same port
 fails at open with :class:`PortError`. Drivers hold a :class:`SerialTransport`, never inherit
-from a port. Every pyserial error is translated into navctl's tree (``hardware.errors``).
+from a port. Every pyserial error is translated into navctl's tree (``navctl.hardware.errors``).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Protocol, TypeVar
 import serial
 from pydantic import BaseModel, ConfigDict, Field
 
-from hardware.errors import DeviceTimeoutError, HardwareError, PortError
+from navctl.hardware.errors import DeviceTimeoutError, HardwareError, PortError
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")

@@ -4,7 +4,7 @@ Pure functions plus a small ROI tracker; numpy and OpenCV only. Image axes: x = 
 y = row, origin at the centre of pixel (0, 0), y down; p points from the particle's barycenter
 to its intensity centroid, i.e. away from the cap.
 
-The names below are loaded on first use, so that importing :mod:`imaging.settings` (the
+The names below are loaded on first use, so that importing :mod:`navctl.imaging.settings` (the
 configuration) does not load OpenCV and the compiled kernels.
 """
 
@@ -14,11 +14,11 @@ from importlib import import_module
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from imaging.calibration import in_plane_p_len_px, normalised_p
-    from imaging.detection import Detection, Status
-    from imaging.pipeline import analyze, analyze_roi, check_frame, warm_up
-    from imaging.settings import ImagingSettings
-    from imaging.tracker import Tracker
+    from navctl.imaging.calibration import in_plane_p_len_px, normalised_p
+    from navctl.imaging.detection import Detection, Status
+    from navctl.imaging.pipeline import analyze, analyze_roi, check_frame, warm_up
+    from navctl.imaging.settings import ImagingSettings
+    from navctl.imaging.tracker import Tracker
 
 _WHERE = {
     "in_plane_p_len_px": "calibration", "normalised_p": "calibration",
@@ -34,5 +34,5 @@ __all__ = [
 
 def __getattr__(name: str) -> Any:
     if name in _WHERE:
-        return getattr(import_module(f"imaging.{_WHERE[name]}"), name)
-    raise AttributeError(f"module 'imaging' has no attribute {name!r}")
+        return getattr(import_module(f"navctl.imaging.{_WHERE[name]}"), name)
+    raise AttributeError(f"module 'navctl.imaging' has no attribute {name!r}")

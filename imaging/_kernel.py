@@ -1,4 +1,4 @@
-"""The per-blob measurement of :mod:`imaging.pipeline`, compiled (numba, cached).
+"""The per-blob measurement of :mod:`navctl.imaging.pipeline`, compiled (numba, cached).
 
 One pass over a small window around the blob (a few hundred pixels) does what would otherwise
 take some thirty numpy calls, each with its own overhead: the 1-px erosion of the silhouette
@@ -6,7 +6,7 @@ take some thirty numpy calls, each with its own overhead: the 1-px erosion of th
 interior value within 4 px: a 5x5 dilation applied twice, done as a separable 9x9 maximum), the
 5x5 rim, the coverage w = clip((B - I) / (B - L), 0, 1), the contrast stretch
 s = clip((L - lo) / (hi - lo), 0, 1) between the 5th and 95th percentile of the interior, and
-the two centroids. See :mod:`imaging.pipeline` for why each step is there.
+the two centroids. See :mod:`navctl.imaging.pipeline` for why each step is there.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from imaging.detection import Detection
+from navctl.imaging.detection import Detection
 
 
 def in_plane_p_len_px(p_len_px: Iterable[float], quantile: float = 0.95) -> float:

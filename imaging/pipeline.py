@@ -22,7 +22,7 @@ and noise are smaller or fainter, clumps larger):
 * barycenter b = centroid of w, intensity centroid c = centroid of w s, p = c - b. The same
   coverage in both centroids makes their residual edge errors cancel in p.
 
-The per-pixel work runs in a compiled kernel (:mod:`imaging._kernel`). Nothing here raises on
+The per-pixel work runs in a compiled kernel (:mod:`navctl.imaging._kernel`). Nothing here raises on
 bad frame *content* (blank, noise, saturated, cut by the border): that is a status. A frame of
 the wrong type or shape raises ``TypeError``/``ValueError``.
 """
@@ -36,9 +36,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from imaging import _kernel
-from imaging.detection import Detection, Status
-from imaging.settings import ImagingSettings
+from navctl.imaging import _kernel
+from navctl.imaging.detection import Detection, Status
+from navctl.imaging.settings import ImagingSettings
 
 DEFAULT_SETTINGS = ImagingSettings()
 _PAD = 4  # px of background kept around a blob for its measurement

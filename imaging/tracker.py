@@ -7,9 +7,9 @@ from typing import Any
 
 from numpy.typing import NDArray
 
-from imaging.detection import Detection
-from imaging.pipeline import DEFAULT_SETTINGS, Box, analyze, analyze_roi
-from imaging.settings import ImagingSettings
+from navctl.imaging.detection import Detection
+from navctl.imaging.pipeline import DEFAULT_SETTINGS, Box, analyze, analyze_roi
+from navctl.imaging.settings import ImagingSettings
 
 
 class Tracker:

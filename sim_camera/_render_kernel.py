@@ -2,7 +2,7 @@
 
 For every pixel of the object's box, the mean over ss x ss sample points of the transmission
 ``levels[k]``: k = 3 outside the sphere of radius R, else the number of times (0, 1 or 2) the
-vertical ray through the point crosses the capped hemisphere (see :mod:`sim_camera.render`).
+vertical ray through the point crosses the capped hemisphere (see :mod:`navctl.sim_camera.render`).
 A uniform disc (dust) is the same with n = (0, 0, 0) and levels (t, t, t, 1).
 """
 

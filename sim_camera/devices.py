@@ -4,10 +4,10 @@ They parse the real command bytes and answer like the instruments (``OK``, value
 ``Syntax error: ...`` for the laser; nothing/empty/echo and ``?`` for the AOD, by firmware
 flavour), so navctl's real drivers run against them. Two ways to reach one:
 
-* in-process: :class:`SimSerial` is a port (the ``hardware.serial_port.Port`` API) whose
+* in-process: :class:`SimSerial` is a port (the ``navctl.hardware.serial_port.Port`` API) whose
   timeouts run on an injected clock, so a silent device costs no wall-clock time in virtual
   time. The simulated rig uses this.
-* a pseudo-terminal: ``python -m sim_camera.devices laser|aod [--fault F]`` prints the pty's
+* a pseudo-terminal: ``python -m navctl.sim_camera.devices laser|aod [--fault F]`` prints the pty's
   path and serves it in real time, for testing the drivers through a real serial port.
 
 Fault injection (``sim_fault`` at construction, :meth:`LineDevice.set_fault` at any time):
@@ -390,7 +390,7 @@ class PtyServer:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m sim_camera.devices",
+        prog="python -m navctl.sim_camera.devices",
         description="Serve a simulated laser or AOD driver on a pseudo-terminal; prints its path.")
     parser.add_argument("device", choices=["laser", "aod"])
     parser.add_argument("--fault", choices=[f.value for f in Fault], default="none")

@@ -1,5 +1,5 @@
 """navctl's simulated rig as a Micro-Manager camera: a Python device adapter for pymmcore-plus's
-``UniMMCore`` (``#py pyDevice,SimCam,sim_camera.mm_device,SimMMCamera`` in a configuration;
+``UniMMCore`` (``#py pyDevice,SimCam,navctl.sim_camera.mm_device,SimMMCamera`` in a configuration;
 ``sim_camera/navctl-sim.cfg`` is one).
 
 It renders the simulated particle at every frame of a sequence acquisition, one frame per
@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 from pymmcore_plus.experimental.unicore import CameraDevice
 
-from sim_camera.rig import SimRig
-from sim_camera.settings import SimRigSettings
+from navctl.sim_camera.rig import SimRig
+from navctl.sim_camera.settings import SimRigSettings
 
 _attached: SimRig | None = None
 _lock = threading.Lock()

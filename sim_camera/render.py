@@ -35,8 +35,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from sim_camera import _render_kernel
-from sim_camera.physics import PARTICLE_DIAMETER_UM
+from navctl.sim_camera import _render_kernel
+from navctl.sim_camera.physics import PARTICLE_DIAMETER_UM
 
 
 @dataclass(frozen=True)

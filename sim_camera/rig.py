@@ -1,17 +1,19 @@
 """The simulated rig: one Janus particle, a camera that renders it, and the simulated laser and
 AOD whose light drives it.
 
-The particle follows :mod:`sim_camera.physics` with its *own* propulsion response (defaults:
-threshold 0.28 W/mm², 0.5 µm/s per W/mm²), driven by the intensity that actually reaches the
-sample: the simulated laser's output while every AOD channel is on, times the optics'
-transmission, over the field's area. In the mixed mode (simulated camera, real serial laser and
-AOD, for commissioning) it is driven by the commanded intensity instead, given as a callable.
+The particle follows :mod:`navctl.sim_camera.physics` with its *own* propulsion response
+(defaults: threshold 0.28 W/mm², 0.5 µm/s per W/mm²), driven by the intensity that actually
+reaches the sample: the simulated laser's output while every AOD channel is on, times the
+optics' transmission, over the field's area. In the mixed mode (simulated camera, real serial
+laser and AOD, for commissioning) it is driven by the commanded intensity instead, given as a
+callable.
 
-Time: the rig reads the injected clock (a :class:`~sim_camera.clock.VirtualClock` by default, so
-a run takes no wall-clock time; or ``time.monotonic`` for real time). Before any device changes
-state, and at every grab, the physics is advanced to the present with the light that was on
-until then, in steps of at most ``max_step_s``; so the intensity is piecewise constant exactly
-as commanded. Positions: world µm = pixel coordinates x ``pixel_size_um`` (image axes).
+Time: the rig reads the injected clock (a :class:`~navctl.sim_camera.clock.VirtualClock` by
+default, so a run takes no wall-clock time; or ``time.monotonic`` for real time). Before any
+device changes state, and at every grab, the physics is advanced to the present with the light
+that was on until then, in steps of at most ``max_step_s``; so the intensity is piecewise
+constant exactly as commanded. Positions: world µm = pixel coordinates x ``pixel_size_um``
+(image axes).
 """
 
 from __future__ import annotations
@@ -24,13 +26,13 @@ from enum import StrEnum
 
 import numpy as np
 
-from hardware.calibration import PropulsionCalibration
-from hardware.errors import CameraError, CameraTimeoutError
-from hardware.protocols import Frame, OpensOnEnter
-from sim_camera.devices import Fault, SimCobolt, SimMPDS, SimSerial
-from sim_camera.physics import DiffusionParams, ParticleState, advance
-from sim_camera.render import ParticleView, Renderer
-from sim_camera.settings import SimRigSettings
+from navctl.hardware.calibration import PropulsionCalibration
+from navctl.hardware.errors import CameraError, CameraTimeoutError
+from navctl.hardware.protocols import Frame, OpensOnEnter
+from navctl.sim_camera.devices import Fault, SimCobolt, SimMPDS, SimSerial
+from navctl.sim_camera.physics import DiffusionParams, ParticleState, advance
+from navctl.sim_camera.render import ParticleView, Renderer
+from navctl.sim_camera.settings import SimRigSettings
 
 __all__ = ["CameraFault", "SimCamera", "SimRig", "SimRigSettings"]
 

@@ -1,6 +1,6 @@
 """The simulated rig's settings (the ``[sim]`` section of the config).
 
-Kept apart from :mod:`sim_camera.rig` so that reading a config does not load the renderer
+Kept apart from :mod:`navctl.sim_camera.rig` so that reading a config does not load the renderer
 (OpenCV, the compiled kernels).
 """
 
@@ -11,11 +11,11 @@ from typing import TYPE_CHECKING, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from hardware.illumination import OpticalCalibration
-from sim_camera.physics import PAPER_D_R_1_S, PAPER_D_T_UM2_S, PARTICLE_DIAMETER_UM
+from navctl.hardware.illumination import OpticalCalibration
+from navctl.sim_camera.physics import PAPER_D_R_1_S, PAPER_D_T_UM2_S, PARTICLE_DIAMETER_UM
 
 if TYPE_CHECKING:
-    from sim_camera.render import Appearance, CameraModel
+    from navctl.sim_camera.render import Appearance, CameraModel
 
 
 class SimRigSettings(BaseModel):
@@ -61,14 +61,14 @@ class SimRigSettings(BaseModel):
         return self
 
     def camera_model(self) -> CameraModel:
-        from sim_camera.render import CameraModel
+        from navctl.sim_camera.render import CameraModel
 
         return CameraModel(self.width_px, self.height_px, self.pixel_size_um, self.bit_depth)
 
     def appearance(self) -> Appearance:
         """Read and shot noise adding up to ``noise_dn`` on the background (shot noise at the
         renderer's default gain while it fits, read noise alone below that)."""
-        from sim_camera.render import Appearance
+        from navctl.sim_camera.render import Appearance
 
         gain = Appearance().electrons_per_dn
         shot_var = Appearance().background_dn / gain

@@ -3,9 +3,9 @@
 Conventions: positions in µm in image axes (x = column direction, y = row direction, y down);
 p is the in-plane orientation, |p| <= 1, of which only the direction is used; angles in radians.
 No I/O, no state, numpy only: the live loop (one particle), the tests (arrays) and the ensemble
-kernel (numba-compiled component laws, :mod:`strategies.laws`) run the same source.
+kernel (numba-compiled component laws, :mod:`navctl.strategies.laws`) run the same source.
 
-    >>> from strategies import get_strategy, StrategyParams
+    >>> from navctl.strategies import get_strategy, StrategyParams
     >>> float(get_strategy("onoff")([0, 0], [1, 0], [0, 0], [30, 0], StrategyParams()))
     0.2
 """
@@ -15,10 +15,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from strategies.params import StrategyParams
+from navctl.strategies.params import StrategyParams
 
 if TYPE_CHECKING:
-    from strategies.registry import STRATEGIES, Strategy, get_strategy
+    from navctl.strategies.registry import STRATEGIES, Strategy, get_strategy
 
 #: The strategies' names, in the registry's order (without importing numpy: the command line's
 #: help and the config's check use it).
@@ -29,7 +29,7 @@ __all__ = ["NAMES", "STRATEGIES", "Strategy", "StrategyParams", "get_strategy"]
 
 def __getattr__(name: str) -> Any:
     if name in ("STRATEGIES", "Strategy", "get_strategy"):
-        from strategies import registry
+        from navctl.strategies import registry
 
         return getattr(registry, name)
-    raise AttributeError(f"module 'strategies' has no attribute {name!r}")
+    raise AttributeError(f"module 'navctl.strategies' has no attribute {name!r}")

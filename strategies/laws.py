@@ -8,8 +8,8 @@ target diameter sigma_t in µm, v and v_max in µm/s.
 They use only arithmetic, comparisons and numpy ufuncs, and combine cases by multiplying with
 booleans instead of branching, so the *same source* runs vectorised on numpy arrays (the live
 loop, tests) and compiles with numba to a scalar function inside the ensemble kernel
-(``controller.studies.ensemble``). They never return NaN: an unknown direction (|p| = 0, or r = r_T)
-gives v = 0.
+(``navctl.controller.studies.ensemble``). They never return NaN: an unknown direction
+(|p| = 0, or r = r_T) gives v = 0.
 """
 
 from __future__ import annotations

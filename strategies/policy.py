@@ -35,7 +35,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from strategies.params import StrategyParams
+from navctl.strategies.params import StrategyParams
 
 FORMAT = "navctl-policy/1"
 #: The features, in the order of their codes in the compiled table.
@@ -203,7 +203,7 @@ def policy_speed(x: float, y: float, px: float, py: float, x0: float, y0: float,
 
 @dataclass(frozen=True)
 class Policy:
-    """A policy table as a strategy: the same calls as :class:`strategies.registry.Strategy`.
+    """A policy table as a strategy: the same calls as :class:`navctl.strategies.registry.Strategy`.
 
     ``name`` is what the command line gave (``policy:NAME`` or ``policy:PATH``); alpha0 and the
     target diameter in the params are not used, only v_max.

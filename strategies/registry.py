@@ -10,14 +10,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from strategies.laws import always_on_law, linscl_law, mindev_law, off_law, onoff_law
-from strategies.params import StrategyParams
+from navctl.strategies.laws import always_on_law, linscl_law, mindev_law, off_law, onoff_law
+from navctl.strategies.params import StrategyParams
 
 Pair = Sequence[float] | NDArray[np.float64]
 """One 2-vector: a tuple, a list or an array of shape (2,)."""
 
 Law = Callable[..., Any]
-"""law(x, y, px, py, x0, y0, xt, yt, v_max, alpha0, sigma_t) -> v; see :mod:`strategies.laws`."""
+"""law(x, y, px, py, x0, y0, xt, yt, v_max, alpha0, sigma_t) -> v; see
+:mod:`navctl.strategies.laws`."""
 
 
 def _components(name: str, value: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

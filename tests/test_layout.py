@@ -1,6 +1,8 @@
 """The layout the README describes: the rooms, and the arrows between them, read from the
 imports of every module (module-level and function-level alike; ``if TYPE_CHECKING:`` imports
-are for the type checker and do not count)."""
+are for the type checker and do not count). The repository's folders are installed under one
+import name, ``navctl`` (``navctl.hardware`` is the folder ``hardware/``): every import of
+navctl's code says ``navctl.``, and the rooms below are named by their folders."""
 
 from __future__ import annotations
 
@@ -53,17 +55,26 @@ def imports(path: Path, known: set[str]) -> set[str]:
         if _type_checking(node):
             return
         if isinstance(node, ast.Import):
-            out.update(a.name for a in node.names if a.name.split(".")[0] in PACKAGES)
+            out.update(_ours(a.name) for a in node.names if _ours(a.name))
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0 \
-                and node.module.split(".")[0] in PACKAGES:
+                and _ours(node.module):
+            module = _ours(node.module)
             for alias in node.names:
-                child = f"{node.module}.{alias.name}"
-                out.add(child if child in known else node.module)
+                child = f"{module}.{alias.name}" if module else alias.name
+                out.add(child if child in known else module)
         for child in ast.iter_child_nodes(node):
             visit(child)
 
     visit(ast.parse(path.read_text()))
     return out
+
+
+def _ours(name: str) -> str:
+    """The folder-relative module of an import of navctl's (``navctl.hardware.laser`` ->
+    ``hardware.laser``), or "" for anything else (``navctl`` itself, the Python API, is the
+    top of the house and imports every room; no room imports it)."""
+    head, _, rest = name.partition(".")
+    return rest if head == "navctl" and rest.split(".")[0] in PACKAGES else ""
 
 
 def room(module: str) -> str:
@@ -109,6 +120,31 @@ def test_every_arrow_points_the_way_the_readme_says():
     assert not wrong, "\n".join(wrong)
 
 
+def test_every_import_of_navctls_code_goes_through_the_navctl_name():
+    """``import hardware`` would work from the repository's root and nowhere else."""
+    bare = []
+    for name, path in modules().items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module] if isinstance(node, ast.ImportFrom) and node.module
+                     and node.level == 0 else [])
+            bare += [f"{name}: {n}" for n in names if n.split(".")[0] in PACKAGES]
+    assert not bare, "\n".join(bare)
+
+
+def test_every_package_folder_is_installed_under_navctl():
+    """pyproject.toml lists the packages (setuptools' package-dir maps each to its folder)."""
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    folders = {".".join(p.relative_to(ROOT).parts) for pkg in PACKAGES
+               for p in [ROOT / pkg, *(ROOT / pkg).rglob("*")]
+               if (p / "__init__.py").is_file()}
+    assert set(project["packages"]) == {"navctl"} | {f"navctl.{f}" for f in folders}
+    for folder in PACKAGES:
+        assert project["package-dir"][f"navctl.{folder}"] == folder
+
+
 def test_no_package_directory_holds_more_than_ten_modules():
     for package in PACKAGES:
         for folder in [ROOT / package, *(p for p in (ROOT / package).rglob("*")
@@ -119,6 +155,6 @@ def test_no_package_directory_holds_more_than_ten_modules():
 
 
 def test_the_strategy_names_match_the_registry():
-    from strategies import NAMES, STRATEGIES
+    from navctl.strategies import NAMES, STRATEGIES
 
     assert tuple(STRATEGIES) == NAMES

@@ -1,7 +1,7 @@
-"""``python -m controller.commands``: the console script (``navctl``)."""
+"""``python -m navctl.controller.commands``: the console script (``navctl``)."""
 
 import sys
 
-from controller.commands.entry import main
+from navctl.controller.commands.entry import main
 
 sys.exit(main())

@@ -8,10 +8,10 @@ import sys
 
 from pydantic import ValidationError
 
-from controller.config import describe
-from controller.output import EXIT_OK, UsageError, print_json
-from hardware.files import iter_frames, recording_info
-from imaging import Detection, ImagingSettings, Tracker, analyze
+from navctl.controller.config import describe
+from navctl.controller.output import EXIT_OK, UsageError, print_json
+from navctl.hardware.files import iter_frames, recording_info
+from navctl.imaging import Detection, ImagingSettings, Tracker, analyze
 
 _FLAGS = {"relative_threshold": "--threshold", "fixed_threshold": "--fixed-threshold",
           "particle_diameter_px": "--diameter-px"}

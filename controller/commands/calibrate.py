@@ -11,10 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from controller.commands.config import resolve
-from controller.live.rig_factory import StartFailed, build_rig
-from controller.live.signals import SignalGuard
-from controller.offline.calibrate import (
+from navctl.controller.commands.config import resolve
+from navctl.controller.live.rig_factory import StartFailed, build_rig
+from navctl.controller.live.signals import SignalGuard
+from navctl.controller.offline.calibrate import (
     fit_levels,
     measure_levels,
     orientation_from_frames,
@@ -22,12 +22,12 @@ from controller.offline.calibrate import (
     write_orientation,
     write_propulsion,
 )
-from controller.offline.replay import is_run_dir
-from controller.output import EXIT_OK, print_json
-from controller.progress import Progress
-from hardware.errors import InputFileError
-from hardware.files import iter_frames, video_fps
-from imaging import Tracker
+from navctl.controller.offline.replay import is_run_dir
+from navctl.controller.output import EXIT_OK, print_json
+from navctl.controller.progress import Progress
+from navctl.hardware.errors import InputFileError
+from navctl.hardware.files import iter_frames, video_fps
+from navctl.imaging import Tracker
 
 
 def propulsion(args: argparse.Namespace) -> int:

@@ -1,7 +1,7 @@
 """The ``navctl`` command line.
 
 ``navctl --strategy S ...`` is ``navctl run --strategy S ...``. Exit codes are in
-:mod:`controller.output`. Each command's module is imported only when that command runs (the
+:mod:`navctl.controller.output`. Each command's module is imported only when that command runs (the
 parser names it as ``"module:function"``), so ``navctl --help`` and the argument checks load
 no OpenCV, numba, matplotlib or pydantic.
 """
@@ -19,9 +19,9 @@ from collections.abc import Sequence
 from importlib import import_module
 from typing import Any, NoReturn
 
-from controller.live.signals import RunAborted, SignalGuard
-from controller.logs import Console, write_traceback
-from controller.output import (
+from navctl.controller.live.signals import RunAborted, SignalGuard
+from navctl.controller.logs import Console, write_traceback
+from navctl.controller.output import (
     EXIT_FAILED,
     EXIT_OK,
     EXIT_SIGINT,
@@ -29,9 +29,15 @@ from controller.output import (
     EXIT_USAGE,
     UsageError,
 )
-from controller.policy_files import check_strategy_name
-from hardware.errors import ConfigError, HardwareError, InputFileError, NavctlError, PortError
-from strategies import NAMES
+from navctl.controller.policy_files import check_strategy_name
+from navctl.hardware.errors import (
+    ConfigError,
+    HardwareError,
+    InputFileError,
+    NavctlError,
+    PortError,
+)
+from navctl.strategies import NAMES
 
 STRATEGY_HELP = f"one of: {', '.join(NAMES)}, or policy:NAME (shipped) | policy:FILE.json"
 
@@ -168,7 +174,7 @@ def _add_simulate(sub: Any) -> None:
     p.add_argument("--runs", type=count, default=600, help="runs per condition (default 600)")
     _add_study_flags(p)
     p.add_argument("--json", action="store_true", help="print one JSON line per condition")
-    p.set_defaults(command="controller.commands.studies:simulate")
+    p.set_defaults(command="navctl.controller.commands.studies:simulate")
 
 
 def _add_optimize(sub: Any) -> None:
@@ -200,7 +206,7 @@ def _add_optimize(sub: Any) -> None:
                    help="the policy file to write (default ./policy.json)")
     _add_study_flags(p)
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
-    p.set_defaults(command="controller.commands.studies:optimize")
+    p.set_defaults(command="navctl.controller.commands.studies:optimize")
 
 
 def fraction(text: str) -> float:
@@ -239,7 +245,7 @@ def _add_analyze(sub: Any) -> None:
                    help="follow one particle from frame to frame (a window around the last "
                    "position; the nearest particle when there are several)")
     p.add_argument("--json", action="store_true", help="print one JSON line per frame")
-    p.set_defaults(command="controller.commands.analyze:main")
+    p.set_defaults(command="navctl.controller.commands.analyze:main")
 
 
 def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True,
@@ -286,7 +292,7 @@ def _add_run(sub: Any) -> None:
         "orientation, ask the strategy for the speed and set the laser intensity. With no "
         "hardware configured it runs the simulated rig in virtual time.")
     _add_run_flags(p)
-    p.set_defaults(command="controller.commands.run:main")
+    p.set_defaults(command="navctl.controller.commands.run:main")
 
 
 def _add_config(sub: Any) -> None:
@@ -295,7 +301,7 @@ def _add_config(sub: Any) -> None:
                        "--config FILE, then the flags) as TOML.")
     p.add_argument("--show", action="store_true", help="print the resolved config (default)")
     _add_run_flags(p, for_run=False)
-    p.set_defaults(command="controller.commands.config:show_config")
+    p.set_defaults(command="navctl.controller.commands.config:show_config")
 
 
 def _add_replay(sub: Any) -> None:
@@ -317,7 +323,7 @@ def _add_replay(sub: Any) -> None:
                    "./NAME-replay for a foreign recording; -2, -3, ... rather than over an "
                    "earlier replay)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(command="controller.commands.replay:main")
+    p.set_defaults(command="navctl.controller.commands.replay:main")
 
 
 def _add_plot(sub: Any) -> None:
@@ -329,11 +335,11 @@ def _add_plot(sub: Any) -> None:
         "of navctl simulate --json lines (figure-of-merit curves, fingerprints).")
     p.add_argument("path", metavar="PATH")
     p.add_argument("--out", metavar="DIR", help="where to write the PNGs")
-    p.set_defaults(command="controller.commands.replay:plot")
+    p.set_defaults(command="navctl.controller.commands.replay:plot")
 
 
 def _add_calibrate(sub: Any) -> None:
-    from controller.calibration_files import DEFAULT_DWELL_S, DEFAULT_INTENSITIES
+    from navctl.controller.calibration_files import DEFAULT_DWELL_S, DEFAULT_INTENSITIES
 
     p = sub.add_parser("calibrate", help="measure the rig's propulsion v(I) or orientation |p|",
                        description="Calibration workflows whose results navctl run uses.")
@@ -353,7 +359,7 @@ def _add_calibrate(sub: Any) -> None:
                       help="the calibration file to write (default ./propulsion-calibration.json)")
     _add_run_flags(prop, for_run=False, steering=False)
     prop.add_argument("--json", action="store_true", help="print one JSON object")
-    prop.set_defaults(command="controller.commands.calibrate:propulsion")
+    prop.set_defaults(command="navctl.controller.commands.calibrate:propulsion")
     orient = kinds.add_parser(
         "orientation", help="in-plane |p|, speed versus |p|, p against the motion",
         description="From a run directory (or a recording): the |p| in px of an in-plane "
@@ -365,7 +371,7 @@ def _add_calibrate(sub: Any) -> None:
     orient.add_argument("--config", metavar="FILE")
     orient.add_argument("--out", metavar="FILE", default="orientation-calibration.json")
     orient.add_argument("--json", action="store_true", help="print one JSON object")
-    orient.set_defaults(command="controller.commands.calibrate:orientation")
+    orient.set_defaults(command="navctl.controller.commands.calibrate:orientation")
 
 
 def _add_view(sub: Any) -> None:
@@ -377,7 +383,7 @@ def _add_view(sub: Any) -> None:
     p.add_argument("path", metavar="RUN_DIR")
     p.add_argument("--view", metavar="[HOST:]PORT", default="0",
                    help="where to serve (default: a free port on 127.0.0.1)")
-    p.set_defaults(command="controller.commands.view:main")
+    p.set_defaults(command="navctl.controller.commands.view:main")
 
 
 def _add_warmup(sub: Any) -> None:
@@ -386,7 +392,7 @@ def _add_warmup(sub: Any) -> None:
         description="Compile, or load from numba's cache, the ensemble kernel, the imaging "
         "kernels and the renderer's kernel, so that the first run or simulation starts at once. "
         "The compiled code is cached beside the installed sources.")
-    p.set_defaults(command="controller.commands.warmup:main")
+    p.set_defaults(command="navctl.controller.commands.warmup:main")
 
 
 class _Version(argparse.Action):

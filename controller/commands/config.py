@@ -7,9 +7,9 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from controller.config import RigConfig, load_config, to_toml
-from controller.output import EXIT_OK
-from controller.policy_files import table_of
+from navctl.controller.config import RigConfig, load_config, to_toml
+from navctl.controller.output import EXIT_OK
+from navctl.controller.policy_files import table_of
 
 #: The config key each run flag sets: one rule for both (the config's), and an error names the
 #: flag when the flag gave the value.

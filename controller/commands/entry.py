@@ -1,10 +1,10 @@
 """The ``navctl`` console script: SIGINT and SIGTERM are handled from its first line on.
 
-This module imports only :mod:`controller.live.signals` (the standard library's ``signal``) before
-it installs the guard, so that a signal during the imports of the command line, the parser or
-the command itself ends with one line and exit 130/143, never a KeyboardInterrupt traceback or
-death by the signal. (What no Python code can cover: the interpreter's own start, some tens of
-milliseconds before this module runs.)
+This module imports only :mod:`navctl.controller.live.signals` (the standard library's
+``signal``) before it installs the guard, so that a signal during the imports of the command
+line, the parser or the command itself ends with one line and exit 130/143, never a
+KeyboardInterrupt traceback or death by the signal. (What no Python code can cover: the
+interpreter's own start, some tens of milliseconds before this module runs.)
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import signal
 import sys
 
-from controller.live.signals import RunAborted, SignalGuard
+from navctl.controller.live.signals import RunAborted, SignalGuard
 
 
 def main() -> int:
@@ -20,7 +20,7 @@ def main() -> int:
     # the interpreter shuts down must not kill it (it is only remembered by then).
     guard = SignalGuard().__enter__()
     try:
-        from controller.commands.cli import main as command_line
+        from navctl.controller.commands.cli import main as command_line
 
         return command_line(guard=guard)
     except RunAborted as exc:  # during the imports, before the command line took over

@@ -10,16 +10,16 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from controller.commands.analyze import imaging_overrides, settings_from
-from controller.config import load_config
-from controller.live.recording import prepare_root, read_json_object, read_steps
-from controller.offline import plots
-from controller.offline.replay import ReplayResult, is_run_dir, replay_file, replay_run
-from controller.output import EXIT_OK, print_json
-from hardware.errors import InputFileError
-from hardware.files import recording_info
-from imaging import ImagingSettings
-from strategies.laws import angle
+from navctl.controller.commands.analyze import imaging_overrides, settings_from
+from navctl.controller.config import load_config
+from navctl.controller.live.recording import prepare_root, read_json_object, read_steps
+from navctl.controller.offline import plots
+from navctl.controller.offline.replay import ReplayResult, is_run_dir, replay_file, replay_run
+from navctl.controller.output import EXIT_OK, print_json
+from navctl.hardware.errors import InputFileError
+from navctl.hardware.files import recording_info
+from navctl.imaging import ImagingSettings
+from navctl.strategies.laws import angle
 
 
 def main(args: argparse.Namespace) -> int:

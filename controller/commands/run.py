@@ -12,14 +12,14 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from controller import logs
-from controller.commands.config import resolve
-from controller.config import RigConfig
-from controller.live.loop import ControlLoop, RunResult, RunState
-from controller.live.recording import prepare_root
-from controller.live.rig_factory import StartFailed, build_loop, build_rig
-from controller.live.signals import RunAborted, SignalGuard
-from controller.output import (
+from navctl.controller import logs
+from navctl.controller.commands.config import resolve
+from navctl.controller.config import RigConfig
+from navctl.controller.live.loop import ControlLoop, RunResult, RunState
+from navctl.controller.live.recording import prepare_root
+from navctl.controller.live.rig_factory import StartFailed, build_loop, build_rig
+from navctl.controller.live.signals import RunAborted, SignalGuard
+from navctl.controller.output import (
     EXIT_FAILED,
     EXIT_OK,
     EXIT_SIGINT,
@@ -27,7 +27,7 @@ from controller.output import (
     EXIT_USAGE,
     print_json,
 )
-from hardware.errors import ConfigError, InputFileError, PortError
+from navctl.hardware.errors import ConfigError, InputFileError, PortError
 
 log = logging.getLogger("navctl")
 
@@ -123,8 +123,8 @@ class Live:
     the devices come up) and the control it hands the loop."""
 
     def __init__(self, address: str, pick_target: bool) -> None:
-        from controller.live.control import LiveControl
-        from controller.view.server import ViewServer, is_loopback, parse_address
+        from navctl.controller.live.control import LiveControl
+        from navctl.controller.view.server import ViewServer, is_loopback, parse_address
 
         host, port = parse_address(address)
         self.control = LiveControl()

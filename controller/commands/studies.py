@@ -1,7 +1,7 @@
 """``navctl simulate`` (the ensemble study) and ``navctl optimize`` (a search over a family of
 policy tables for the best trade-off of T, D and E; the search itself:
-:mod:`controller.studies.optimize`). Both take the physics from the study flags and the
-config (:func:`controller.commands.config.resolve_study`) and run in-process or on Dask."""
+:mod:`navctl.controller.studies.optimize`). Both take the physics from the study flags and the
+config (:func:`navctl.controller.commands.config.resolve_study`) and run in-process or on Dask."""
 
 from __future__ import annotations
 
@@ -13,21 +13,21 @@ import time
 from pathlib import Path
 from typing import Any
 
-from controller.commands.config import resolve_study
-from controller.output import EXIT_OK, UsageError, print_json
-from controller.policy_files import table_of, write_policy
-from controller.progress import Progress
-from controller.studies.cluster import connect
-from controller.studies.ensemble import (
+from navctl.controller.commands.config import resolve_study
+from navctl.controller.output import EXIT_OK, UsageError, print_json
+from navctl.controller.policy_files import table_of, write_policy
+from navctl.controller.progress import Progress
+from navctl.controller.studies.cluster import connect
+from navctl.controller.studies.ensemble import (
     Condition,
     ConditionResult,
     EnsembleSettings,
     Executor,
     run_here,
 )
-from controller.studies.ensemble import simulate as run_ensemble
-from controller.studies.family import ConeFamily
-from controller.studies.optimize import Generation, Objective, SearchResult, search
+from navctl.controller.studies.ensemble import simulate as run_ensemble
+from navctl.controller.studies.family import ConeFamily
+from navctl.controller.studies.optimize import Generation, Objective, SearchResult, search
 
 #: The largest budget of a search (nominal seconds): a week.
 MAX_BUDGET_S = 7 * 86_400.0
@@ -159,7 +159,7 @@ def _description(objective: Objective) -> str:
 
 def _provenance(result: SearchResult, objective: Objective, settings: EnsembleSettings,
                 seed: int, budget_s: float) -> dict[str, Any]:
-    from controller.live.recording import versions
+    from navctl.controller.live.recording import versions
 
     return {
         "method": "cross-entropy", "physics": settings.physics(),

@@ -8,12 +8,12 @@ import sys
 import time
 from pathlib import Path
 
-from controller.offline.recorded import RecordedRun
-from controller.output import EXIT_OK
+from navctl.controller.offline.recorded import RecordedRun
+from navctl.controller.output import EXIT_OK
 
 
 def main(args: argparse.Namespace) -> int:
-    from controller.view.server import ViewServer, is_loopback, parse_address
+    from navctl.controller.view.server import ViewServer, is_loopback, parse_address
 
     run = RecordedRun(Path(args.path))
     host, port = parse_address(args.view)

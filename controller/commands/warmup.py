@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from controller.output import EXIT_OK
+from navctl.controller.output import EXIT_OK
 
 
 def warm_up_all() -> dict[str, float]:
@@ -19,18 +19,18 @@ def warm_up_all() -> dict[str, float]:
 
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    from controller.studies.ensemble import Condition, EnsembleSettings, simulate
+    from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
 
     simulate([Condition("onoff", 63.0, 30.0)], EnsembleSettings(runs=1, max_duration_s=1.0),
              seed=0)
     timings["ensemble"] = time.perf_counter() - start
     start = time.perf_counter()
-    from imaging import warm_up
+    from navctl.imaging import warm_up
 
     warm_up()
     timings["imaging"] = time.perf_counter() - start
     start = time.perf_counter()
-    from sim_camera.render import CameraModel, ParticleView, Renderer
+    from navctl.sim_camera.render import CameraModel, ParticleView, Renderer
 
     Renderer(CameraModel(64, 64), rng=np.random.default_rng(0)).render([ParticleView(32, 32)])
     timings["renderer"] = time.perf_counter() - start

@@ -39,18 +39,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.config import LoopConfig, TargetConfig
-from controller.live.control import LiveControl
-from controller.live.recording import Recorder
-from controller.live.signals import RunAborted, SignalGuard
-from controller.merit import MeritAccumulator, combined
-from hardware.calibration import PropulsionCalibration
-from hardware.errors import CameraTimeoutError, ConfigError, HardwareError
-from hardware.illumination import Illumination, SafeOffReport
-from hardware.protocols import Camera, Frame
-from imaging import Detection, ImagingSettings, Tracker, warm_up
-from strategies import Strategy, StrategyParams
-from strategies.policy import Policy
+from navctl.controller.config import LoopConfig, TargetConfig
+from navctl.controller.live.control import LiveControl
+from navctl.controller.live.recording import Recorder
+from navctl.controller.live.signals import RunAborted, SignalGuard
+from navctl.controller.merit import MeritAccumulator, combined
+from navctl.hardware.calibration import PropulsionCalibration
+from navctl.hardware.errors import CameraTimeoutError, ConfigError, HardwareError
+from navctl.hardware.illumination import Illumination, SafeOffReport
+from navctl.hardware.protocols import Camera, Frame
+from navctl.imaging import Detection, ImagingSettings, Tracker, warm_up
+from navctl.strategies import Strategy, StrategyParams
+from navctl.strategies.policy import Policy
 
 log = logging.getLogger(__name__)
 

@@ -43,8 +43,8 @@ import numpy as np
 import tifffile
 from numpy.typing import NDArray
 
-from controller.output import json_safe
-from hardware.errors import ConfigError, InputFileError
+from navctl.controller.output import json_safe
+from navctl.hardware.errors import ConfigError, InputFileError
 
 log = logging.getLogger(__name__)
 

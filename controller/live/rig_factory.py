@@ -18,23 +18,23 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from controller.config import RigConfig
-from controller.live.loop import ControlLoop
-from controller.live.recording import Recorder
-from controller.live.signals import RunAborted, SignalGuard
-from controller.policy_files import resolve_strategy
-from hardware.aod import MPDSDeflector
-from hardware.cameras import FileCamera, OpenCVCamera
-from hardware.errors import ConfigError, HardwareError, WrongDeviceError
-from hardware.files import check_frame_source
-from hardware.illumination import Illumination, SafeOffReport
-from hardware.laser import CoboltLaser
-from hardware.protocols import Camera
-from sim_camera.clock import VirtualClock
-from sim_camera.devices import SimCobolt, SimMPDS, SimSerial
-from sim_camera.rig import SimRig
-from strategies import StrategyParams
-from strategies.policy import Policy
+from navctl.controller.config import RigConfig
+from navctl.controller.live.loop import ControlLoop
+from navctl.controller.live.recording import Recorder
+from navctl.controller.live.signals import RunAborted, SignalGuard
+from navctl.controller.policy_files import resolve_strategy
+from navctl.hardware.aod import MPDSDeflector
+from navctl.hardware.cameras import FileCamera, OpenCVCamera
+from navctl.hardware.errors import ConfigError, HardwareError, WrongDeviceError
+from navctl.hardware.files import check_frame_source
+from navctl.hardware.illumination import Illumination, SafeOffReport
+from navctl.hardware.laser import CoboltLaser
+from navctl.hardware.protocols import Camera
+from navctl.sim_camera.clock import VirtualClock
+from navctl.sim_camera.devices import SimCobolt, SimMPDS, SimSerial
+from navctl.sim_camera.rig import SimRig
+from navctl.strategies import StrategyParams
+from navctl.strategies.policy import Policy
 
 log = logging.getLogger(__name__)
 
@@ -83,14 +83,14 @@ def _camera(config: RigConfig, sim: SimRig | None, clock: Callable[[], float],
         assert sim is not None
         return sim.camera(config.camera.timeout_s)
     if source.startswith("mmcore:"):
-        from hardware.mmcore import MMCoreCamera, require_extra
+        from navctl.hardware.mmcore import MMCoreCamera, require_extra
 
         require_extra()
         cfg = source.removeprefix("mmcore:")
         if not Path(cfg).is_file():
             raise ConfigError(f"camera {source!r}: no Micro-Manager configuration file {cfg!r}")
         if sim is not None:  # a simulated laser or AOD: the sim device renders their particle
-            from sim_camera import mm_device
+            from navctl.sim_camera import mm_device
 
             mm_device.attach(sim)
         camera = MMCoreCamera(cfg, config.camera.mm_device, config.camera.exposure_ms, clock,
@@ -278,7 +278,7 @@ def _switch_off_laser_on(url: str, config: RigConfig, report: SafeOffReport) -> 
 
 def calibration_files(config: RigConfig) -> dict[str, Any]:
     """The calibration files a run uses, whole (with their dates, rig and versions)."""
-    from controller.calibration_files import read_calibration
+    from navctl.controller.calibration_files import read_calibration
 
     files: dict[str, Any] = {}
     for kind in ("propulsion", "orientation"):

@@ -36,15 +36,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.calibration_files import FORMAT
-from controller.live.recording import read_json_object, read_steps, versions
-from controller.output import json_safe
-from hardware.calibration import PropulsionCalibration
-from hardware.errors import CameraTimeoutError, InputFileError, NavctlError
-from hardware.illumination import Illumination
-from hardware.protocols import Camera
-from imaging import Tracker, in_plane_p_len_px
-from strategies.laws import onoff_law
+from navctl.controller.calibration_files import FORMAT
+from navctl.controller.live.recording import read_json_object, read_steps, versions
+from navctl.controller.output import json_safe
+from navctl.hardware.calibration import PropulsionCalibration
+from navctl.hardware.errors import CameraTimeoutError, InputFileError, NavctlError
+from navctl.hardware.illumination import Illumination
+from navctl.hardware.protocols import Camera
+from navctl.imaging import Tracker, in_plane_p_len_px
+from navctl.strategies.laws import onoff_law
 
 FloatArray = NDArray[np.float64]
 

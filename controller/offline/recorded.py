@@ -12,9 +12,9 @@ from typing import Any
 
 from numpy.typing import NDArray
 
-from controller.live.recording import read_json_object, read_steps
-from controller.offline.replay import canvas_of, is_run_dir, read_crop
-from hardware.errors import InputFileError
+from navctl.controller.live.recording import read_json_object, read_steps
+from navctl.controller.offline.replay import canvas_of, is_run_dir, read_crop
+from navctl.hardware.errors import InputFileError
 
 
 class RecordedRun:

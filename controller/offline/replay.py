@@ -2,16 +2,17 @@
 and, for a navctl run directory, redo every decision and compare it with the recorded one.
 
 Run directories: each recorded frame (an ROI crop, or the full frame) is put back on a canvas
-of the original frame size, at its recorded origin, and given to a :class:`~imaging.Tracker`
+of the original frame size, at its recorded origin, and given to a :class:`~navctl.imaging.Tracker`
 in the order the loop saw them; the tracker's window lies inside the crop whenever the loop
 analysed a window, so that detection is exactly the loop's. The decision is then made by the
-same :class:`~controller.live.loop.Decider` the loop used, from the recorded start, target, strategy
-and settings. With unchanged settings every decision matches; with other imaging settings
-(``--threshold`` ...) the report lists the ticks whose decision changed, and how. Ticks on
-which the loop analysed the whole frame while only a crop was recorded cannot be reproduced
-exactly (the canvas around the crop is filled with its border's median); they are counted as
-``approximate``, and so are ticks whose window reaches beyond the crop (navctl's config keeps
-recorded crops larger than the window, so that does not happen with its own recordings).
+same :class:`~navctl.controller.live.loop.Decider` the loop used, from the recorded start,
+target, strategy and settings. With unchanged settings every decision matches; with other
+imaging settings (``--threshold`` ...) the report lists the ticks whose decision changed, and
+how. Ticks on which the loop analysed the whole frame while only a crop was recorded cannot be
+reproduced exactly (the canvas around the crop is filled with its border's median); they are
+counted as ``approximate``, and so are ticks whose window reaches beyond the crop (navctl's
+config keeps recorded crops larger than the window, so that does not happen with its own
+recordings).
 
 Other recordings (TIFF, folder, video): the particle is tracked through the frames; pixel size
 and frame interval come from the flags (or the config); D is measured against the line from the
@@ -32,16 +33,16 @@ import numpy as np
 import tifffile
 from numpy.typing import NDArray
 
-from controller.config import RigConfig
-from controller.live.loop import Decider
-from controller.live.recording import read_json_object, read_steps
-from controller.merit import from_trajectory
-from controller.output import json_safe
-from controller.policy_files import resolve_strategy
-from hardware.errors import InputFileError
-from hardware.files import iter_frames, recording_info, to_grey, video_fps
-from imaging import Detection, ImagingSettings, Tracker
-from strategies import StrategyParams
+from navctl.controller.config import RigConfig
+from navctl.controller.live.loop import Decider
+from navctl.controller.live.recording import read_json_object, read_steps
+from navctl.controller.merit import from_trajectory
+from navctl.controller.output import json_safe
+from navctl.controller.policy_files import resolve_strategy
+from navctl.hardware.errors import InputFileError
+from navctl.hardware.files import iter_frames, recording_info, to_grey, video_fps
+from navctl.imaging import Detection, ImagingSettings, Tracker
+from navctl.strategies import StrategyParams
 
 
 @dataclass

@@ -1,9 +1,10 @@
 """The ensemble's compiled inner loop (numba): every run, step by step, to arrival or time-out.
 
 It calls the *same* component-form functions as the rest of navctl, compiled with numba: the
-strategy laws (:mod:`strategies.laws`), the physics step (:func:`sim_camera.physics.advance`),
-the speed-to-intensity model (:func:`hardware.calibration.intensity_for_speed`) and the merit
-terms (:func:`controller.merit.step_terms`). Nothing here restates a formula.
+strategy laws (:mod:`navctl.strategies.laws`), the physics step
+(:func:`navctl.sim_camera.physics.advance`), the speed-to-intensity model
+(:func:`navctl.hardware.calibration.intensity_for_speed`) and the merit terms
+(:func:`navctl.controller.merit.step_terms`). Nothing here restates a formula.
 
 Parallelism and determinism: runs are grouped in blocks, each block owns one random stream
 (xoshiro256** seeded with four 64-bit words from a ``numpy.random.SeedSequence``, normal
@@ -25,13 +26,13 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-import strategies.laws
-import strategies.policy
-from controller.merit import step_terms
-from hardware.calibration import intensity_for_speed
-from sim_camera.physics import advance
-from strategies import STRATEGIES
-from strategies.policy import POLICY_CODE, CompiledPolicy
+import navctl.strategies.laws
+import navctl.strategies.policy
+from navctl.controller.merit import step_terms
+from navctl.hardware.calibration import intensity_for_speed
+from navctl.sim_camera.physics import advance
+from navctl.strategies import STRATEGIES
+from navctl.strategies.policy import POLICY_CODE, CompiledPolicy
 
 _jit = numba.njit(cache=True, error_model="numpy")
 
@@ -51,19 +52,19 @@ def _jit_module(module: types.ModuleType) -> dict[str, Any]:
     return namespace
 
 
-_laws = _jit_module(strategies.laws)
+_laws = _jit_module(navctl.strategies.laws)
 _onoff = _laws[STRATEGIES["onoff"].law.__name__]
 _linscl = _laws[STRATEGIES["linscl"].law.__name__]
 _mindev = _laws[STRATEGIES["mindev"].law.__name__]
 _always_on = _laws[STRATEGIES["always-on"].law.__name__]
 _off = _laws[STRATEGIES["off"].law.__name__]
-_policy = _jit_module(strategies.policy)[strategies.policy.policy_speed.__name__]
+_policy = _jit_module(navctl.strategies.policy)[navctl.strategies.policy.policy_speed.__name__]
 _advance = _jit(advance)
 _intensity = _jit(intensity_for_speed)
 _step_terms = _jit(step_terms)
 
 if [s.code for s in STRATEGIES.values()] != [0, 1, 2, 3, 4] or POLICY_CODE != 5:
-    raise ImportError("controller.studies._kernel dispatches on strategy codes 0..4 and the "
+    raise ImportError("navctl.controller.studies._kernel dispatches on strategy codes 0..4 and the "
                       "policy code 5: extend _speed()")
 
 #: The policy arguments of a named strategy (never looked at: the kernel dispatches on the code).
@@ -172,7 +173,7 @@ def run_blocks(  # type: ignore[no-untyped-def]
 
     Every run starts at (0, 0), in the plane, pointing at its target (xt[i], yt[i]) (µm).
     ``code`` is the strategy's; the five arrays after it are a policy table's
-    (:class:`strategies.policy.CompiledPolicy`, :data:`NO_POLICY` for a named strategy).
+    (:class:`navctl.strategies.policy.CompiledPolicy`, :data:`NO_POLICY` for a named strategy).
     Results go to the output arrays (steps, arrived, sum of y^2, energy, path length). It
     releases the GIL, and every run looks at ``stop[0]`` every 4096 steps and returns when it
     is set, so a caller in another thread can stop it within milliseconds (the results are

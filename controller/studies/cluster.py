@@ -1,12 +1,12 @@
 """The ensemble on Dask (``--scheduler tcp://HOST:PORT`` or ``local:N``).
 
 The study is cut into the same self-contained tasks as in-process
-(:class:`controller.studies.ensemble.Task`: a few blocks of runs with their own random
-streams), and each runs on a worker with :func:`controller.studies.ensemble.run_task`. A run's
-numbers depend only on its block's seed, so a seed gives the same numbers in-process, on a local
-cluster and on any scheduler. A worker that dies mid-task loses only its tasks: the scheduler
-gives them to another worker (Dask's own rescheduling; a task is given up only after it has
-killed three workers).
+(:class:`navctl.controller.studies.ensemble.Task`: a few blocks of runs with their own random
+streams), and each runs on a worker with :func:`navctl.controller.studies.ensemble.run_task`. A
+run's numbers depend only on its block's seed, so a seed gives the same numbers in-process, on a
+local cluster and on any scheduler. A worker that dies mid-task loses only its tasks: the
+scheduler gives them to another worker (Dask's own rescheduling; a task is given up only after
+it has killed three workers).
 
 The workers must run the same navctl (a lab installs it on the cluster's nodes, see the
 README). ``local:N`` starts N worker processes of one thread each, and each task runs on one
@@ -22,8 +22,8 @@ import logging
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-from controller.studies.ensemble import Executor, Outputs, Task, run_task
-from hardware.errors import ConfigError
+from navctl.controller.studies.ensemble import Executor, Outputs, Task, run_task
+from navctl.hardware.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +80,7 @@ def connect(address: str) -> Iterator[Executor]:
 
 def load_kernel() -> None:
     """Load (or compile) the ensemble kernel in this process: one run of one step."""
-    from controller.studies.ensemble import Condition, EnsembleSettings, make_tasks
+    from navctl.controller.studies.ensemble import Condition, EnsembleSettings, make_tasks
 
     tasks, _ = make_tasks([Condition("onoff", 63.0, 30.0)],
                           EnsembleSettings(runs=1, max_duration_s=0.5), seed=0)

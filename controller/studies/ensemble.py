@@ -3,11 +3,12 @@
 Each run starts at r0 = (0, 0) with p pointing at the target r_T = l (cos theta, sin theta)
 (theta = ``target_direction_rad``, 0 = +x), in the plane (psi = 0). Every dt the strategy
 decides v from the exact state, the calibration turns v into the intensity I that is charged to
-E, and the particle moves one Euler-Maruyama step (sim_camera.physics). A run arrives when its
-centre is inside the target circle, |r - r_T| <= sigma_T / 2, checked after every step; runs that
-have not arrived by ``max_duration_s`` count as not arrived and are left out of the statistics.
+E, and the particle moves one Euler-Maruyama step (:mod:`navctl.sim_camera.physics`). A run
+arrives when its centre is inside the target circle, |r - r_T| <= sigma_T / 2, checked after
+every step; runs that have not arrived by ``max_duration_s`` count as not arrived and are left
+out of the statistics.
 
-The runs execute in a compiled kernel (:mod:`controller.studies._kernel`) that calls the same
+The runs execute in a compiled kernel (:mod:`navctl.controller.studies._kernel`) that calls the same
 strategy, physics and merit functions as the rest of navctl. Seeding: the runs of a condition
 are split into blocks of ``RUNS_PER_STREAM``, and each block gets its own random stream, seeded
 from a child of SeedSequence(seed, condition). A condition's numbers therefore depend only on
@@ -28,15 +29,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.merit import FiguresOfMerit, figures_from_sums
-from controller.studies import _kernel
-from hardware.calibration import PropulsionCalibration
-from sim_camera.physics import PARTICLE_DIAMETER_UM, DiffusionParams
-from strategies import Strategy, get_strategy
-from strategies.policy import CompiledPolicy, Policy, PolicyTable
+from navctl.controller.merit import FiguresOfMerit, figures_from_sums
+from navctl.controller.studies import _kernel
+from navctl.hardware.calibration import PropulsionCalibration
+from navctl.sim_camera.physics import PARTICLE_DIAMETER_UM, DiffusionParams
+from navctl.strategies import Strategy, get_strategy
+from navctl.strategies.policy import CompiledPolicy, Policy, PolicyTable
 
 if TYPE_CHECKING:
-    from controller.config import RigConfig
+    from navctl.controller.config import RigConfig
 
 FloatArray = NDArray[np.float64]
 
@@ -245,7 +246,7 @@ def simulate(
     """Run ``settings.runs`` runs of every condition; results in the order of ``conditions``.
 
     ``executor`` decides where the tasks run (:func:`run_here`, or a Dask cluster's, see
-    :mod:`controller.studies.cluster`); the numbers are the same wherever they run.
+    :mod:`navctl.controller.studies.cluster`); the numbers are the same wherever they run.
     """
     for cond in conditions:
         _check_condition(cond, settings)

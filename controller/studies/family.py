@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from strategies.policy import PolicyTable
+from navctl.strategies.policy import PolicyTable
 
 #: An edge far beyond any run (µm): the last bin of an axis reaches it (and beyond, clamped).
 _FAR_UM = 100_000.0

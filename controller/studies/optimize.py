@@ -3,7 +3,7 @@
 Objective: mean over the distances of mean over the runs of T + w_D D + w_E E (s), where a run
 that does not arrive counts T as the time limit (and its D and E up to it). Every candidate is
 evaluated by the ensemble on the *same* seed (common random numbers: at one distance all
-candidates see the same random kicks, :func:`controller.studies.ensemble.condition_seed`), so
+candidates see the same random kicks, :func:`navctl.controller.studies.ensemble.condition_seed`), so
 two candidates are ranked on their difference, not on their noise. The winner is then evaluated
 on a fresh seed with three times the runs; those are the numbers reported.
 
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from controller.studies.ensemble import (
+from navctl.controller.studies.ensemble import (
     BLOCKS_PER_TASK,
     MAX_RUNS,
     RUNS_PER_STREAM,
@@ -42,8 +42,8 @@ from controller.studies.ensemble import (
     run_here,
     simulate,
 )
-from controller.studies.family import ConeFamily
-from strategies.policy import PolicyTable
+from navctl.controller.studies.family import ConeFamily
+from navctl.strategies.policy import PolicyTable
 
 #: The budget's exchange rate (see the module docstring): particle-steps per nominal second,
 #: and nominal seconds per task.

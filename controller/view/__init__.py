@@ -1,1 +1,1 @@
-"""The live view: a page in the browser for a run (see :mod:`controller.view.server`)."""
+"""The live view: a page in the browser for a run (see :mod:`navctl.controller.view.server`)."""

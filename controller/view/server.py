@@ -36,9 +36,9 @@ from collections.abc import AsyncIterator, Callable
 from importlib import resources
 from typing import Any
 
-from controller.live.control import LiveControl
-from controller.output import json_safe
-from hardware.errors import ConfigError
+from navctl.controller.live.control import LiveControl
+from navctl.controller.output import json_safe
+from navctl.hardware.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +82,7 @@ class ViewServer:
                  state_of: Callable[[], str], info_of: Callable[[], dict[str, Any]],
                  field_um: Callable[[], tuple[float, float] | None],
                  recorded: Any = None) -> None:
-        """``recorded``: a :class:`~controller.offline.recorded.RecordedRun` to show tick by
+        """``recorded``: a :class:`~navctl.controller.offline.recorded.RecordedRun` to show tick by
         tick instead of a live run (``control`` is then None: nothing reaches a device)."""
         try:
             import starlette  # noqa: F401
@@ -199,7 +199,7 @@ class ViewServer:
         from starlette.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
         from starlette.routing import Route
 
-        page = resources.files("controller.view").joinpath("page.html").read_text()
+        page = resources.files("navctl.controller.view").joinpath("page.html").read_text()
 
         async def index(request: Request) -> Response:
             return self._refused(request, need_token=False) or HTMLResponse(page)

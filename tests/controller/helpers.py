@@ -5,9 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from controller.config import load_config
-from controller.live.loop import ControlLoop
-from controller.live.rig_factory import Rig, build_loop, build_rig
+from navctl.controller.config import load_config
+from navctl.controller.live.loop import ControlLoop
+from navctl.controller.live.rig_factory import Rig, build_loop, build_rig
 
 
 def small(**overrides: Any) -> dict[str, Any]:

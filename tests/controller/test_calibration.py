@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from controller.commands.cli import main
-from controller.config import load_config
-from controller.live.rig_factory import build_rig
-from controller.offline.calibrate import (
+from navctl.controller.commands.cli import main
+from navctl.controller.config import load_config
+from navctl.controller.live.rig_factory import build_rig
+from navctl.controller.offline.calibrate import (
     CalibrationError,
     Field,
     Level,
@@ -23,7 +23,7 @@ from controller.offline.calibrate import (
     orientation_from_run,
     speed_along_p,
 )
-from imaging import Tracker
+from navctl.imaging import Tracker
 from tests.controller.helpers import make_loop
 
 

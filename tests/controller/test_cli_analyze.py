@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import tifffile
 
-from controller.commands.cli import main
-from sim_camera.render import CameraModel, ParticleView, Renderer
+from navctl.controller.commands.cli import main
+from navctl.sim_camera.render import CameraModel, ParticleView, Renderer
 
 
 @pytest.fixture

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import tifffile
 
-from controller.commands.cli import main
+from navctl.controller.commands.cli import main
 
 
 @pytest.fixture
@@ -86,9 +86,9 @@ def test_a_target_outside_the_field_is_one_line_and_exit_2(capsys, small_rig):
 def test_signals_end_the_run_safely(tmp_path, sig, code):
     rig_toml = tmp_path / "rig.toml"
     rig_toml.write_text("[sim]\nwidth_px = 256\nheight_px = 192\nstart_px = [60.0, 96.0]\n")
-    cmd = [sys.executable, "-m", "controller.commands", "--strategy", "always-on", "--realtime",
-           "--period", "0.1", "--config", str(rig_toml), "--record", str(tmp_path / "rec"),
-           "--json"]
+    cmd = [sys.executable, "-m", "navctl.controller.commands", "--strategy", "always-on",
+           "--realtime", "--period", "0.1", "--config", str(rig_toml), "--record",
+           str(tmp_path / "rec"), "--json"]
     with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                           env=os.environ | {"PYTHONUNBUFFERED": "1"}) as proc:
         deadline = time.monotonic() + 60

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from controller.commands.cli import main
+from navctl.controller.commands.cli import main
 
 
 def run(capsys, *argv: str) -> tuple[int, str, str]:

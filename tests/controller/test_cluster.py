@@ -18,9 +18,9 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from controller.commands.cli import main
-from controller.studies.cluster import connect
-from controller.studies.ensemble import Condition, EnsembleSettings, simulate
+from navctl.controller.commands.cli import main
+from navctl.controller.studies.cluster import connect
+from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
 
 ENV = os.environ | {"NUMBA_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
 CONDITIONS = [Condition("onoff", 63.0, 20.0), Condition("mindev", 63.0, 12.0)]
@@ -130,7 +130,7 @@ def test_simulate_and_optimize_take_the_scheduler_flag(capsys, tmp_path):
     ("tcp://127.0.0.1:1", "no Dask scheduler"),
 ])
 def test_a_bad_scheduler_is_one_line(capsys, monkeypatch, address, named):
-    from controller.studies import cluster
+    from navctl.controller.studies import cluster
 
     monkeypatch.setattr(cluster, "CONNECT_TIMEOUT_S", 2.0)  # nothing listens on port 1
     start = time.monotonic()

@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 from pydantic import BaseModel
 
-from controller.commands.cli import main
-from controller.config import RigConfig, load_config, to_toml
-from hardware.errors import ConfigError
+from navctl.controller.commands.cli import main
+from navctl.controller.config import RigConfig, load_config, to_toml
+from navctl.hardware.errors import ConfigError
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "rig.example.toml"
 

@@ -9,11 +9,11 @@ import numba
 import numpy as np
 import pytest
 
-from controller.studies import _kernel
-from controller.studies.ensemble import Condition, EnsembleSettings, simulate
-from hardware.calibration import PropulsionCalibration
-from sim_camera.physics import DiffusionParams
-from strategies import STRATEGIES, StrategyParams
+from navctl.controller.studies import _kernel
+from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
+from navctl.hardware.calibration import PropulsionCalibration
+from navctl.sim_camera.physics import DiffusionParams
+from navctl.strategies import STRATEGIES, StrategyParams
 from tests.reference_model import run_once
 
 

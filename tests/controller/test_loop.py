@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.live.loop import RunState
-from controller.live.recording import read_steps
-from controller.studies.ensemble import Condition, EnsembleSettings, simulate
-from hardware.errors import CameraTimeoutError
-from hardware.protocols import Frame
-from sim_camera.devices import Fault
+from navctl.controller.live.loop import RunState
+from navctl.controller.live.recording import read_steps
+from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
+from navctl.hardware.errors import CameraTimeoutError
+from navctl.hardware.protocols import Frame
+from navctl.sim_camera.devices import Fault
 from tests.controller.helpers import make_loop
 
 
@@ -238,7 +238,7 @@ def test_a_path_of_waypoints_is_followed_in_order_and_replays(tmp_path, capsys):
     """Three waypoints 8 µm apart from the start on the small rig: each reached in turn; the
     run's figures cover the whole path and the legs have their own; replay redoes every
     decision with each leg's own start and target."""
-    from controller.commands.cli import main
+    from navctl.controller.commands.cli import main
 
     start = (60.0 * 0.305, 96.0 * 0.305)
     points = [[start[0] + 8, start[1]], [start[0] + 8, start[1] + 8], [start[0], start[1] + 8]]

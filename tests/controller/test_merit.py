@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from controller.merit import MeritAccumulator, from_trajectory
+from navctl.controller.merit import MeritAccumulator, from_trajectory
 
 
 def test_straight_run_along_the_path():

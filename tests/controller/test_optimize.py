@@ -8,11 +8,11 @@ import json
 import numpy as np
 import pytest
 
-from controller.commands.cli import main
-from controller.studies.ensemble import EnsembleSettings
-from controller.studies.family import ConeFamily
-from controller.studies.optimize import Objective, search
-from strategies.policy import PolicyTable
+from navctl.controller.commands.cli import main
+from navctl.controller.studies.ensemble import EnsembleSettings
+from navctl.controller.studies.family import ConeFamily
+from navctl.controller.studies.optimize import Objective, search
+from navctl.strategies.policy import PolicyTable
 
 TINY = ["optimize", "--distance", "10", "--runs", "16", "--budget-s", "2", "--seed", "1",
         "--json"]

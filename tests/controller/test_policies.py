@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.commands.cli import main
-from controller.policy_files import read_policy, shipped_names
-from controller.studies.ensemble import Condition, EnsembleSettings, simulate
-from strategies.policy import PolicyTable
+from navctl.controller.commands.cli import main
+from navctl.controller.policy_files import read_policy, shipped_names
+from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
+from navctl.strategies.policy import PolicyTable
 from tests.controller.helpers import make_loop
 
 

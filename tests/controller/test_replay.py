@@ -11,9 +11,9 @@ import cv2
 import numpy as np
 import pytest
 
-from controller.commands.cli import main
-from controller.live.recording import read_steps
-from sim_camera.render import CameraModel, ParticleView, Renderer
+from navctl.controller.commands.cli import main
+from navctl.controller.live.recording import read_steps
+from navctl.sim_camera.render import CameraModel, ParticleView, Renderer
 from tests.controller.helpers import make_loop
 from tests.data import make_recordings
 

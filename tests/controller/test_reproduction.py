@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from controller.studies import reproduction
+from navctl.controller.studies import reproduction
 
 
 def row(alpha0: float, t_mean: float, t_std: float = 10.0, runs: int = 100) -> dict:

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import tifffile
 
-from controller.config import load_config
-from controller.live.rig_factory import build_loop, build_rig
-from sim_camera.render import CameraModel, ParticleView, Renderer
+from navctl.controller.config import load_config
+from navctl.controller.live.rig_factory import build_loop, build_rig
+from navctl.sim_camera.render import CameraModel, ParticleView, Renderer
 
 HERE = Path(__file__).resolve().parent
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import tifffile
 
-from controller.live.recording import read_steps
+from navctl.controller.live.recording import read_steps
 from tests.data import make_recordings
 
 HERE = Path(__file__).resolve().parent

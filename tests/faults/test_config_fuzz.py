@@ -16,10 +16,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import BaseModel
 
-from controller.config import RigConfig, load_config
-from controller.live.loop import RunState
-from controller.live.rig_factory import StartFailed, build_loop, build_rig
-from hardware.errors import ConfigError
+from navctl.controller.config import RigConfig, load_config
+from navctl.controller.live.loop import RunState
+from navctl.controller.live.rig_factory import StartFailed, build_loop, build_rig
+from navctl.hardware.errors import ConfigError
 
 SKIPPED = {"laser.port", "aod.port", "camera.source", "propulsion_calibration",
            "orientation_calibration", "realtime"}

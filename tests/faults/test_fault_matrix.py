@@ -18,12 +18,12 @@ from typing import Any
 
 import pytest
 
-from controller.commands.run import exit_code
-from controller.live.loop import RunState
-from controller.live.recording import read_steps
-from controller.logs import Console
-from sim_camera.devices import Fault
-from sim_camera.rig import CameraFault
+from navctl.controller.commands.run import exit_code
+from navctl.controller.live.loop import RunState
+from navctl.controller.live.recording import read_steps
+from navctl.controller.logs import Console
+from navctl.sim_camera.devices import Fault
+from navctl.sim_camera.rig import CameraFault
 from tests.controller.helpers import make_loop
 
 INJECT_AT_TICK = 10

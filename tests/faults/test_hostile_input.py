@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 import tifffile
 
-from controller.commands.cli import main
-from sim_camera.devices import PtyServer, SimCobolt, SimMPDS
+from navctl.controller.commands.cli import main
+from navctl.sim_camera.devices import PtyServer, SimCobolt, SimMPDS
 from tests.controller.helpers import make_loop
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -319,7 +319,7 @@ def test_plot_of_a_file_it_cannot_plot_is_one_line_saying_what_it_reads(capsys, 
 
 
 def test_calibrate_orientation_reads_a_recording_of_a_free_particle(capsys, tmp_path):
-    from sim_camera.render import CameraModel, ParticleView, Renderer
+    from navctl.sim_camera.render import CameraModel, ParticleView, Renderer
 
     renderer = Renderer(CameraModel(96, 96), rng=np.random.default_rng(2))
     frames = [renderer.render([ParticleView(48 + 0.2 * k, 48.0, 0.05 * k, 0.02 * k)])

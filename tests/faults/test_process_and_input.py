@@ -17,11 +17,11 @@ from pathlib import Path
 
 import pytest
 
-from controller.commands.cli import main
-from controller.live.loop import RunState
-from controller.live.recording import FRAME_QUEUE, read_steps
-from sim_camera.devices import PtyServer, SimCobolt
-from sim_camera.render import ParticleView
+from navctl.controller.commands.cli import main
+from navctl.controller.live.loop import RunState
+from navctl.controller.live.recording import FRAME_QUEUE, read_steps
+from navctl.sim_camera.devices import PtyServer, SimCobolt
+from navctl.sim_camera.render import ParticleView
 from tests.controller.helpers import make_loop
 
 SMALL_RIG = "[sim]\nwidth_px = 256\nheight_px = 192\nstart_px = [60.0, 96.0]\n"
@@ -30,7 +30,7 @@ SMALL_RIG = "[sim]\nwidth_px = 256\nheight_px = 192\nstart_px = [60.0, 96.0]\n"
 def test_sigkill_leaves_a_recording_readable_up_to_the_last_full_tick(tmp_path, capsys):
     rig = tmp_path / "rig.toml"
     rig.write_text(SMALL_RIG)
-    cmd = [sys.executable, "-m", "controller.commands", "--strategy", "onoff", "--realtime",
+    cmd = [sys.executable, "-m", "navctl.controller.commands", "--strategy", "onoff", "--realtime",
            "--period", "0.05", "--config", str(rig), "--record", str(tmp_path / "rec")]
     with subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                           env=os.environ | {"PYTHONUNBUFFERED": "1"}) as proc:
@@ -156,7 +156,7 @@ def test_bad_input_exits_2_with_one_line_naming_the_value(capsys, tmp_path, junk
 
 
 def test_a_busy_port_exits_2_and_names_it(capsys):
-    from hardware.serial_port import SerialSettings, open_port
+    from navctl.hardware.serial_port import SerialSettings, open_port
 
     server = PtyServer(SimCobolt())
     holder = open_port(SerialSettings(url=server.path))
@@ -172,7 +172,7 @@ def test_a_busy_port_exits_2_and_names_it(capsys):
 def test_when_one_port_is_bad_the_device_already_opened_is_left_off_and_released(capsys):
     """The laser opens (and is switched off at connect, though it woke up emitting); the AOD
     port does not exist: exit 2, the laser is off and its port free again."""
-    from hardware.serial_port import SerialSettings, open_port
+    from navctl.hardware.serial_port import SerialSettings, open_port
 
     laser = SimCobolt(sim_fault="emitting")
     server = PtyServer(laser)
@@ -196,7 +196,7 @@ def test_a_bug_outside_the_loop_is_one_line_naming_it_and_its_traceback(
     def broken(args):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr("controller.commands.analyze.main", broken)
+    monkeypatch.setattr("navctl.controller.commands.analyze.main", broken)
     assert main(["analyze", "x.tif"] + (["--debug"] if debug else [])) == 1
     err = capsys.readouterr().err
     last = err.strip().splitlines()[-1]

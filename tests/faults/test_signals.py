@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim_camera.devices import PtyServer, SimCobolt, SimMPDS
+from navctl.sim_camera.devices import PtyServer, SimCobolt, SimMPDS
 
 NAVCTL = str(Path(sys.executable).with_name("navctl"))
 SMALL = "[sim]\nwidth_px = 256\nheight_px = 192\nstart_px = [60.0, 96.0]\n"

@@ -13,13 +13,13 @@ from hypothesis import settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
 
-from hardware.aod import MPDSDeflector
-from hardware.calibration import PropulsionCalibration
-from hardware.errors import HardwareError
-from hardware.illumination import Illumination, OpticalCalibration
-from hardware.laser import CoboltLaser
-from sim_camera.clock import VirtualClock
-from sim_camera.devices import Fault, SimCobolt, SimMPDS, SimSerial
+from navctl.hardware.aod import MPDSDeflector
+from navctl.hardware.calibration import PropulsionCalibration
+from navctl.hardware.errors import HardwareError
+from navctl.hardware.illumination import Illumination, OpticalCalibration
+from navctl.hardware.laser import CoboltLaser
+from navctl.sim_camera.clock import VirtualClock
+from navctl.sim_camera.devices import Fault, SimCobolt, SimMPDS, SimSerial
 
 MAX_POWER_W = 0.25
 CALIBRATION = PropulsionCalibration()

@@ -9,9 +9,9 @@ from typing import Any
 
 import pytest
 
-from hardware.serial_port import SerialSettings, open_port
-from sim_camera.clock import VirtualClock
-from sim_camera.devices import LineDevice, PtyServer, SimSerial
+from navctl.hardware.serial_port import SerialSettings, open_port
+from navctl.sim_camera.clock import VirtualClock
+from navctl.sim_camera.devices import LineDevice, PtyServer, SimSerial
 
 TIMEOUT_S = 0.2  # short, so that timeout faults are quick over the pty too
 

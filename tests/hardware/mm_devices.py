@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from pymmcore_plus.experimental.unicore import CameraDevice
 
-from sim_camera.mm_device import SimMMCamera
+from navctl.sim_camera.mm_device import SimMMCamera
 
 
 class SilentCamera(CameraDevice):

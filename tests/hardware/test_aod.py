@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from hardware.aod import MPDSDeflector
-from hardware.errors import DeviceReplyError, DeviceTimeoutError, HardwareError
-from sim_camera.devices import Fault, SimMPDS
+from navctl.hardware.aod import MPDSDeflector
+from navctl.hardware.errors import DeviceReplyError, DeviceTimeoutError, HardwareError
+from navctl.sim_camera.devices import Fault, SimMPDS
 from tests.hardware.conftest import TIMEOUT_S
 
 
@@ -47,7 +47,7 @@ def test_a_question_mark_is_a_refusal(link_factory):
 
 
 def test_unknown_channels_are_refused():
-    from sim_camera.devices import SimSerial
+    from navctl.sim_camera.devices import SimSerial
 
     aod = MPDSDeflector(SimSerial(SimMPDS()))
     with pytest.raises(ValueError, match=r"channel\(s\) \[3\] not configured"):

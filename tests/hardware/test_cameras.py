@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import tifffile
 
-from hardware.cameras import FileCamera, OpenCVCamera
-from hardware.errors import CameraTimeoutError, EndOfStreamError
-from sim_camera.clock import VirtualClock
-from sim_camera.rig import SimRig, SimRigSettings
+from navctl.hardware.cameras import FileCamera, OpenCVCamera
+from navctl.hardware.errors import CameraTimeoutError, EndOfStreamError
+from navctl.sim_camera.clock import VirtualClock
+from navctl.sim_camera.rig import SimRig, SimRigSettings
 
 
 def write_stack(path, n: int = 6):
@@ -92,7 +92,7 @@ def test_an_opencv_camera_keeps_only_the_newest_frame(tmp_path):
 
 
 def test_an_opencv_camera_that_cannot_open_says_so():
-    from hardware.errors import CameraError
+    from navctl.hardware.errors import CameraError
 
     with pytest.raises(CameraError, match="cannot open camera"):
         OpenCVCamera("/no/such/video.avi").open()

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import tifffile
 
-from hardware.errors import InputFileError
-from hardware.files import iter_frames, video_fps
+from navctl.hardware.errors import InputFileError
+from navctl.hardware.files import iter_frames, video_fps
 
 
 def frames(n: int, dtype=np.uint8) -> list[np.ndarray]:

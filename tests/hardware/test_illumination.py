@@ -6,12 +6,12 @@ import math
 
 import pytest
 
-from hardware.aod import MPDSDeflector
-from hardware.errors import ConfigError, HardwareError
-from hardware.illumination import Illumination, OpticalCalibration
-from hardware.laser import CoboltLaser
-from sim_camera.clock import VirtualClock
-from sim_camera.devices import Fault, SimCobolt, SimMPDS, SimSerial
+from navctl.hardware.aod import MPDSDeflector
+from navctl.hardware.errors import ConfigError, HardwareError
+from navctl.hardware.illumination import Illumination, OpticalCalibration
+from navctl.hardware.laser import CoboltLaser
+from navctl.sim_camera.clock import VirtualClock
+from navctl.sim_camera.devices import Fault, SimCobolt, SimMPDS, SimSerial
 
 OPTICS = OpticalCalibration(field_area_mm2=0.1209, transmission=0.5)
 

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from hardware.errors import (
+from navctl.hardware.errors import (
     ConfigError,
     DeviceFaultError,
     DeviceReplyError,
@@ -14,9 +14,9 @@ from hardware.errors import (
     HardwareError,
     PortError,
 )
-from hardware.laser import CoboltLaser
-from hardware.serial_port import SerialSettings, open_port
-from sim_camera.devices import Fault, SimCobolt
+from navctl.hardware.laser import CoboltLaser
+from navctl.hardware.serial_port import SerialSettings, open_port
+from navctl.sim_camera.devices import Fault, SimCobolt
 from tests.hardware.conftest import TIMEOUT_S
 
 
@@ -102,8 +102,8 @@ def test_every_reply_fault_is_a_clear_error_within_its_timeout(link_factory, fau
 
 
 def test_write_timeout_is_a_timeout_error():
-    from sim_camera.clock import VirtualClock
-    from sim_camera.devices import SimSerial
+    from navctl.sim_camera.clock import VirtualClock
+    from navctl.sim_camera.devices import SimSerial
 
     clock = VirtualClock()
     device = SimCobolt(clock)

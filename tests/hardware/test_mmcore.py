@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from controller.commands.cli import main
+from navctl.controller.commands.cli import main
 
 SHIPPED = Path(__file__).resolve().parents[2] / "sim_camera" / "navctl-sim.cfg"
 FAST = ("[sim]\nwidth_px = 320\nheight_px = 256\nstart_px = [100.0, 128.0]\n"
@@ -63,7 +63,7 @@ def test_a_configuration_that_does_not_load_is_one_line(capsys, tmp_path):
 
 def test_without_the_extra_mmcore_is_one_line_saying_how_to_install(tmp_path):
     script = ("import sys; sys.modules['pymmcore_plus'] = None\n"
-              "from controller.commands.cli import main\n"
+              "from navctl.controller.commands.cli import main\n"
               f"sys.exit(main(['--strategy', 'onoff', '--camera', 'mmcore:{SHIPPED}']))\n")
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                           cwd=tmp_path, timeout=60, env=os.environ)
@@ -77,7 +77,7 @@ def test_the_configurations_pixel_size_is_used_unless_set_in_navctls(capsys, tmp
     """A configuration with a pixel size (defined here through the API: a Python camera's
     preset cannot be declared in a file that UniMMCore matches) gives the run its pixel size,
     unless camera.pixel_size_um is set; run.json records which."""
-    from hardware import mmcore
+    from navctl.hardware import mmcore
 
     made = mmcore.unimmcore
 

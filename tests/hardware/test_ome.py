@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import tifffile
 
-from controller.commands.cli import main
-from sim_camera.render import CameraModel, ParticleView, Renderer
+from navctl.controller.commands.cli import main
+from navctl.sim_camera.render import CameraModel, ParticleView, Renderer
 
 STEP = (2.0, 1.0)  # px per frame
 START = (30.0, 40.0)

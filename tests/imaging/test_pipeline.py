@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from imaging import ImagingSettings, Status, analyze
-from sim_camera.render import Appearance, CameraModel, Dust, ParticleView, Renderer
+from navctl.imaging import ImagingSettings, Status, analyze
+from navctl.sim_camera.render import Appearance, CameraModel, Dust, ParticleView, Renderer
 
 
 def angle_error_deg(measured: float, truth_rad: float) -> float:
@@ -183,7 +183,7 @@ def test_bad_settings_are_refused():
 
 
 def test_warm_up_compiles_every_kernel_for_both_bit_depths():
-    from imaging import _kernel, warm_up
+    from navctl.imaging import _kernel, warm_up
 
     warm_up()
     for kernel in (_kernel.measure, _kernel.border_median):

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from imaging import Status, Tracker
-from sim_camera.render import CameraModel, ParticleView, Renderer
+from navctl.imaging import Status, Tracker
+from navctl.sim_camera.render import CameraModel, ParticleView, Renderer
 
 
 def test_tracker_follows_a_moving_particle_past_a_neighbour():

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sim_camera.physics import DiffusionParams, ParticleState, advance, orientation, step
+from navctl.sim_camera.physics import DiffusionParams, ParticleState, advance, orientation, step
 
 N = 20_000
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sim_camera.render import Appearance, CameraModel, Dust, ParticleView, Renderer
+from navctl.sim_camera.render import Appearance, CameraModel, Dust, ParticleView, Renderer
 
 SMALL = CameraModel(64, 64)
 

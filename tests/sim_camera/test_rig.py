@@ -9,13 +9,13 @@ import sys
 import numpy as np
 import pytest
 
-from hardware.aod import MPDSDeflector
-from hardware.illumination import Illumination, OpticalCalibration
-from hardware.laser import CoboltLaser
-from hardware.serial_port import SerialSettings, open_port
-from imaging import analyze
-from sim_camera.clock import VirtualClock
-from sim_camera.rig import SimRig, SimRigSettings
+from navctl.hardware.aod import MPDSDeflector
+from navctl.hardware.illumination import Illumination, OpticalCalibration
+from navctl.hardware.laser import CoboltLaser
+from navctl.hardware.serial_port import SerialSettings, open_port
+from navctl.imaging import analyze
+from navctl.sim_camera.clock import VirtualClock
+from navctl.sim_camera.rig import SimRig, SimRigSettings
 
 SMALL = dict(width_px=256, height_px=192)
 
@@ -96,7 +96,7 @@ def test_the_camera_shows_the_particle_where_it_is():
 
 
 def test_the_pty_server_runs_as_a_module():
-    with subprocess.Popen([sys.executable, "-m", "sim_camera.devices", "laser"],
+    with subprocess.Popen([sys.executable, "-m", "navctl.sim_camera.devices", "laser"],
                           stdout=subprocess.PIPE, text=True) as proc:
         try:
             path = proc.stdout.readline().strip()

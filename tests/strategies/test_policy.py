@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from strategies import StrategyParams, get_strategy
-from strategies.policy import FEATURES, Policy, PolicyTable
+from navctl.strategies import StrategyParams, get_strategy
+from navctl.strategies.policy import FEATURES, Policy, PolicyTable
 
 PARAMS = StrategyParams(v_max_um_s=0.2)
 R0, RT = (0.0, 0.0), (30.0, 0.0)
@@ -176,7 +176,7 @@ def test_bad_tables_are_refused_naming_the_problem(change, named):
 
 
 def test_every_feature_is_documented_in_the_module():
-    import strategies.policy as module
+    import navctl.strategies.policy as module
 
     for feature in FEATURES:
         assert f"``{feature}``" in (module.__doc__ or "")

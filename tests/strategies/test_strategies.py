@@ -9,8 +9,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from strategies import STRATEGIES, StrategyParams, get_strategy
-from strategies.laws import angle
+from navctl.strategies import STRATEGIES, StrategyParams, get_strategy
+from navctl.strategies.laws import angle
 from tests.reference_model import v_mindev as paper_mindev
 from tests.reference_model import v_onoff as paper_onoff
 

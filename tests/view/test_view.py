@@ -282,7 +282,7 @@ def test_a_client_that_never_reads_does_not_slow_the_loop(start_run, tmp_path):
 
 def test_without_the_extra_the_view_is_one_line_saying_how_to_install(tmp_path):
     script = ("import sys; sys.modules['starlette'] = None\n"
-              "from controller.commands.cli import main\n"
+              "from navctl.controller.commands.cli import main\n"
               "sys.exit(main(['--strategy', 'onoff', '--view', '0']))\n")
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                           cwd=tmp_path, timeout=60, env=os.environ)
