@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT))
 
 from navctl.controller.config import load_config  # noqa: E402
 from navctl.controller.live.recording import read_steps  # noqa: E402
-from navctl.controller.live.rig_factory import build_loop, build_rig  # noqa: E402
+from navctl.controller.live.session import LiveRun  # noqa: E402
 
 
 def one_run(frames: str, ticks: int, realtime: bool, root: Path | None) -> dict[str, Any]:
@@ -43,11 +43,11 @@ def one_run(frames: str, ticks: int, realtime: bool, root: Path | None) -> dict[
         "target": {"distance_um": 150.0},  # far: the run lasts the whole measurement
         "loop": {"max_duration_s": ticks * 0.5 - 0.25},
         "recording": {"frames": frames}})
-    rig = build_rig(config)
-    loop = build_loop(config, rig, root if frames != "none" else None)
-    writer = loop.recorder.writer if loop.recorder is not None else None
-    result = loop.run()
-    compute = np.asarray(loop.latencies_ms[1:])  # the first tick loads compiled kernels
+    run = LiveRun(config, record_root=root if frames != "none" else None)
+    result = run.execute()
+    assert run.loop is not None
+    writer = run.recorder.writer if run.recorder is not None else None
+    compute = np.asarray(run.loop.latencies_ms[1:])  # the first tick loads compiled kernels
     out: dict[str, Any] = {
         "ticks": result.steps, "outcome": result.outcome.value, "overruns": result.overruns,
         "compute_ms": {"p50": float(np.percentile(compute, 50)),
@@ -59,7 +59,7 @@ def one_run(frames: str, ticks: int, realtime: bool, root: Path | None) -> dict[
                                  "p99": float(np.percentile(w, 99))}
     if realtime and result.record_dir is not None:
         steps = read_steps(Path(result.record_dir))[1:]
-        errors = np.array([s["t_start"] - s["t_deadline"] for s in steps]) * 1e3
+        errors = np.array([s.times["t_start"] - s.times["t_deadline"] for s in steps]) * 1e3
         out["deadline_error_ms"] = {"p50": float(np.percentile(errors, 50)),
                                     "p99": float(np.percentile(errors, 99)),
                                     "max": float(errors.max())}
@@ -69,7 +69,7 @@ def one_run(frames: str, ticks: int, realtime: bool, root: Path | None) -> dict[
                   "illumination (serial, with read-back)": ("t_decision", "t_actuation")}
         out["stages_ms"] = {}
         for name, (a, b) in stages.items():
-            v = np.array([s[b] - s[a] for s in steps]) * 1e3
+            v = np.array([s.times[b] - s.times[a] for s in steps]) * 1e3
             out["stages_ms"][name] = {"p50": float(np.percentile(v, 50)),
                                       "p99": float(np.percentile(v, 99))}
     return out
@@ -90,14 +90,10 @@ def view_run(client: str, seconds: float, root: Path) -> dict[str, Any]:
         "strategy": {"name": "onoff"}, "seed": 7, "realtime": True,
         "target": {"distance_um": 150.0}, "loop": {"max_duration_s": seconds, "period_s": period},
         "recording": {"frames": "roi"}})
-    rig = build_rig(config)
-    loop = build_loop(config, rig, root)
     server = None
     reader_stop = threading.Event()
     if client != "none":
-        server = ViewServer("127.0.0.1", 0, LiveControl(), lambda: loop.state.value,
-                            loop.view_info, lambda: None)
-        loop.publish = server.publish
+        server = ViewServer("127.0.0.1", 0, LiveControl())
         server.start()
         netloc = f"127.0.0.1:{server.port}"
         if client == "reading":
@@ -116,13 +112,15 @@ def view_run(client: str, seconds: float, root: Path) -> dict[str, Any]:
             stalled.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
             stalled.sendall(f"GET /api/events HTTP/1.1\r\nHost: {netloc}\r\nAuthorization: "
                             f"Bearer {server.token}\r\n\r\n".encode())
-    result = loop.run()
+    run = LiveRun(config, record_root=root, subscribers=[server] if server else [])
+    result = run.execute()
     reader_stop.set()
     if server is not None:
         server.stop()
-    compute = np.asarray(loop.latencies_ms[1:])
+    assert run.loop is not None
+    compute = np.asarray(run.loop.latencies_ms[1:])
     steps = read_steps(Path(result.record_dir))[1:]  # type: ignore[arg-type]
-    errors = np.array([s["t_start"] - s["t_deadline"] for s in steps]) * 1e3
+    errors = np.array([s.times["t_start"] - s.times["t_deadline"] for s in steps]) * 1e3
     return {"ticks": result.steps, "overruns": result.overruns,
             "compute_ms": {"p50": float(np.percentile(compute, 50)),
                            "p99": float(np.percentile(compute, 99))},

@@ -28,8 +28,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from navctl.controller.config import load_config  # noqa: E402
+from navctl.controller.live.events import StepCallback  # noqa: E402
 from navctl.controller.live.recording import read_steps  # noqa: E402
-from navctl.controller.live.rig_factory import build_loop, build_rig  # noqa: E402
+from navctl.controller.live.session import LiveRun  # noqa: E402
 
 STRATEGIES = ["onoff", "linscl", "mindev", "always-on", "off"]
 
@@ -47,7 +48,7 @@ def virtual_runs(n: int) -> dict[str, Any]:
     for k in range(n):
         name = STRATEGIES[k % len(STRATEGIES)]
         config = load_config(None, {"strategy": {"name": name}, "seed": k})
-        result = build_loop(config, build_rig(config)).run()
+        result = LiveRun(config).execute()
         outcomes[f"{name}: {result.outcome.value}"] += 1
         ticks += result.steps
         overruns += result.overruns
@@ -68,20 +69,21 @@ def realtime_run(seconds: float) -> dict[str, Any]:
     samples: list[tuple[float, float]] = []
     next_sample = [0.0]
 
-    def sample(step: dict[str, Any]) -> None:
-        if step["t_s"] >= next_sample[0]:
-            samples.append((step["t_s"], rss_mb()))
+    def sample(step: Any) -> None:
+        if step.t_s >= next_sample[0]:
+            samples.append((step.t_s, rss_mb()))
             next_sample[0] += 60.0
 
     with tempfile.TemporaryDirectory() as tmp:
         config = load_config(None, {"strategy": {"name": "onoff"}, "seed": 1, "realtime": True,
                                     "target": {"distance_um": 150.0},
                                     "loop": {"max_duration_s": seconds}})
-        loop = build_loop(config, build_rig(config), Path(tmp), on_step=sample)
-        result = loop.run()
+        run = LiveRun(config, record_root=Path(tmp), subscribers=[StepCallback(sample)])
+        result = run.execute()
         steps = read_steps(Path(result.record_dir))  # type: ignore[arg-type]
-    error = np.array([s["t_start"] - s["t_deadline"] for s in steps[1:]]) * 1e3
-    compute = np.asarray(loop.latencies_ms[1:])
+    error = np.array([s.times["t_start"] - s.times["t_deadline"] for s in steps[1:]]) * 1e3
+    assert run.loop is not None
+    compute = np.asarray(run.loop.latencies_ms[1:])
     return {"seconds": seconds, "ticks": result.steps, "outcome": result.outcome.value,
             "overruns": result.overruns, "stale_frames": result.stale_frames,
             "deadline_error_ms": {"p50": float(np.percentile(error, 50)),

@@ -7,11 +7,10 @@ command line's defaults, import nothing heavy. The procedures are in
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
-from navctl.hardware.errors import ConfigError
+from navctl.hardware.errors import ConfigError, InputFileError
 
 FORMAT = "navctl-calibration/1"
 
@@ -25,14 +24,25 @@ DEFAULT_DWELL_S = 1800.0
 
 def read_calibration(path: Path, kind: str) -> dict[str, Any]:
     """A calibration file of ``kind``; ConfigError for a missing, foreign or wrong file."""
+    from navctl.controller.inputs import parse_json, read_bytes
+
     try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"calibration file {str(path)!r} does not exist") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"calibration file {str(path)!r} cannot be read: {exc}") from None
+        data = parse_json(read_bytes(path, "calibration"), str(path))
+    except InputFileError as exc:
+        raise ConfigError(str(exc)) from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise ConfigError(f"{path}: not a navctl calibration file (format {FORMAT})")
     if data.get("kind") != kind:
         raise ConfigError(f"{path}: a {data.get('kind')} calibration, expected {kind}")
     return data
+
+
+def is_calibration_file(path: Path) -> bool:
+    """An existing navctl calibration file, of either kind (one that may be replaced)."""
+    for kind in ("propulsion", "orientation"):
+        try:
+            read_calibration(path, kind)
+        except ConfigError:
+            continue
+        return True
+    return False

@@ -25,7 +25,7 @@ from pydantic import (
 
 from navctl.controller.policy_files import check_strategy_name
 from navctl.hardware.calibration import PropulsionCalibration
-from navctl.hardware.errors import ConfigError
+from navctl.hardware.errors import ConfigError, InputFileError
 from navctl.hardware.illumination import OpticalCalibration
 from navctl.hardware.serial_port import SerialSettings
 from navctl.imaging import ImagingSettings
@@ -51,10 +51,13 @@ class SerialDeviceConfig(BaseModel):
     reply_terminator: str = Field("\r\n", min_length=1, max_length=4,
                                   description="ends every reply line")
 
-    def serial_settings(self) -> SerialSettings:
-        """The port's settings (only for a real device: ``port`` must be set)."""
-        assert self.port is not None
-        return SerialSettings(url=self.port, baudrate=self.baudrate, timeout_s=self.timeout_s,
+    def serial_settings(self, url: str | None = None) -> SerialSettings:
+        """The port's settings: on ``port``, or on ``url`` when given (the other instrument's
+        port, to switch off what answered there in this device's protocol)."""
+        where = url if url is not None else self.port
+        if where is None:
+            raise ConfigError("a simulated device has no serial port")
+        return SerialSettings(url=where, baudrate=self.baudrate, timeout_s=self.timeout_s,
                               write_timeout_s=self.write_timeout_s, retries=self.retries)
 
     @property
@@ -185,7 +188,9 @@ class RigConfig(BaseModel):
         if self.strategy.v_max_um_s > speed * (1 + 1e-9):
             raise ValueError(
                 f"strategy.v_max_um_s {self.strategy.v_max_um_s} exceeds what the calibration's "
-                f"maximum intensity gives ({speed:.4g} µm/s)")
+                f"maximum intensity gives ({speed:.4g} µm/s); lower strategy.v_max_um_s, or "
+                "raise calibration.max_intensity_w_mm2 or calibration.slope_um_s_per_w_mm2, or "
+                "lower calibration.threshold_w_mm2")
         if self.recording.frames == "roi" and \
                 self.recording.roi_size_px < self.imaging.roi_size_px + 4:
             raise ValueError(
@@ -265,17 +270,20 @@ def _merge(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
 
 def read_toml(path: Path) -> dict[str, Any]:
     """The TOML file as a dict; ConfigError for a missing, unreadable or malformed file."""
+    from navctl.controller.inputs import read_text
+
     try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
+        text = read_text(path, "config")
+    except InputFileError as exc:
         hint = (" (start from the example: cp rig.example.toml rig.toml)"
-                if path.name == "rig.toml" else "")
-        raise ConfigError(f"config file {str(path)!r} does not exist{hint}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"config file {str(path)!r} cannot be read: {exc}") from None
+                if path.name == "rig.toml" and "does not exist" in str(exc) else "")
+        raise ConfigError(f"{exc}{hint}") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"config file {str(path)!r} is nested too deeply") from None
 
 
 def load_config(path: Path | None = None, overrides: Mapping[str, Any] | None = None,

@@ -75,12 +75,50 @@ class Console:
         logging.getLogger().removeHandler(self.handler)
 
 
-def run_log(path: Path, console: Console | None = None) -> logging.Handler:
-    """Log every record from INFO up, tracebacks included, to ``path`` (a run's navctl.log);
-    the console then names it as the home of tracebacks."""
+class KeptRecords(logging.Handler):
+    """Keeps every record from INFO up in memory (at most ``capacity``, the oldest dropped)
+    until a run's log exists: the devices' "connected" lines come before the recording does.
+    """
+
+    def __init__(self, capacity: int = 10_000) -> None:
+        super().__init__(logging.INFO)
+        self.capacity = capacity
+        self.records: list[logging.LogRecord] = []
+        logging.getLogger().addHandler(self)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+        if len(self.records) > self.capacity:
+            del self.records[: len(self.records) - self.capacity]
+
+    def hand_to(self, handler: logging.Handler) -> None:
+        """Write what was kept to ``handler`` and keep no more."""
+        logging.getLogger().removeHandler(self)
+        for record in self.records:
+            if record.levelno >= handler.level:
+                handler.handle(record)
+        self.records.clear()
+
+    def close(self) -> None:
+        logging.getLogger().removeHandler(self)
+        self.records.clear()
+        super().close()
+
+
+def keep_records() -> KeptRecords:
+    """Start keeping log records until :func:`run_log` writes them out (or ``close``)."""
+    return KeptRecords()
+
+
+def run_log(path: Path, console: Console | None = None,
+            kept: KeptRecords | None = None) -> logging.Handler:
+    """Log every record from INFO up, tracebacks included, to ``path`` (a run's navctl.log),
+    starting with the ``kept`` ones; the console then names it as the home of tracebacks."""
     handler = logging.FileHandler(path)
     handler.setFormatter(_FULL)
     handler.setLevel(logging.INFO)
+    if kept is not None:
+        kept.hand_to(handler)
     logging.getLogger().addHandler(handler)
     if console is not None:
         console.one_line.traceback_file = path

@@ -10,8 +10,16 @@ checks start at once.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
+import stat
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from navctl.hardware.errors import ConfigError
@@ -40,3 +48,54 @@ def json_safe(obj: Any) -> Any:
 def print_json(obj: Any) -> None:
     """One JSON object on one line of stdout (NaN becomes null)."""
     print(json.dumps(json_safe(obj), separators=(", ", ": ")), flush=True)
+
+
+def check_output_file(path: Path, flag: str, is_ours: Callable[[Path], bool],
+                      kind: str, force: bool = False) -> None:
+    """Refuse, before any work, an output path that cannot take the result: a folder, a
+    folder that does not exist or cannot be written, anything but a regular file, or an
+    existing file that is not a ``kind`` (unless ``force``). UsageError naming ``flag``."""
+    if path.is_dir():
+        raise UsageError(f"{flag} {str(path)!r}: a folder; name a file")
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise UsageError(f"{flag} {str(path)!r}: the folder {str(folder)!r} does not exist")
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        raise UsageError(f"{flag} {str(path)!r}: cannot write in {str(folder)!r} "
+                         f"({exc.strerror or exc})") from None
+    if os.path.lexists(path):
+        mode = os.lstat(path).st_mode
+        if not stat.S_ISREG(mode):
+            raise UsageError(f"{flag} {str(path)!r}: not a regular file (a device, link, FIFO "
+                             "or socket); navctl replaces only a regular file")
+        if not force and not is_ours(path):
+            raise UsageError(f"{flag} {str(path)!r}: the file exists and is not a {kind}; "
+                             "name another file, or add --force to replace it")
+
+
+def write_result(path: Path, text: str, what: str) -> Path:
+    """Write ``text`` to ``path`` whole or not at all (a temporary file, then a rename). If
+    that fails (a full disk, a folder gone), write it to the working directory, else to the
+    temporary directory, and say where on stderr: a result that took hours is never lost.
+    Returns where it is."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    for where in (path, Path.cwd() / f"{path.stem}-{stamp}{path.suffix}",
+                  Path(tempfile.gettempdir()) / f"{path.stem}-{stamp}{path.suffix}"):
+        tmp = where.with_name(f".{where.name}.tmp")
+        try:
+            tmp.write_text(text)
+            os.replace(tmp, where)
+        except OSError as exc:
+            print(f"navctl: warning: could not write the {what} to {str(where)!r} "
+                  f"({exc.strerror or exc})", file=sys.stderr)
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            continue
+        if where != path:
+            print(f"navctl: warning: the {what} is in {str(where)!r} instead", file=sys.stderr)
+        return where
+    raise OSError(f"the {what} could not be written anywhere")
+

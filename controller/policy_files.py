@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from navctl.hardware.errors import ConfigError
+from navctl.hardware.errors import ConfigError, InputFileError
 
 if TYPE_CHECKING:
     from navctl.strategies.policy import Policy, PolicyTable
@@ -32,6 +32,12 @@ def check_strategy_name(name: str) -> str:
         return name
     raise ValueError(f"unknown strategy {name!r}; choose one of: {', '.join(NAMES)}, "
                      "policy:NAME (shipped) or policy:FILE.json")
+
+
+def uses_alpha0(name: str) -> bool:
+    """Whether the strategy called ``name`` uses alpha0 (a policy table does not: its cones
+    are in the table)."""
+    return not name.startswith(PREFIX) and name not in ("off", "always-on")
 
 
 def shipped_folder() -> Path:
@@ -57,27 +63,22 @@ def is_path(spec: str) -> bool:
 def read_policy(spec: str) -> PolicyTable:
     """The table ``spec`` names (``NAME`` or ``PATH``, without the ``policy:`` prefix);
     ConfigError in one line for a missing, unreadable or invalid table."""
+    from navctl.controller.inputs import parse_json, read_bytes
     from navctl.strategies.policy import PolicyTable
 
     if is_path(spec):
-        source = spec
-        try:
-            text = Path(spec).read_text()
-        except FileNotFoundError:
-            raise ConfigError(f"policy file {spec!r} does not exist") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"policy file {spec!r} cannot be read: {exc}") from None
+        source, path = f"policy file {spec!r}", Path(spec)
     else:
         names = shipped_names()
         if spec not in names:
             raise ConfigError(f"unknown shipped policy {spec!r}; shipped: "
                               f"{', '.join(names) or 'none'} (or give a path: policy:FILE.json)")
-        source = f"shipped policy {spec!r}"
-        text = (shipped_folder() / f"{spec}.json").read_text()
+        source, path = f"shipped policy {spec!r}", shipped_folder() / f"{spec}.json"
     try:
-        return PolicyTable.from_mapping(json.loads(text))
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{source}: not JSON ({exc})") from None
+        data = parse_json(read_bytes(path, "policy", "policy file"), source)
+        return PolicyTable.from_mapping(data)
+    except InputFileError as exc:
+        raise ConfigError(str(exc)) from None
     except ValueError as exc:
         raise ConfigError(f"{source}: not a navctl-policy/1 table: {exc}") from None
 
@@ -110,12 +111,26 @@ def resolve_strategy(name: str, recorded: Mapping[str, Any] | None = None) -> St
     return Policy(name, table)
 
 
-def write_policy(path: Path, table: PolicyTable) -> None:
-    """Write ``table`` to ``path`` whole or not at all (a temporary file, then a rename)."""
+def policy_text(table: PolicyTable) -> str:
+    """The table as the file navctl writes: readable, with the cells compact on one line."""
     mapping = table.to_mapping()
     cells = json.dumps(mapping.pop("speed_fraction"), separators=(",", ":"))
-    text = json.dumps(mapping, indent=1)  # readable, with the cells compact on one line
-    text = text[:text.rindex("}")].rstrip() + f',\n "speed_fraction": {cells}\n}}\n'
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    text = json.dumps(mapping, indent=1)
+    return text[:text.rindex("}")].rstrip() + f',\n "speed_fraction": {cells}\n}}\n'
+
+
+def write_policy(path: Path, table: PolicyTable) -> Path:
+    """Write ``table`` to ``path`` whole or not at all; if that fails, somewhere it can be
+    found, said on stderr (:func:`~navctl.controller.output.write_result`). Where it is."""
+    from navctl.controller.output import write_result
+
+    return write_result(path, policy_text(table), "policy table")
+
+
+def is_policy_file(path: Path) -> bool:
+    """An existing file that is a navctl-policy/1 table (one that may be replaced)."""
+    try:
+        read_policy(str(path) if is_path(str(path)) else f"./{path}")
+    except ConfigError:
+        return False
+    return True

@@ -158,41 +158,54 @@ class Illumination:
             self.before_change()
 
     def safe_off(self) -> SafeOffReport:
-        """AOD RF off, laser off, both read back and logged; every step guarded on its own."""
-        report = SafeOffReport()
+        """AOD RF off, laser off, both read back and logged (:func:`safe_off`)."""
         self.armed = False
         self.intensity_w_mm2 = 0.0
         self._changing()
-        steps: list[tuple[str, Callable[[], object]]] = [
-            ("AOD RF off", lambda: self.deflector.set_rf(False)),
-            ("laser emission off", lambda: self.laser.set_emission(False)),
-        ]
-        for what, action in steps:
-            try:
-                action()
-            except (HardwareError, ValueError) as exc:
-                report.errors.append(f"{what}: {exc}")
-                log.warning("safe-off: %s failed: %s", what, exc, exc_info=True)
         self._rf_on = None
+        return safe_off(self.laser, self.deflector)
+
+
+def safe_off(laser: Laser | None, deflector: Deflector | None,
+             unconfirmed_level: int = logging.ERROR) -> SafeOffReport:
+    """The safe-off sequence: AOD RF off on every channel, laser emission off, then both read
+    back and logged; every step guarded on its own, so one failing does not skip the next. A
+    device that is None was never opened: its state is unknown (None in the report).
+    ``unconfirmed_level``: the log level of the line that says the light is not confirmed
+    off (lower it when the caller reports that itself, as a failed start does)."""
+    report = SafeOffReport()
+    steps: list[tuple[str, Callable[[], object]]] = []
+    if deflector is not None:
+        steps.append(("AOD RF off", lambda: deflector.set_rf(False)))
+    if laser is not None:
+        steps.append(("laser emission off", lambda: laser.set_emission(False)))
+    for what, action in steps:
         try:
-            rf_off = not any(s.on for s in self.deflector.status().values())
-            report.aod_rf_off = rf_off if self.deflector.replies_trusted else None
+            action()
+        except (HardwareError, ValueError) as exc:
+            report.errors.append(f"{what}: {exc}")
+            log.warning("safe-off: %s failed: %s", what, exc, exc_info=True)
+    if deflector is not None:
+        try:
+            rf_off = not any(s.on for s in deflector.status().values())
+            report.aod_rf_off = rf_off if deflector.replies_trusted else None
         except (HardwareError, ValueError) as exc:
             report.errors.append(f"AOD read-back: {exc}")
             log.warning("safe-off: reading the AOD back failed: %s", exc, exc_info=True)
+    if laser is not None:
         try:
-            laser_off = not self.laser.emission()
-            report.laser_off = laser_off if self.laser.replies_trusted else None
+            laser_off = not laser.emission()
+            report.laser_off = laser_off if laser.replies_trusted else None
         except (HardwareError, ValueError) as exc:
             report.errors.append(f"laser read-back: {exc}")
             log.warning("safe-off: reading the laser back failed: %s", exc, exc_info=True)
-        for name, device in (("AOD", self.deflector), ("laser", self.laser)):
-            if not device.replies_trusted:
-                report.errors.append(f"{name}: replies timed out or out of step earlier; "
-                                     "its read-back is not a confirmation")
-        # the one line the operator sees about the light when it is not confirmed off; the
-        # failed steps above are in the run's log, with their tracebacks
-        level = logging.INFO if report.confirmed else logging.ERROR
-        log.log(level, "safe-off: AOD RF off %s, laser off %s%s", report.aod_rf_off,
-                report.laser_off, f" ({'; '.join(report.errors)})" if report.errors else "")
-        return report
+    for name, device in (("AOD", deflector), ("laser", laser)):
+        if device is not None and not device.replies_trusted:
+            report.errors.append(f"{name}: replies timed out or out of step earlier; "
+                                 "its read-back is not a confirmation")
+    # the one line the operator sees about the light when it is not confirmed off; the
+    # failed steps above are in the run's log, with their tracebacks
+    level = logging.INFO if report.confirmed else unconfirmed_level
+    log.log(level, "safe-off: AOD RF off %s, laser off %s%s", report.aod_rf_off,
+            report.laser_off, f" ({'; '.join(report.errors)})" if report.errors else "")
+    return report

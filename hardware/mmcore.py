@@ -75,6 +75,7 @@ class MMCoreCamera(OpensOnEnter):
         try:
             core.loadSystemConfiguration(str(self.config_path))
         except Exception as exc:  # pymmcore raises its own kinds; say which file, and why
+            _release(core)  # what loaded before the bad line, now, not at interpreter exit
             raise ConfigError(f"camera mmcore:{self.config_path}: the Micro-Manager "
                               f"configuration does not load ({str(exc).splitlines()[0]}); "
                               "C++ adapters need Micro-Manager: mmcore install, or "
@@ -89,8 +90,10 @@ class MMCoreCamera(OpensOnEnter):
                 core.setExposure(self.exposure_ms)
             size = float(core.getPixelSizeUm())
         except ConfigError:
+            _release(core)
             raise
         except Exception as exc:
+            _release(core)
             raise ConfigError(f"camera mmcore:{self.config_path}: {exc}") from None
         self.pixel_size_um = size if size > 0 else None
         self.core = core
@@ -141,9 +144,24 @@ class MMCoreCamera(OpensOnEnter):
         if self.core is None:
             return
         core, self.core = self.core, None
-        try:
-            if core.isSequenceRunning():
-                core.stopSequenceAcquisition()
-            core.unloadAllDevices()
-        except Exception as exc:
-            log.warning("Micro-Manager camera: closing failed: %s", exc, exc_info=True)
+        _release(core)
+
+
+def _release(core: Any) -> None:
+    """Stop a core's acquisition, unload its devices and unregister its callback relay. A
+    core left with its relay registered keeps a C++ callback thread that calls into Python;
+    at interpreter exit that thread can abort the process ("FATAL: exception not
+    rethrown"), so every core is released explicitly, never left to the garbage collector."""
+    try:
+        if core.isSequenceRunning():
+            core.stopSequenceAcquisition()
+        core.unloadAllDevices()
+    except Exception as exc:
+        log.warning("Micro-Manager: unloading the devices failed: %s", exc, exc_info=True)
+    try:
+        import pymmcore
+
+        pymmcore.CMMCore.registerCallback(core, None)
+    except Exception as exc:
+        log.warning("Micro-Manager: unregistering the callbacks failed: %s", exc,
+                    exc_info=True)

@@ -118,15 +118,16 @@ class PolicyTable:
         if not isinstance(axes, Sequence) or isinstance(axes, str) or not all(
                 isinstance(a, Mapping) and "feature" in a and "edges" in a for a in axes):
             raise ValueError('axes must be a list of {"feature": F, "edges": [...]} objects')
-        try:
-            edges = tuple(tuple(float(e) for e in a["edges"]) for a in axes)
-        except (TypeError, ValueError):
-            raise ValueError("edges must be lists of numbers") from None
-        try:
-            values = np.asarray(data.get("speed_fraction"), dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError("speed_fraction must be nested lists of numbers, one per "
-                             "cell") from None
+        if not 1 <= len(axes) <= MAX_AXES:
+            raise ValueError(f"a policy table has 1 to {MAX_AXES} axes, got {len(axes)}")
+        edges = tuple(_numbers(a["edges"], f"axis {k}: edges") for k, a in enumerate(axes))
+        shape = tuple(len(e) - 1 for e in edges)
+        if any(n < 1 for n in shape):
+            raise ValueError("every axis needs at least 2 edges (one bin)")
+        if math.prod(shape) > MAX_CELLS:
+            raise ValueError(f"a table of {math.prod(shape)} cells is too large (at most "
+                             f"{MAX_CELLS})")
+        values = np.array(_cells(data.get("speed_fraction"), shape), np.float64).reshape(shape)
         trained = data.get("trained", {})
         return cls(name=str(data.get("name", "")), features=tuple(str(a["feature"]) for a in axes),
                    edges=edges, speed_fraction=values,
@@ -243,3 +244,41 @@ class Policy:
         v = [self.speed_one(a, b, c, d, params) for a, b, c, d in zip(r_, p_, r0_, rt_,
                                                                      strict=True)]
         return np.array(v, np.float64).reshape(parts[0].shape[:-1])
+
+
+def _number(value: Any, what: str) -> float:
+    """A JSON number as a float: not a string, not a boolean, finite."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{what} must be numbers, got {str(value)[:40]!r}")
+    try:
+        number = float(value)
+    except OverflowError:
+        raise ValueError(f"{what} must be finite numbers, got one of "
+                         f"{len(str(value))} digits") from None
+    if not math.isfinite(number):
+        raise ValueError(f"{what} must be finite numbers, got {value!r}")
+    return number
+
+
+def _numbers(value: Any, what: str) -> tuple[float, ...]:
+    if not isinstance(value, list):
+        raise ValueError(f"{what} must be a list of numbers, got {type(value).__name__}")
+    return tuple(_number(v, what) for v in value)
+
+
+def _cells(value: Any, shape: tuple[int, ...]) -> list[float]:
+    """The values of nested lists of ``shape`` (validated level by level, iteratively: no
+    recursion, whatever the nesting), flattened row-major."""
+    level: list[Any] = [value]
+    for depth, n in enumerate(shape):
+        nxt: list[Any] = []
+        for item in level:
+            if not isinstance(item, list) or len(item) != n:
+                found = f"a list of {len(item)}" if isinstance(item, list) else \
+                    type(item).__name__
+                raise ValueError(f"speed_fraction must be nested lists of shape "
+                                 f"{list(shape)} (one value per bin), got {found} at depth "
+                                 f"{depth}")
+            nxt.extend(item)
+        level = nxt
+    return [_number(v, "speed_fraction values") for v in level]

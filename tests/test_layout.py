@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("controller", "hardware", "imaging", "strategies", "sim_camera")
 SHARED = {"controller", "controller.config", "controller.merit", "controller.output",
           "controller.logs", "controller.progress", "controller.calibration_files",
-          "controller.policy_files"}
+          "controller.policy_files", "controller.signals", "controller.inputs"}
 #: Which rooms a room may import, besides its own (README, Layout). Keys are module prefixes.
 ALLOWED = {
     "strategies": set(),

@@ -8,6 +8,7 @@ import sys
 
 from pydantic import ValidationError
 
+from navctl.controller import signals
 from navctl.controller.config import describe
 from navctl.controller.output import EXIT_OK, UsageError, print_json
 from navctl.hardware.files import iter_frames, recording_info
@@ -52,6 +53,7 @@ def main(args: argparse.Namespace) -> int:
     if said:  # say what the file told, once
         print(f"navctl: {'; '.join(said)}", file=sys.stderr)
     for index, frame in enumerate(iter_frames(args.path)):
+        signals.check()  # a safe point: a long video stops at once on Ctrl-C
         detection = tracker.update(frame) if tracker else analyze(frame, settings)
         if args.json:
             row = {"frame": index} | detection.as_dict()

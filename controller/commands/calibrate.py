@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
 import sys
 from pathlib import Path
@@ -11,9 +10,10 @@ from typing import Any
 
 import numpy as np
 
+from navctl.controller import signals
+from navctl.controller.calibration_files import is_calibration_file
 from navctl.controller.commands.config import resolve
-from navctl.controller.live.rig_factory import StartFailed, build_rig
-from navctl.controller.live.signals import SignalGuard
+from navctl.controller.live.rig import StartFailed, open_rig
 from navctl.controller.offline.calibrate import (
     fit_levels,
     measure_levels,
@@ -23,7 +23,7 @@ from navctl.controller.offline.calibrate import (
     write_propulsion,
 )
 from navctl.controller.offline.replay import is_run_dir
-from navctl.controller.output import EXIT_OK, print_json
+from navctl.controller.output import EXIT_OK, check_output_file, print_json
 from navctl.controller.progress import Progress
 from navctl.hardware.errors import InputFileError
 from navctl.hardware.files import iter_frames, video_fps
@@ -33,6 +33,9 @@ from navctl.imaging import Tracker
 def propulsion(args: argparse.Namespace) -> int:
     intensities = args.intensities
     config = resolve(args)
+    out = Path(args.out)  # checked before hours at the rig, not after them
+    check_output_file(out, "--out", is_calibration_file, "navctl calibration file",
+                      args.force)
     if config.simulated_camera and config.sim.start_px is None:  # the middle of the field:
         width, height = config.sim.width_px, config.sim.height_px  # room to move for hours
         config = config.model_copy(update={"sim": config.sim.model_copy(
@@ -41,33 +44,27 @@ def propulsion(args: argparse.Namespace) -> int:
     if top > config.calibration.max_intensity_w_mm2:  # let the rig's own limit decide
         config = config.model_copy(update={"calibration": config.calibration.model_copy(
             update={"max_intensity_w_mm2": top})})
-    with contextlib.ExitStack() as stack:
-        guard = getattr(args, "guard", None) or stack.enter_context(SignalGuard())
-        try:
-            rig = build_rig(config, guard)
-        except StartFailed as failed:  # every device opened was switched off and released
-            raise failed.cause from None
-        try:
-            rig.camera.open()
+    rig = open_rig(config, getattr(args, "guard", None))
+    try:
+        with rig:
+            assert rig.camera is not None and rig.illumination is not None
             rig.illumination.arm()
             levels = measure_levels(
                 rig.camera, rig.illumination, Tracker(config.imaging_settings()), intensities,
-                args.dwell, config.loop.period_s, config.camera.pixel_size_um,
-                config.loop.in_plane_p_px, rig.clock, rig.sleep,
+                args.dwell, config.loop.period_s, rig.pixel_size_um,
+                config.loop.in_plane_p_px, rig.clock, rig.wait,
                 progress=Progress("calibrate: levels"))
-        finally:
-            guard.shielded = True
-            report = rig.illumination.safe_off()
-            rig.camera.close()
-            rig.close()
+    except StartFailed as failed:  # every device opened was switched off and released
+        raise failed.cause from None
+    report = rig.safe_off
+    assert report is not None
     for lv in levels:  # the operator hears of a level that went wrong, whatever comes next
         if lv.note():
             print(f"navctl: warning: level {lv.intensity_w_mm2:g} W/mm²: {lv.note()}"
                   f"{'' if lv.usable else ' (not used in the fit)'}", file=sys.stderr)
     fit = fit_levels(levels)  # CalibrationError (exit 1) with too few usable levels
-    out = Path(args.out)
-    write_propulsion(fit, out, rig="simulated" if config.all_simulated_devices else "rig",
-                     dwell_s=args.dwell)
+    out = write_propulsion(fit, out, rig="simulated" if config.all_simulated_devices else
+                           "rig", dwell_s=args.dwell)
     summary = {
         "threshold_w_mm2": fit.threshold_w_mm2, "threshold_se_w_mm2": fit.threshold_se_w_mm2,
         "slope_um_s_per_w_mm2": fit.slope_um_s_per_w_mm2,
@@ -96,14 +93,15 @@ def propulsion(args: argparse.Namespace) -> int:
 
 def orientation(args: argparse.Namespace) -> int:
     path = Path(args.path)
+    check_output_file(Path(args.out), "--out", is_calibration_file, "navctl calibration file",
+                      args.force)
     try:
         result = _orientation_of(path, args)
     except InputFileError:
         raise
     except ValueError as exc:  # too few frames, no orientation to calibrate...
         raise InputFileError(f"{path}: {exc}") from None
-    out = Path(args.out)
-    write_orientation(result, out, rig="unknown", source=str(path))
+    out = write_orientation(result, Path(args.out), rig="unknown", source=str(path))
     summary: dict[str, Any] = {
         "in_plane_p_px": result["in_plane_p_px"],
         "speed_vs_p": {k: result["speed_vs_p"][k] for k in ("slope_um_s", "intercept_um_s")},
@@ -131,6 +129,7 @@ def _orientation_of(path: Path, args: argparse.Namespace) -> dict[str, Any]:
     tracker = Tracker(config.imaging_settings())
     rows: list[tuple[float, ...]] = []
     for frame in iter_frames(path):
+        signals.check()  # a safe point
         d = tracker.update(frame)
         rows.append((d.x_px * pixel, d.y_px * pixel, d.px_px, d.py_px) if d.found
                     else (math.nan,) * 4)

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from importlib import import_module
 from typing import Any, NoReturn
 
-from navctl.controller.live.signals import RunAborted, SignalGuard
+from navctl.controller import signals
 from navctl.controller.logs import Console, write_traceback
 from navctl.controller.output import (
     EXIT_FAILED,
@@ -30,6 +30,7 @@ from navctl.controller.output import (
     UsageError,
 )
 from navctl.controller.policy_files import check_strategy_name
+from navctl.controller.signals import RunAborted, SignalGuard
 from navctl.hardware.errors import (
     ConfigError,
     HardwareError,
@@ -203,7 +204,10 @@ def _add_optimize(sub: Any) -> None:
                    "OnOff 63 written in the family)")
     p.add_argument("--name", metavar="NAME", help="the table's name (default: from the file)")
     p.add_argument("--out", metavar="FILE", default="policy.json",
-                   help="the policy file to write (default ./policy.json)")
+                   help="the policy file to write (default ./policy.json); an existing file "
+                   "is replaced only if it is a policy table")
+    p.add_argument("--force", action="store_true",
+                   help="replace --out even if it is not a policy table")
     _add_study_flags(p)
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
     p.set_defaults(command="navctl.controller.commands.studies:optimize")
@@ -357,6 +361,8 @@ def _add_calibrate(sub: Any) -> None:
                       help=f"time at each level, after 5 s to settle (default {DEFAULT_DWELL_S:g})")
     prop.add_argument("--out", metavar="FILE", default="propulsion-calibration.json",
                       help="the calibration file to write (default ./propulsion-calibration.json)")
+    prop.add_argument("--force", action="store_true",
+                      help="replace --out even if it is not a navctl calibration file")
     _add_run_flags(prop, for_run=False, steering=False)
     prop.add_argument("--json", action="store_true", help="print one JSON object")
     prop.set_defaults(command="navctl.controller.commands.calibrate:propulsion")
@@ -369,7 +375,11 @@ def _add_calibrate(sub: Any) -> None:
     orient.add_argument("--pixel-size-um", type=positive, metavar="X")
     orient.add_argument("--period", type=positive_seconds, metavar="S")
     orient.add_argument("--config", metavar="FILE")
-    orient.add_argument("--out", metavar="FILE", default="orientation-calibration.json")
+    orient.add_argument("--out", metavar="FILE", default="orientation-calibration.json",
+                        help="the calibration file to write (default "
+                        "./orientation-calibration.json)")
+    orient.add_argument("--force", action="store_true",
+                        help="replace --out even if it is not a navctl calibration file")
     orient.add_argument("--json", action="store_true", help="print one JSON object")
     orient.set_defaults(command="navctl.controller.commands.calibrate:orientation")
 
@@ -465,6 +475,7 @@ def _main(args_list: list[str], guard: SignalGuard) -> int:
                 "-h", "--help", "--version"):
             args_list.insert(0, "run")
         args = parser.parse_args(args_list)
+        signals.check()  # a safe point: a signal during the imports and the parsing
         if not hasattr(args, "command"):
             parser.print_help()
             return EXIT_OK
@@ -472,7 +483,6 @@ def _main(args_list: list[str], guard: SignalGuard) -> int:
         module, function = args.command.split(":")
         return int(getattr(import_module(module), function)(args))
     except RunAborted as exc:  # outside a run (a run turns it into its outcome)
-        guard.shielded = True
         print(f"navctl: interrupted by {exc}", file=sys.stderr)
         return EXIT_SIGTERM if exc.signum == signal.SIGTERM else EXIT_SIGINT
     except BrokenPipeError:  # the reader went away (navctl analyze ... | head): stop quietly

@@ -12,10 +12,13 @@ from typing import Any
 
 from navctl.controller.commands.analyze import imaging_overrides, settings_from
 from navctl.controller.config import load_config
-from navctl.controller.live.recording import prepare_root, read_json_object, read_steps
+from navctl.controller.inputs import read_json_object
+from navctl.controller.live.recording import prepare_root, read_steps
+from navctl.controller.live.steps import ParticleStep
 from navctl.controller.offline import plots
 from navctl.controller.offline.replay import ReplayResult, is_run_dir, replay_file, replay_run
 from navctl.controller.output import EXIT_OK, print_json
+from navctl.controller.policy_files import uses_alpha0
 from navctl.hardware.errors import InputFileError
 from navctl.hardware.files import recording_info
 from navctl.imaging import ImagingSettings
@@ -139,8 +142,10 @@ def _plot_run(run_dir: Path, out: Path) -> list[Path]:
     if not steps:
         raise InputFileError(f"{run_dir}: the run has no readable steps ({len(bad)} damaged "
                              "line(s) in steps.jsonl)")
-    seen = [s for s in steps if isinstance(s.get("x_um"), float | int)
-            and isinstance(s.get("y_um"), float | int)]
+    seen = [s.particle for s in steps if s.particle.x_um is not None
+            and s.particle.y_um is not None]
+    seen_t = [s.t_s for s in steps if s.particle.x_um is not None
+              and s.particle.y_um is not None]
     start: dict[str, Any] = header["start"] if isinstance(header.get("start"), dict) else {}
     try:
         name = str(header["config"]["strategy"]["name"])
@@ -148,23 +153,23 @@ def _plot_run(run_dir: Path, out: Path) -> list[Path]:
         diameter = float(header["config"]["target"]["diameter_um"])
     except (KeyError, TypeError, ValueError):
         raise InputFileError(f"{run_dir / 'run.json'}: not a navctl run header") from None
-    uses_alpha0 = name not in ("off", "always-on")
-    strategy = f"{name} {alpha0:g}°" if uses_alpha0 else name
+    strategy = f"{name} {alpha0:g}°" if uses_alpha0(name) else name
     target = start.get("target_um")
     summary = _summary_of(run_dir / "summary.json")
     caption = (f"{strategy}; {summary.get('outcome', 'no summary (the run did not end)')}: "
                + _figures_text(summary))
     return [
-        plots.trajectory([s["x_um"] for s in seen], [s["y_um"] for s in seen],
-                         out / "trajectory.png", t_s=[s["t_s"] for s in seen],
+        plots.trajectory([p.x_um for p in seen], [p.y_um for p in seen],  # type: ignore[misc]
+                         out / "trajectory.png", t_s=seen_t,
                          start_um=start.get("r0_um"), target_um=target,
                          target_diameter_um=diameter, title=f"{strategy}: {run_dir.name}",
                          caption=caption),
-        plots.decisions([s["t_s"] for s in steps],
-                        [s.get("distance_um", math.nan) for s in steps],
-                        [_angle_to_target(s, target) for s in steps],
-                        [s["intensity_w_mm2"] > 0 for s in steps], out / "decisions.png",
-                        alpha0_deg=alpha0 if uses_alpha0 else None,
+        plots.decisions([s.t_s for s in steps],
+                        [s.particle.distance_um if s.particle.distance_um is not None
+                         else math.nan for s in steps],
+                        [_angle_to_target(s.particle, target) for s in steps],
+                        [s.intensity_w_mm2 > 0 for s in steps], out / "decisions.png",
+                        alpha0_deg=alpha0 if uses_alpha0(name) else None,
                         title=f"{strategy}: {run_dir.name}"),
     ]
 
@@ -185,10 +190,10 @@ def _figures_text(summary: Mapping[str, Any]) -> str:
             f"S {num('S_um', 'µm', 1)}")
 
 
-def _angle_to_target(step: Mapping[str, Any], target: Sequence[float] | None) -> float:
+def _angle_to_target(particle: ParticleStep, target: Sequence[float] | None) -> float:
     """The angle (°) between p and the direction from the particle to the target, or NaN."""
-    values = [step.get(k) for k in ("p_x", "p_y", "x_um", "y_um")]
-    if target is None or not all(isinstance(v, float | int) for v in values):
+    values = (particle.p_x, particle.p_y, particle.x_um, particle.y_um)
+    if target is None or any(v is None for v in values):
         return math.nan
     px, py, x, y = (float(v) for v in values)  # type: ignore[arg-type]
     return math.degrees(float(angle(px, py, target[0] - x, target[1] - y)))  # the laws' own

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import logging
 import math
 import signal
@@ -12,13 +11,14 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from navctl.controller import logs
 from navctl.controller.commands.config import resolve
 from navctl.controller.config import RigConfig
-from navctl.controller.live.loop import ControlLoop, RunResult, RunState
+from navctl.controller.live.control import LiveControl
+from navctl.controller.live.events import Subscriber
+from navctl.controller.live.loop import RunResult, RunState
 from navctl.controller.live.recording import prepare_root
-from navctl.controller.live.rig_factory import StartFailed, build_loop, build_rig
-from navctl.controller.live.signals import RunAborted, SignalGuard
+from navctl.controller.live.session import LiveRun
+from navctl.controller.live.steps import Step
 from navctl.controller.output import (
     EXIT_FAILED,
     EXIT_OK,
@@ -27,13 +27,16 @@ from navctl.controller.output import (
     EXIT_USAGE,
     print_json,
 )
-from navctl.hardware.errors import ConfigError, InputFileError, PortError
+from navctl.controller.policy_files import uses_alpha0
+from navctl.hardware.errors import ConfigError
 
 log = logging.getLogger("navctl")
 
 
-class StatusLine:
+class StatusLine(Subscriber):
     """A live status line on stderr: a terminal gets it rewritten, a log one line a minute."""
+
+    name = "the status line"
 
     def __init__(self, stream: TextIO | None = None, clock: Any = time.monotonic) -> None:
         self.stream = stream if stream is not None else sys.stderr
@@ -42,20 +45,21 @@ class StatusLine:
         self.interval_s = 0.25 if self.live else 60.0
         self._next = clock() + (0.0 if self.live else 5.0)
 
-    def __call__(self, step: dict[str, Any]) -> None:
+    def on_step(self, step: Step, image: Any) -> None:
         now = self.clock()
         if now < self._next:
             return
         self._next = now + self.interval_s
-        distance = step.get("distance_um")
-        text = (f"{step['t_s']:8.1f} s  d {distance:6.1f} µm  " if distance is not None
-                else f"{step['t_s']:8.1f} s  d     -  µm  ")
-        text += (f"v {step['v_um_s']:.3f} µm/s  I {step['intensity_w_mm2']:.3f} W/mm²  "
-                 f"{step['compute_ms']:.1f} ms  {step['note'] or 'running'}")
+        particle = step.particle
+        distance = particle.distance_um
+        text = (f"{step.t_s:8.1f} s  d {distance:6.1f} µm  " if distance is not None
+                else f"{step.t_s:8.1f} s  d     -  µm  ")
+        text += (f"v {particle.v_um_s:.3f} µm/s  I {step.intensity_w_mm2:.3f} W/mm²  "
+                 f"{step.compute_ms:.1f} ms  {particle.note or 'running'}")
         print(("\r" + text.ljust(90)) if self.live else text, end="" if self.live else "\n",
               file=self.stream, flush=True)
 
-    def finish(self) -> None:
+    def on_end(self, summary: dict[str, Any]) -> None:
         if self.live:
             print(file=self.stream)
 
@@ -69,8 +73,7 @@ def summary_table(result: RunResult, config: RigConfig) -> str:
     safe = result.safe_off
     rows = [
         ("strategy", config.strategy.name + (f" (alpha0 {config.strategy.alpha0_deg:g}°)"
-                                             if config.strategy.name not in ("off", "always-on")
-                                             else "")),
+                                             if uses_alpha0(config.strategy.name) else "")),
         ("outcome", f"{result.outcome.value}: {result.reason}"),
         ("time to target T", num(result.time_to_target_s, 1, "s")),
         ("path deviation D", num(result.deviation_um, 2, "µm")),
@@ -98,14 +101,19 @@ def main(args: argparse.Namespace) -> int:
         raise ConfigError("--pick-target needs --view [HOST:]PORT: the target is picked there")
     if view_at is not None:  # someone watches: the run keeps real time
         config = config.model_copy(update={"realtime": True})
-    with contextlib.ExitStack() as stack:
-        guard = getattr(args, "guard", None) or stack.enter_context(SignalGuard())
-        live = Live(view_at, getattr(args, "pick_target", False)) if view_at else None
-        try:
-            result = _run(config, record, guard, getattr(args, "console", None), live)
-        finally:
-            if live is not None:
-                live.close()
+    live = Live(view_at, getattr(args, "pick_target", False)) if view_at is not None else None
+    try:
+        subscribers: list[Subscriber] = [StatusLine()]
+        if live is not None:
+            subscribers.append(live.server)
+        run = LiveRun(config, guard=getattr(args, "guard", None), record_root=record,
+                      subscribers=subscribers, control=live.control if live else None,
+                      pick_target=live.pick_target if live else False,
+                      console=getattr(args, "console", None))
+        result = run.execute()
+    finally:
+        if live is not None:
+            live.close()
     if result.usage_error is not None:  # bad input found only once the run began: one line
         print(f"navctl: error: {result.usage_error}", file=sys.stderr)
         if result.safe_off is not None and not result.safe_off.confirmed:
@@ -120,18 +128,15 @@ def main(args: argparse.Namespace) -> int:
 
 class Live:
     """The live view of a run: its server (started at once, so the page can be opened while
-    the devices come up) and the control it hands the loop."""
+    the devices come up; a subscriber of the run) and the control it hands the loop."""
 
     def __init__(self, address: str, pick_target: bool) -> None:
-        from navctl.controller.live.control import LiveControl
         from navctl.controller.view.server import ViewServer, is_loopback, parse_address
 
         host, port = parse_address(address)
         self.control = LiveControl()
         self.pick_target = pick_target
-        self.loop: ControlLoop | None = None
-        self.server = ViewServer(host, port, self.control, self._state, self._info,
-                                 self._field)
+        self.server = ViewServer(host, port, self.control)
         self.server.start()
         if not is_loopback(host):
             print(f"navctl: warning: the live view listens on {host}, not only on this "
@@ -139,68 +144,10 @@ class Live:
                   "or set its target", file=sys.stderr)
         print(f"view: {self.server.url}", file=sys.stderr, flush=True)
 
-    def _state(self) -> str:
-        return self.loop.state.value if self.loop is not None else "idle"
-
-    def _info(self) -> dict[str, Any]:
-        if self.loop is None:
-            return {"pixel_size_um": 1.0, "waypoints_um": []}
-        return self.loop.view_info()
-
-    def _field(self) -> tuple[float, float] | None:
-        loop = self.loop
-        return loop.field_um() if loop is not None and loop.frame_shape is not None else None
-
-    def attach(self, loop: ControlLoop) -> dict[str, Any]:
-        self.loop = loop
-        return {"control": self.control, "publish": self.server.publish,
-                "pick_target": self.pick_target}
-
-    def close(self, result: RunResult | None = None) -> None:
-        if result is not None:
-            self.server.finish(result.summary())
-            self.server.stop(linger_s=0.5)  # the page fetches the summary, keeps the frame
-        else:
-            self.server.stop()
-
-
-def _run(config: RigConfig, record: Path | None, guard: SignalGuard,
-         console: logs.Console | None, live: Live | None = None) -> RunResult:
-    """Bring the rig up and run the loop; a start that fails becomes a result too (with what
-    the release of the devices read back), except for bad input, which is raised."""
-    try:
-        rig = build_rig(config, guard)
-    except StartFailed as failed:
-        cause = failed.cause
-        if isinstance(cause, ConfigError | InputFileError | PortError):
-            raise cause from None  # exit 2; every device opened was switched off and released
-        if isinstance(cause, RunAborted):
-            return RunResult(RunState.ABORTED, f"stopped by {cause} while starting",
-                             safe_off=failed.report, signal=cause.signum)
-        return RunResult(RunState.FAULT, f"device error at connect: {cause}",
-                         safe_off=failed.report)
-    status = StatusLine()
-    try:
-        loop = build_loop(config, rig, record, on_step=status, guard=guard)
-        if live is not None:  # the view's control and publish, on the loop it watches
-            for name, value in live.attach(loop).items():
-                setattr(loop, name, value)
-    except BaseException:  # the recording could not be made: switch off, release, report
-        guard.shielded = True
-        rig.illumination.safe_off()
-        rig.close()
-        raise
-    handler = (logs.run_log(loop.recorder.path / "navctl.log", console)
-               if loop.recorder is not None else None)
-    try:
-        result = loop.run()
-        if live is not None:
-            live.close(result)
-        return result
-    finally:
-        status.finish()
-        if handler is not None:
-            logs.close_run_log(handler, console)
+    def close(self) -> None:
+        """Stop serving, after a moment in which the page fetches the final state (the run
+        has ended: its summary and read-back were published)."""
+        self.server.stop(linger_s=0.5 if self.server.finished else 0.0)
 
 
 def exit_code(result: RunResult) -> int:

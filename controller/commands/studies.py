@@ -14,8 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from navctl.controller.commands.config import resolve_study
-from navctl.controller.output import EXIT_OK, UsageError, print_json
-from navctl.controller.policy_files import table_of, write_policy
+from navctl.controller.output import EXIT_OK, UsageError, check_output_file, print_json
+from navctl.controller.policy_files import is_policy_file, table_of, write_policy
 from navctl.controller.progress import Progress
 from navctl.controller.studies.cluster import connect
 from navctl.controller.studies.ensemble import (
@@ -27,7 +27,13 @@ from navctl.controller.studies.ensemble import (
 )
 from navctl.controller.studies.ensemble import simulate as run_ensemble
 from navctl.controller.studies.family import ConeFamily
-from navctl.controller.studies.optimize import Generation, Objective, SearchResult, search
+from navctl.controller.studies.optimize import (
+    Generation,
+    Objective,
+    SearchResult,
+    least_budget_s,
+    search,
+)
 
 #: The largest budget of a search (nominal seconds): a week.
 MAX_BUDGET_S = 7 * 86_400.0
@@ -37,7 +43,8 @@ _PROGRESS_EVERY_S = 2.0
 
 def where(args: argparse.Namespace) -> contextlib.AbstractContextManager[Executor]:
     """Where the study runs: the Dask cluster of --scheduler, else in this process."""
-    return connect(args.scheduler) if args.scheduler else contextlib.nullcontext(run_here)
+    return connect(args.scheduler) if args.scheduler is not None else \
+        contextlib.nullcontext(run_here)
 
 
 def simulate(args: argparse.Namespace) -> int:
@@ -94,8 +101,8 @@ def format_table(results: list[ConditionResult]) -> str:
 def optimize(args: argparse.Namespace) -> int:
     config = resolve_study(args)
     out = Path(args.out)
-    if out.is_dir() or not out.parent.is_dir():
-        raise UsageError(f"--out {args.out!r}: must be a file in an existing folder")
+    # before the work: a search must not end in a write that fails, or replace a config
+    check_output_file(out, "--out", is_policy_file, "navctl-policy/1 table", args.force)
     if not 0.0 < args.budget_s <= MAX_BUDGET_S:
         raise UsageError(f"--budget-s {args.budget_s!r}: must be seconds in (0, "
                          f"{MAX_BUDGET_S:g}]")
@@ -103,8 +110,13 @@ def optimize(args: argparse.Namespace) -> int:
         objective = Objective(tuple(args.distance), args.weight_d, args.weight_e)
         settings = EnsembleSettings.from_config(config, args.runs)
         family, start = _start(args.start)
+        least = least_budget_s(objective, settings)
     except ValueError as exc:
         raise UsageError(f"navctl optimize: {exc}") from None
+    if args.budget_s < least:  # the budget is the budget: refused before anything runs
+        raise UsageError(f"navctl optimize: --budget-s {args.budget_s:g}: the least search "
+                         f"needs at least {least:.3g} nominal s with {args.runs} runs and "
+                         f"{len(objective.distances_um)} distance(s); give more, or fewer")
     name = args.name or out.stem
     began = time.monotonic()
     try:
@@ -116,7 +128,7 @@ def optimize(args: argparse.Namespace) -> int:
     elapsed = time.monotonic() - began
     table = family.table(result.cones_deg, name, _description(objective),
                          _provenance(result, objective, settings, config.seed, args.budget_s))
-    write_policy(out, table)
+    out = write_policy(out, table)  # elsewhere, said, if --out can no longer be written
     row = _row(result, out, elapsed, config.seed)
     if args.json:
         print_json(row)

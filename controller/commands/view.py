@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from navctl.controller import signals
 from navctl.controller.offline.recorded import RecordedRun
 from navctl.controller.output import EXIT_OK
 
@@ -15,21 +16,17 @@ from navctl.controller.output import EXIT_OK
 def main(args: argparse.Namespace) -> int:
     from navctl.controller.view.server import ViewServer, is_loopback, parse_address
 
-    run = RecordedRun(Path(args.path))
     host, port = parse_address(args.view)
-    field = None
-    if run.shape is not None:
-        field = ((run.shape[1] - 1) * run.pixel_size_um, (run.shape[0] - 1) * run.pixel_size_um)
-    server = ViewServer(host, port, None, lambda: "recorded", run.info, lambda: field,
-                        recorded=run)
+    run = RecordedRun(Path(args.path))
+    server = ViewServer(host, port, None, recorded=run)
     server.start()
     if not is_loopback(host):
         print(f"navctl: warning: the view listens on {host}, not only on this machine",
               file=sys.stderr)
     print(f"view: {server.url}", file=sys.stderr, flush=True)
     try:
-        while True:  # until SIGINT/SIGTERM (the command line's guard ends it, exit 130/143)
-            time.sleep(0.2)
+        while True:  # until SIGINT/SIGTERM: the guard's record ends the wait (exit 130/143)
+            signals.sleep(0.2, time.sleep)
     finally:
         server.stop()
     return EXIT_OK  # not reached

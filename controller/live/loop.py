@@ -5,24 +5,27 @@ States::
     IDLE --start--> RUNNING --> REACHED | TIMEOUT | LOST | ABORTED | FAULT --teardown--> SAFE
 
 Start: the particle is found (whole frame), r0 = its position, the target is r0 plus
-``distance_um`` along ``direction_deg`` (or an absolute position); optionally the beam stays
-blanked until p points at the target. Then the light is armed and the ticks run on a deadline
-schedule: tick k starts at t0 + k period on the injected clock (never ``sleep(period)``); a tick
-that ends after the next deadline is an overrun, and the missed deadlines are skipped.
+``distance_um`` along ``direction_deg`` (or an absolute position, or waypoints; or, with
+``pick_target``, what the live view picks while the run waits with the light off); optionally
+the beam stays blanked until p points at the target. Then the light is armed and the ticks run
+on a deadline schedule: tick k starts at t0 + k period on the injected clock (never
+``sleep(period)``); a tick that ends after the next deadline is an overrun, and the missed
+deadlines are skipped.
 
 One tick: grab the newest frame (stale or out-of-order frames are counted and not used) ->
 track -> pixels to µm -> strategy (or v = 0 when the particle is not seen, its orientation is
-unknown, or it has arrived) -> calibration -> illumination -> record -> end conditions: inside
-the target circle (REACHED), the time limit (TIMEOUT), unseen for ``lost_timeout_s`` (LOST).
-A particle not seen blanks the beam at once. Monotonic timestamps of grab, analysis, decision
-and actuation (on the run's clock, virtual in a simulated run) are recorded with every step,
-and beside them ``stage_ms``: the compute time each stage took, measured (perf_counter), so a
-virtual-time recording still says where a tick's time goes.
+unknown, or it has arrived) -> calibration -> illumination -> publish the typed
+:class:`~navctl.controller.live.steps.Step` to the subscribers (the recorder first) -> end
+conditions: inside the target circle (REACHED), the time limit (TIMEOUT), unseen for
+``lost_timeout_s`` (LOST). A particle not seen blanks the beam at once. Monotonic timestamps of
+grab, analysis, decision and actuation (on the run's clock) are in every step, and beside them
+``stage_ms``: the compute time each stage took, measured (perf_counter).
 
-Teardown on every path (normal end, exception, SIGINT/SIGTERM as :class:`RunAborted`, device
-error): the illumination's safe-off (AOD RF off, laser off, read back, logged), then the camera
-and the recording, each guarded on its own; signals arriving during teardown are remembered,
-not raised, so teardown completes.
+The loop borrows an open rig (:func:`navctl.controller.live.rig.open_rig`) and never switches a
+device off or closes one: when :meth:`ControlLoop.run` returns, whatever the outcome, the rig's
+teardown does (the caller's ``with`` block ends). Signals are polled at the loop's safe points
+(every wait and every tick, :mod:`navctl.controller.signals`); a signal or a Stop from the view
+ends the run as ABORTED.
 """
 
 from __future__ import annotations
@@ -31,26 +34,29 @@ import logging
 import math
 import signal
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from navctl.controller import signals
 from navctl.controller.config import LoopConfig, TargetConfig
 from navctl.controller.live.control import LiveControl
-from navctl.controller.live.recording import Recorder
-from navctl.controller.live.signals import RunAborted, SignalGuard
+from navctl.controller.live.events import Hub, RunInfo, SubscriberFailed
+from navctl.controller.live.steps import ParticleStep, Step
 from navctl.controller.merit import MeritAccumulator, combined
+from navctl.controller.signals import RunAborted
 from navctl.hardware.calibration import PropulsionCalibration
 from navctl.hardware.errors import CameraTimeoutError, ConfigError, HardwareError
-from navctl.hardware.illumination import Illumination, SafeOffReport
-from navctl.hardware.protocols import Camera, Frame
-from navctl.imaging import Detection, ImagingSettings, Tracker, warm_up
+from navctl.hardware.illumination import SafeOffReport
+from navctl.hardware.protocols import Frame
+from navctl.imaging import Detection, ImagingSettings, Tracker
 from navctl.strategies import Strategy, StrategyParams
 from navctl.strategies.policy import Policy
+
+if TYPE_CHECKING:
+    from navctl.controller.live.rig import Rig
 
 log = logging.getLogger(__name__)
 
@@ -111,6 +117,29 @@ class Decision:
     reached: bool = False
 
 
+def check_targets(targets: list[np.ndarray], start_um: np.ndarray,
+                  field_um: tuple[float, float], radius_um: float) -> None:
+    """ConfigError (naming the target and what is allowed) unless every target is inside the
+    camera's field and away from where the particle will be when it starts for it (the start,
+    then the waypoint before). The live view's pick is checked with this too."""
+    x_max, y_max = field_um
+    previous = start_um
+    for k, target in enumerate(targets):
+        if not (np.all(np.isfinite(target)) and 0 <= target[0] <= x_max
+                and 0 <= target[1] <= y_max):
+            raise ConfigError(
+                f"the target at ({target[0]:.1f}, {target[1]:.1f}) µm is outside the "
+                f"camera's field (0..{x_max:.0f} x 0..{y_max:.0f} µm) for a start at "
+                f"({start_um[0]:.1f}, {start_um[1]:.1f}) µm; choose a shorter distance or "
+                "another direction")
+        if np.hypot(*(target - previous)) <= radius_um:
+            raise ConfigError(f"target {k + 1} is where the particle already is (within "
+                              f"{radius_um:g} µm of the point before it)" if k else
+                              "the target is where the particle already is (within "
+                              f"{radius_um:g} µm)")
+        previous = target
+
+
 @dataclass
 class RunResult:
     """How a run ended, with its figures of merit (the contract's ``--json`` object)."""
@@ -135,6 +164,8 @@ class RunResult:
     usage_error: str | None = None
     signal: int | None = None
     legs: list[dict[str, Any]] | None = None
+    devices: list[dict[str, Any]] = field(default_factory=list)
+    steps_taken: list[Step] = field(default_factory=list)  # filled when asked for (the API)
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -146,45 +177,40 @@ class RunResult:
             "latency_ms": self.latency_ms, "record_dir": self.record_dir,
             "start_um": self.start_um, "target_um": self.target_um,
             "safe_off": self.safe_off.as_dict() if self.safe_off else None,
+            "devices": self.devices,
         } | ({"legs": self.legs} if self.legs is not None else {})
 
 
 class ControlLoop:
-    """One run of the closed loop; see the module docstring. Call :meth:`run` once."""
+    """One run of the closed loop on an open rig; see the module docstring. Call
+    :meth:`run` once."""
 
     def __init__(
         self,
-        camera: Camera,
-        illumination: Illumination,
+        rig: Rig,
         strategy: Strategy | Policy,
         params: StrategyParams,
         calibration: PropulsionCalibration,
         imaging: ImagingSettings,
         loop: LoopConfig,
         target: TargetConfig,
-        pixel_size_um: float,
-        camera_timeout_s: float = 1.0,
-        clock: Callable[[], float] = time.monotonic,
-        sleep: Callable[[float], None] = time.sleep,
-        perf_counter: Callable[[], float] = time.perf_counter,
-        recorder: Recorder | None = None,
-        on_step: Callable[[dict[str, Any]], None] | None = None,
-        guard: SignalGuard | None = None,
-        clean_up: Callable[[], None] | None = None,
+        hub: Hub | None = None,
         control: LiveControl | None = None,
         pick_target: bool = False,
-        publish: Callable[[dict[str, Any], NDArray[Any] | None], None] | None = None,
+        perf_counter: Any = time.perf_counter,
     ) -> None:
-        self.camera, self.illumination = camera, illumination
+        assert rig.camera is not None and rig.illumination is not None, "an open rig"
+        self.camera, self.illumination = rig.camera, rig.illumination
+        self.clock, self.wait = rig.clock, rig.wait
+        self.pixel_size_um = rig.pixel_size_um
+        self.camera_timeout_s = rig.config.camera.timeout_s
         self.strategy, self.params, self.calibration = strategy, params, calibration
         self.config, self.target_config = loop, target
-        self.pixel_size_um = pixel_size_um
-        self.camera_timeout_s = camera_timeout_s
-        self.clock, self.sleep, self.perf = clock, sleep, perf_counter
-        self.recorder, self.on_step, self.guard = recorder, on_step, guard
-        self.clean_up = clean_up
-        #: the live view: its requests, and where each tick's step and frame are handed over
-        self.control, self.pick_target, self.publish = control, pick_target, publish
+        self.perf = perf_counter
+        self.hub = hub if hub is not None else Hub()
+        #: the live view: its requests (stop; the targets while the run waits for them)
+        self.control, self.pick_target = control, pick_target
+        self.devices = rig.device_list()
         #: the targets of the run, in order (one, or the waypoints of a path)
         self.targets: list[np.ndarray] = []
         self.legs: list[dict[str, Any]] = []  # one per target reached or being steered to
@@ -205,15 +231,16 @@ class ControlLoop:
         self._prev: tuple[float, float] | None = None  # (grab time, intensity) of the last tick
         self._decided_in_leg = 0
         self._t0 = 0.0
+        self._tracker_start: tuple[float, float] | None = None
 
     # -- the run -----------------------------------------------------------------------------
 
     def run(self) -> RunResult:
+        """Run to an outcome and return it. The devices stay as they are: the rig's teardown
+        switches them off when the caller's ``with open_rig(...)`` block ends."""
         outcome, reason, usage = RunState.FAULT, "not started", None
         aborted: int | None = None
         try:
-            warm_up()  # compiled kernels ready before any light is on
-            self.camera.open()
             self._acquire()
             if self.pick_target:
                 self._wait_for_targets()
@@ -221,51 +248,58 @@ class ControlLoop:
             if self.target_config.wait_for_alignment:
                 self._align()
             self.illumination.arm()
-            self.state = RunState.RUNNING
+            self._set_state(RunState.RUNNING)
             log.info("running: %s from %s µm to %s µm", self.strategy.name, self.r0, self.r_t)
             self._run_ticks()
         except _EndOfRun as end:
             outcome, reason = end.state, end.reason
         except RunAborted as exc:
             outcome, reason, aborted = RunState.ABORTED, f"stopped by {exc}", exc.signum
-        except KeyboardInterrupt:
+        except KeyboardInterrupt:  # no guard installed (a library call off the main thread)
             outcome, reason, aborted = RunState.ABORTED, "stopped by SIGINT", signal.SIGINT
         except ConfigError as exc:
             outcome, reason, usage = RunState.FAULT, str(exc), str(exc)
         except HardwareError as exc:
             log.error("device error: %s", exc)
             outcome, reason = RunState.FAULT, f"device error: {exc}"
+        except SubscriberFailed as exc:
+            log.error("the recording failed: %s", exc, exc_info=exc.__cause__)
+            outcome, reason = RunState.FAULT, f"recording failed: {exc}"
         except Exception as exc:
             log.exception("the run failed: %s: %s", type(exc).__name__, exc)
             outcome, reason = RunState.FAULT, f"{type(exc).__name__}: {exc}"
-        finally:
-            self.state = outcome
-            report = self._teardown()
-        self.state = RunState.SAFE
-        if aborted is None and self.guard is not None and self.guard.received is not None:
-            aborted = self.guard.received
-        return self._result(outcome, reason, report, usage, aborted)
+        self._set_state(outcome)
+        return self._result(outcome, reason, usage, aborted)
 
-    def _teardown(self) -> SafeOffReport | None:
-        if self.guard is not None:
-            self.guard.shielded = True
-        report = None
+    def _set_state(self, state: RunState) -> None:
+        self.state = state
         try:
-            report = self.illumination.safe_off()
-        except BaseException:
-            log.exception("teardown: safe-off raised")
-        try:
-            self.camera.close()
-        except BaseException as exc:
-            log.warning("teardown: closing the camera failed: %s", exc, exc_info=True)
-        if self.clean_up is not None:
-            try:
-                self.clean_up()
-            except BaseException as exc:
-                log.warning("teardown: closing the devices failed: %s", exc, exc_info=True)
-        return report
+            self.hub.state(state.value, self.info())
+        except SubscriberFailed as exc:  # a failing recorder: the run ends as a fault
+            if state is RunState.RUNNING:
+                raise
+            log.error("the recording failed: %s", exc, exc_info=exc.__cause__)
 
-    def _legs_summary(self, elapsed: float) -> list[dict[str, Any]]:
+    def info(self) -> RunInfo:
+        """What the live view shows beside the frame."""
+        strategy = self.strategy.name
+        if isinstance(self.strategy, Policy):  # the table's own name, not a long path
+            strategy = f"policy {self.strategy.table.name}"
+        return RunInfo(
+            strategy=strategy,
+            alpha0_deg=math.degrees(float(self.params.alpha0_rad))
+            if self.strategy.uses_alpha0 else None,
+            pixel_size_um=self.pixel_size_um,
+            r0_um=(float(self.r0[0]), float(self.r0[1])) if self.r0 is not None else None,
+            waypoints_um=tuple((float(t[0]), float(t[1])) for t in self.targets),
+            leg=max(len(self.legs) - 1, 0), target_diameter_um=self.target_config.diameter_um,
+            field_um=self.field_um() if self.frame_shape is not None else None,
+            frame_shape=self.frame_shape, tracker_start_px=self._tracker_start,
+            legs=tuple({k: leg[k] for k in ("r0_um", "target_um", "first_tick")}
+                       for leg in self.legs),
+            devices=tuple(self.devices))
+
+    def _legs_summary(self) -> list[dict[str, Any]]:
         """Per-leg T, D, E, S (T None for a leg not finished)."""
         out = []
         for k, (leg, merit) in enumerate(zip(self.legs, self._leg_merits, strict=True)):
@@ -278,12 +312,12 @@ class ControlLoop:
                         "S_um": float(figures.path_um[0])})
         return out
 
-    def _result(self, outcome: RunState, reason: str, report: SafeOffReport | None,
-                usage: str | None, aborted: int | None) -> RunResult:
+    def _result(self, outcome: RunState, reason: str, usage: str | None,
+                aborted: int | None) -> RunResult:
         merit = combined(self._leg_merits) if self._leg_merits else None
         lat = np.asarray(self.latencies_ms) if self.latencies_ms else np.zeros(1)
         elapsed = (self._prev[0] - self._t0) if self._prev is not None else 0.0
-        result = RunResult(
+        return RunResult(
             outcome, reason, steps=self.steps, overruns=self.overruns,
             stale_frames=self.stale_frames, dropped_frames=self.camera.dropped_frames,
             elapsed_s=elapsed,
@@ -293,26 +327,25 @@ class ControlLoop:
             path_um=float(merit.path_um[0]) if merit is not None else 0.0,
             latency_ms={"p50": float(np.percentile(lat, 50)),
                         "p99": float(np.percentile(lat, 99)), "max": float(lat.max())},
-            safe_off=report,
-            record_dir=str(self.recorder.path) if self.recorder is not None else None,
-            start_um=tuple(map(float, self.r0)) if self.r0 is not None else None,  # type: ignore[arg-type]
-            target_um=tuple(map(float, self.r_t)) if self.r_t is not None else None,  # type: ignore[arg-type]
+            start_um=(float(self.r0[0]), float(self.r0[1])) if self.r0 is not None else None,
+            target_um=(float(self.r_t[0]), float(self.r_t[1])) if self.r_t is not None
+            else None,
             usage_error=usage, signal=aborted,
-            legs=self._legs_summary(elapsed) if len(self.targets) > 1 else None,
+            legs=self._legs_summary() if len(self.targets) > 1 else None,
+            devices=self.devices,
         )
-        if self.recorder is not None:
-            try:
-                self.recorder.close(result.summary())
-            except BaseException:
-                log.exception("teardown: writing the summary failed")
-        return result
 
     # -- start ---------------------------------------------------------------------------------
 
     def _check_stop(self) -> None:
-        """A stop asked for by the live view ends the run as SIGINT would."""
+        """A safe point: a signal, or a stop asked for by the live view, ends the run."""
+        signals.check()
         if self.control is not None and (why := self.control.stop_reason) is not None:
             raise RunAborted(signal.SIGINT, why)
+
+    def _pause(self, seconds: float) -> None:
+        """Wait on the run's clock, stopping at once for a signal or a Stop."""
+        self.wait(seconds, self._check_stop)
 
     def _acquire(self) -> None:
         """Find the particle; r0 is where it is, the targets follow from the config (or, with
@@ -328,7 +361,7 @@ class ControlLoop:
                 what = detection.status.value if detection is not None else "no frames"
                 raise _EndOfRun(RunState.LOST, f"no particle at the start ({what}) within "
                                           f"{self.config.lost_timeout_s:g} s")
-            self.sleep(self.config.period_s)
+            self._pause(self.config.period_s)
         assert frame is not None
         self.r0 = np.array([detection.x_px, detection.y_px]) * self.pixel_size_um
         self.frame_shape = frame.image.shape
@@ -346,85 +379,62 @@ class ControlLoop:
         theta = math.radians(tc.direction_deg)
         return [self.r0 + tc.distance_um * np.array([math.cos(theta), math.sin(theta)])]
 
-    def view_info(self) -> dict[str, Any]:
-        """What the live view shows beside the frame (read from the view's thread)."""
-        strategy = self.strategy.name
-        if isinstance(self.strategy, Policy):  # the table's own name, not a long path
-            strategy = f"policy {self.strategy.table.name}"
-        return {"strategy": strategy, "alpha0_deg": math.degrees(
-                    float(self.params.alpha0_rad)) if self.strategy.uses_alpha0 else None,
-                "pixel_size_um": self.pixel_size_um,
-                "r0_um": self.r0.tolist() if self.r0 is not None else None,
-                "waypoints_um": [t.tolist() for t in self.targets],
-                "leg": len(self.legs) - 1, "target_diameter_um": self.target_config.diameter_um,
-                "latency_p99_ms": float(np.percentile(self.latencies_ms[-600:], 99))
-                if self.latencies_ms else None}
-
     def field_um(self) -> tuple[float, float]:
         """The camera's field: the largest x and y (µm) a target may have."""
         assert self.frame_shape is not None
         height, width = self.frame_shape
         return (width - 1) * self.pixel_size_um, (height - 1) * self.pixel_size_um
 
-    def _set_targets(self, targets: list[np.ndarray]) -> None:
-        """Check the targets (inside the field, each away from where the particle will be
-        when it starts for it) and keep them; ConfigError (bad input) otherwise."""
+    def _set_targets(self, targets: list[np.ndarray], start: np.ndarray | None = None) -> None:
+        """Check the targets (:func:`check_targets`) and keep them; ConfigError (bad input)
+        otherwise. ``start``: where the particle is now (default r0)."""
         assert self.r0 is not None
-        x_max, y_max = self.field_um()
-        previous = self.r0
-        for k, target in enumerate(targets):
-            if not (np.all(np.isfinite(target)) and 0 <= target[0] <= x_max
-                    and 0 <= target[1] <= y_max):
-                raise ConfigError(
-                    f"the target at ({target[0]:.1f}, {target[1]:.1f}) µm is outside the "
-                    f"camera's field (0..{x_max:.0f} x 0..{y_max:.0f} µm) for a start at "
-                    f"({self.r0[0]:.1f}, {self.r0[1]:.1f}) µm; choose a shorter distance or "
-                    "another direction")
-            if np.hypot(*(target - previous)) <= self.target_config.diameter_um / 2:
-                raise ConfigError(f"target {k + 1} is where the particle already is"
-                                  if k else "the target is where the particle already is")
-            previous = target
+        check_targets(targets, self.r0 if start is None else start, self.field_um(),
+                      self.target_config.diameter_um / 2)
         self.targets = targets
         self.r_t = targets[0]
-        if self.recorder is not None:
-            self.recorder.update_header(start={
-                "r0_um": self.r0.tolist(), "target_um": targets[0].tolist(),
-                "waypoints_um": [t.tolist() for t in targets],
-                "frame_shape": list(self.frame_shape or ())})
 
     def _wait_for_targets(self) -> None:
-        """Track the particle with the light off until the live view sets the target(s)."""
+        """Track the particle with the light off until the live view sets the target(s): each
+        offer is checked here, by the loop, and the view's request is answered with the
+        verdict (accepted, or refused with the reason)."""
         assert self.control is not None
-        self.state = RunState.WAITING
+        self._set_state(RunState.WAITING)
         self.control.set_waiting(True)
         start = self.clock()
         k = 0
+        where = self.r0
+        assert where is not None
         while True:
             self._check_stop()
             offered = self.control.take_targets()
             if offered is not None:
+                points = [np.array(t, dtype=float) for t in offered]
                 try:
-                    self._set_targets([np.array(t, dtype=float) for t in offered])
-                except ConfigError as exc:  # refused: say why and wait for another
+                    self._set_targets(points, start=where)
+                except ConfigError as exc:  # refused: the request is answered with why
                     log.warning("target refused: %s", exc)
-                    self.control.set_waiting(True)
+                    self.control.answer(str(exc))
                     continue
+                self.r0 = where  # the run starts where the particle is now
+                self.control.answer(None)
                 return
             if self.clock() - start >= self.config.max_duration_s:
                 raise _EndOfRun(RunState.TIMEOUT, "no target was chosen within "
                                 f"{self.config.max_duration_s:g} s")
             frame = self._fresh_frame()
             detection = self.tracker.update(frame.image) if frame is not None else None
-            if self.publish is not None:
-                step: dict[str, Any] = {"tick": k, "t_s": 0.0, "status": detection.status.value
-                                        if detection else "no_frame", "v_um_s": 0.0,
-                                        "intensity_w_mm2": 0.0, "note": "waiting for a target"}
-                if detection is not None and detection.found:
-                    step |= {"x_px": detection.x_px, "y_px": detection.y_px,
-                             "px_px": detection.px_px, "py_px": detection.py_px}
-                self.publish(step, frame.image if frame is not None else None)
+            particle = ParticleStep(status=detection.status.value if detection else "no_frame",
+                                    note="waiting for a target")
+            if detection is not None and detection.found:
+                where = np.array([detection.x_px, detection.y_px]) * self.pixel_size_um
+                particle = ParticleStep(status="found", x_px=detection.x_px,
+                                        y_px=detection.y_px, px_px=detection.px_px,
+                                        py_px=detection.py_px, note="waiting for a target")
+            self.hub.step(Step(tick=k, t_s=0.0, particles=(particle,)),
+                          frame.image if frame is not None else None)
             k += 1
-            self.sleep(self.config.period_s)
+            self._pause(self.config.period_s)
 
     def _start_leg(self, index: int, r0: np.ndarray) -> None:
         """Steer from ``r0`` (where the particle is) to target ``index``."""
@@ -438,10 +448,7 @@ class ControlLoop:
         self.legs.append({"r0_um": r0.tolist(), "target_um": r_t.tolist(),
                           "first_tick": self.steps, "start_t": None,
                           "energy_at_start": self.energy_j_mm2})
-        if self.recorder is not None and index > 0:
-            self.recorder.update_header(start=self.recorder.header["start"] | {
-                "legs": [{k: leg[k] for k in ("r0_um", "target_um", "first_tick")}
-                         for leg in self.legs]})
+        self.hub.state(self.state.value, self.info())
 
     def _align(self) -> None:
         """Keep the beam blanked until p points at the target (the paper's start)."""
@@ -449,6 +456,7 @@ class ControlLoop:
         tolerance = math.radians(self.target_config.alignment_tolerance_deg)
         deadline = self.clock() + self.target_config.alignment_timeout_s
         while self.clock() < deadline:
+            self._check_stop()
             frame = self._fresh_frame()
             if frame is not None:
                 d = self.tracker.update(frame.image)
@@ -458,7 +466,7 @@ class ControlLoop:
                                        float(np.dot([d.px_px, d.py_px], to_target)))
                     if angle <= tolerance:
                         return
-            self.sleep(self.config.period_s)
+            self._pause(self.config.period_s)
         raise _EndOfRun(RunState.TIMEOUT, "p did not point at the target within "
                                      f"{self.target_config.alignment_timeout_s:g} s")
 
@@ -466,16 +474,16 @@ class ControlLoop:
 
     def _run_ticks(self) -> None:
         period = self.config.period_s
-        if self.recorder is not None:  # replay starts its tracker here
-            self.recorder.update_header(start=self.recorder.header["start"] | {
-                "tracker_px": list(self.tracker.last) if self.tracker.last else None})
+        last = self.tracker.last  # where the window is as the ticks begin: replay starts there
+        self._tracker_start = (float(last[0]), float(last[1])) if last else None
+        self.hub.state(self.state.value, self.info())
         self._t0 = self.clock()
         k = 0
         while True:
             deadline = self._t0 + k * period
             now = self.clock()
             if now < deadline:
-                self.sleep(deadline - now)
+                self._pause(deadline - now)
             self._check_stop()
             ended = self._tick(k, deadline)
             if ended is not None:
@@ -524,7 +532,8 @@ class ControlLoop:
         p_analysis = self.perf()
         decision = self.decider.decide(detection)
         self._decided_in_leg = len(self.legs) - 1  # recorded: replay decides with that leg's
-        r, p, speed, note = decision.r_um, decision.p, decision.speed_um_s, decision.note
+        r_t, merit = self.r_t, self.merit  # the leg decided in (a waypoint moves them on)
+        r, speed, note = decision.r_um, decision.speed_um_s, decision.note
         end: tuple[RunState, str] | None = None
         if decision.found:
             assert r is not None
@@ -561,48 +570,33 @@ class ControlLoop:
         elapsed = t_grab - self._t0
         if end is None and elapsed >= self.config.max_duration_s:
             end = (RunState.TIMEOUT, f"time limit of {self.config.max_duration_s:g} s")
-        self._record(k, frame, detection, window, r, p, speed, commanded, note,
-                     (deadline, t_start, t_grab, t_analysis, t_decision, t_actuation), stage_ms)
+        particle = _particle_step(detection, window, decision, speed, note,
+                                  self._decided_in_leg, r_t, merit)
+        step = Step(tick=k, t_s=elapsed, particles=(particle,), intensity_w_mm2=commanded,
+                    times={"t_deadline": deadline, "t_start": t_start, "t_grab": t_grab,
+                           "t_analysis": t_analysis, "t_decision": t_decision,
+                           "t_actuation": t_actuation},
+                    frame_index=frame.index if frame is not None else None,
+                    compute_ms=self.latencies_ms[-1], stage_ms=stage_ms,
+                    overruns=self.overruns)
+        self.hub.step(step, frame.image if frame is not None else None)
         return end
 
-    def _record(self, k: int, frame: Frame | None, d: Detection | None,
-                window: tuple[int, int, int, int] | None, r: np.ndarray | None,
-                p: np.ndarray | None, speed: float, intensity: float, note: str,
-                times: tuple[float, ...], stage_ms: dict[str, float]) -> None:
-        assert self.r_t is not None and self.merit is not None
-        deadline, t_start, t_grab, t_analysis, t_decision, t_actuation = times
-        step: dict[str, Any] = {
-            "tick": k, "t_s": t_grab - self._t0, "t_deadline": deadline, "t_start": t_start,
-            "t_grab": t_grab, "t_analysis": t_analysis, "t_decision": t_decision,
-            "t_actuation": t_actuation, "frame_index": frame.index if frame else None,
-            "status": d.status.value if d is not None else "no_frame",
-            "x_px": d.x_px if d else None, "y_px": d.y_px if d else None,
-            "px_px": d.px_px if d else None, "py_px": d.py_px if d else None,
-            "window": list(window) if window is not None else None,
-            "v_um_s": speed, "intensity_w_mm2": intensity, "note": note,
-            "compute_ms": self.latencies_ms[-1], "stage_ms": stage_ms,
-            "overruns": self.overruns, "leg": self._decided_in_leg,
-        }
-        if r is not None and p is not None:
-            step |= {"target_um": self.r_t.tolist(),
-                     "x_um": float(r[0]), "y_um": float(r[1]), "p_x": float(p[0]),
-                     "p_y": float(p[1]),
-                     "distance_um": float(np.hypot(*(r - self.r_t))),
-                     "deviation_um": float(self.merit.deviation_um(r))}
-        origin = None
-        if self.recorder is not None:
-            if frame is not None:
-                # the crop holds the analysis window (replay reproduces the detection exactly)
-                centre = self.tracker.last if window is None else (
-                    (window[0] + window[2] - 1) / 2, (window[1] + window[3] - 1) / 2)
-                origin = self.recorder.frame_origin(frame.image.shape, centre)
-                if origin is not None:
-                    step["frame_x0_px"], step["frame_y0_px"] = origin
-            self.recorder.write_step(step)
-        if self.on_step is not None:
-            self.on_step(step)
-        if self.publish is not None:
-            self.publish(step, frame.image if frame is not None else None)
-        if self.recorder is not None and frame is not None and origin is not None:
-            # last, so the writer thread works while the loop waits for the next deadline
-            self.recorder.write_frame(k, frame.image, origin)
+
+def _particle_step(d: Detection | None, window: tuple[int, int, int, int] | None,
+                   decision: Decision, speed: float, note: str, leg: int, r_t: np.ndarray,
+                   merit: MeritAccumulator) -> ParticleStep:
+    """The particle's part of a tick's step."""
+    seen: dict[str, Any] = {}
+    if decision.r_um is not None and decision.p is not None:
+        r, p = decision.r_um, decision.p
+        seen = {"target_um": (float(r_t[0]), float(r_t[1])), "x_um": float(r[0]),
+                "y_um": float(r[1]), "p_x": float(p[0]), "p_y": float(p[1]),
+                "distance_um": float(np.hypot(*(r - r_t))),
+                "deviation_um": float(merit.deviation_um(r))}
+    return ParticleStep(
+        status=d.status.value if d is not None else "no_frame",
+        x_px=d.x_px if d is not None else None, y_px=d.y_px if d is not None else None,
+        px_px=d.px_px if d is not None else None, py_px=d.py_px if d is not None else None,
+        window=window, v_um_s=speed, note=note, leg=leg, **seen)
+

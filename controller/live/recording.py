@@ -43,6 +43,13 @@ import numpy as np
 import tifffile
 from numpy.typing import NDArray
 
+from navctl.controller.inputs import (
+    MAX_STEP_LINE_BYTES,
+    MAX_STEP_LINES,
+    parse_json,
+)
+from navctl.controller.live.events import RunInfo, Subscriber
+from navctl.controller.live.steps import Step
 from navctl.controller.output import json_safe
 from navctl.hardware.errors import ConfigError, InputFileError
 
@@ -141,8 +148,12 @@ class _FrameWriter(threading.Thread):
                       self.queue.qsize(), timeout_s)
 
 
-class Recorder:
-    """Writes one run directory inside ``root`` (created if needed)."""
+class Recorder(Subscriber):
+    """Writes one run directory inside ``root`` (created if needed); a run's critical
+    subscriber: if it fails, the run ends as a fault (see :mod:`.events`)."""
+
+    critical = True
+    name = "the recording"
 
     def __init__(self, root: Path, label: str, header: dict[str, Any],
                  frames: str = "roi", roi_size_px: int = 64) -> None:
@@ -167,11 +178,59 @@ class Recorder:
             (path / "frames").mkdir()
         self._steps = open(path / "steps.jsonl", "a", buffering=1)  # noqa: SIM115
         self.writer = _FrameWriter() if frames != "none" else None
+        self._state = "idle"
+        self._centre: tuple[float, float] | None = None
 
     def update_header(self, **fields: Any) -> None:
         """Add fields to run.json (atomically)."""
         self.header |= fields
         write_atomic(self.path / "run.json", json.dumps(json_safe(self.header), indent=2))
+
+    # -- as a subscriber -----------------------------------------------------------------------
+
+    def on_state(self, state: str, info: RunInfo) -> None:
+        """Keep the run's start in run.json: where it began, its targets and legs, the frame
+        size, and where the tracker was when the ticks began (replay starts there)."""
+        self._state = state
+        if info.r0_um is None or not info.waypoints_um:
+            return
+        start = {"r0_um": list(info.r0_um), "target_um": list(info.waypoints_um[0]),
+                 "waypoints_um": [list(w) for w in info.waypoints_um],
+                 "frame_shape": list(info.frame_shape or ()),
+                 "legs": [dict(leg) for leg in info.legs],
+                 "tracker_px": list(info.tracker_start_px)
+                 if info.tracker_start_px is not None else None}
+        if self.header.get("start") != start:
+            self.update_header(start=start)
+
+    def on_step(self, step: Step, image: NDArray[Any] | None) -> None:
+        """Write the tick's line (with its frame's origin) and queue its frame. Steps taken
+        while the run waits for a target (light off) are not recorded."""
+        if self._state == "waiting":
+            return
+        origin = None
+        if image is not None:
+            origin = self.frame_origin(image.shape, self._centre_of(step))
+        self.write_step(step.with_origin(origin))
+        if image is not None and origin is not None:
+            # last, so the writer thread works while the loop waits for the next deadline
+            self.write_frame(step.tick, image, origin)
+
+    def on_end(self, summary: dict[str, Any]) -> None:
+        self.close(summary)
+
+    def _centre_of(self, step: Step) -> tuple[float, float] | None:
+        """Where an ROI crop is centred: the analysis window (so the crop holds it and replay
+        redoes the detection exactly), else the particle, else where it was last."""
+        particle = step.particle
+        if particle.window is not None:
+            x0, y0, x1, y1 = particle.window
+            self._centre = ((x0 + x1 - 1) / 2, (y0 + y1 - 1) / 2)
+        elif particle.x_px is not None and particle.y_px is not None:
+            self._centre = (particle.x_px, particle.y_px)
+        return self._centre
+
+    # -- the files -----------------------------------------------------------------------------
 
     def frame_origin(self, shape: tuple[int, ...], centre_px: tuple[float, float] | None
                      ) -> tuple[int, int] | None:
@@ -197,8 +256,8 @@ class Recorder:
             y0:y0 + self.roi_size_px, x0:x0 + self.roi_size_px]
         self.writer.queue.put((self.path / "frames" / f"{tick:06d}.tif", np.array(data)))
 
-    def write_step(self, step: dict[str, Any]) -> None:
-        self._steps.write(dumps(step) + "\n")
+    def write_step(self, step: Step) -> None:
+        self._steps.write(dumps(step.to_json()) + "\n")
         self._steps.flush()
 
     def close(self, summary: dict[str, Any] | None = None) -> None:
@@ -213,44 +272,36 @@ class Recorder:
             self.writer.stop()
 
 
-def read_steps(run_dir: Path, bad_lines: list[int] | None = None) -> list[dict[str, Any]]:
-    """The steps of a run directory. A line that is not a JSON object (a torn last line after
-    a crash, bytes that are not UTF-8, garbage) is skipped and its number appended to
-    ``bad_lines``; the lines after it are kept."""
-    steps = []
+def read_steps(run_dir: Path, bad_lines: list[int] | None = None) -> list[Step]:
+    """The steps of a run directory, typed. A line that is not a step (a torn last line
+    after a crash, bytes that are not UTF-8, garbage, a line longer than
+    :data:`~navctl.controller.inputs.MAX_STEP_LINE_BYTES`) is skipped and its number appended
+    to ``bad_lines``; the lines after it are kept. More than
+    :data:`~navctl.controller.inputs.MAX_STEP_LINES` lines: InputFileError."""
+    steps: list[Step] = []
+    path = run_dir / "steps.jsonl"
     try:
-        with open(run_dir / "steps.jsonl", "rb") as fh:
-            for number, raw in enumerate(fh, 1):
+        with open(path, "rb") as fh:
+            number = 0
+            while raw := fh.readline(MAX_STEP_LINE_BYTES + 1):
+                number += 1
+                if number > MAX_STEP_LINES:
+                    raise InputFileError(f"{path}: more than {MAX_STEP_LINES} lines, the "
+                                         "most navctl reads of one run")
+                if len(raw) > MAX_STEP_LINE_BYTES and not raw.endswith(b"\n"):
+                    while (rest := fh.readline(MAX_STEP_LINE_BYTES + 1)) and \
+                            not rest.endswith(b"\n"):
+                        pass  # skip the rest of an overlong line, in bounded pieces
+                    if bad_lines is not None:
+                        bad_lines.append(number)
+                    continue
                 if not raw.strip():
                     continue
                 try:
-                    step = json.loads(raw.decode("utf-8"))
-                except (UnicodeDecodeError, json.JSONDecodeError):
-                    step = None
-                if _is_step(step):
-                    steps.append(step)
-                elif bad_lines is not None:
-                    bad_lines.append(number)
+                    steps.append(Step.from_json(parse_json(raw, str(path))))
+                except (InputFileError, ValueError, TypeError):
+                    if bad_lines is not None:
+                        bad_lines.append(number)
     except OSError as exc:
-        raise InputFileError(f"{run_dir / 'steps.jsonl'}: cannot be read ({exc})") from None
+        raise InputFileError(f"{path}: cannot be read ({exc})") from None
     return steps
-
-
-def _is_step(step: Any) -> bool:
-    """A step as the loop writes it: a whole tick number and the numbers replay uses."""
-    return (isinstance(step, dict) and type(step.get("tick")) is int
-            and all(isinstance(step.get(k), int | float) and not isinstance(step.get(k), bool)
-                    for k in ("t_s", "v_um_s", "intensity_w_mm2")))
-
-
-def read_json_object(path: Path) -> dict[str, Any]:
-    """A JSON file holding one object; InputFileError naming the file otherwise."""
-    try:
-        data = json.loads(path.read_bytes().decode("utf-8"))
-    except FileNotFoundError:
-        raise InputFileError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputFileError(f"{path}: not a readable JSON file ({exc})") from None
-    if not isinstance(data, dict):
-        raise InputFileError(f"{path}: holds a JSON {type(data).__name__}, not an object")
-    return data

@@ -37,8 +37,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from navctl.controller.calibration_files import FORMAT
-from navctl.controller.live.recording import read_json_object, read_steps, versions
-from navctl.controller.output import json_safe
+from navctl.controller.inputs import read_json_object
+from navctl.controller.live.recording import read_steps, versions
+from navctl.controller.output import json_safe, write_result
 from navctl.hardware.calibration import PropulsionCalibration
 from navctl.hardware.errors import CameraTimeoutError, InputFileError, NavctlError
 from navctl.hardware.illumination import Illumination
@@ -358,8 +359,7 @@ def write_propulsion(fit: PropulsionFit, path: Path, rig: str, dwell_s: float) -
         "max_intensity_w_mm2": fit.max_intensity_w_mm2,
         "dwell_s": dwell_s,
         "levels": [asdict(lv) | {"usable": lv.usable, "note": lv.note()} for lv in fit.levels]}
-    path.write_text(json.dumps(json_safe(data), indent=2))
-    return path
+    return write_result(path, json.dumps(json_safe(data), indent=2), "propulsion calibration")
 
 
 # -- orientation --------------------------------------------------------------------------
@@ -377,11 +377,12 @@ def orientation_from_run(run_dir: Path, lag: int = 10, bins: int = 8) -> dict[st
     steps = read_steps(run_dir)
     if len(steps) < 20:
         raise InputFileError(f"{run_dir}: {len(steps)} steps are too few to calibrate")
-    x = np.array([s["x_px"] if s.get("status") == "found" else np.nan for s in steps], float)
-    y = np.array([s["y_px"] if s.get("status") == "found" else np.nan for s in steps], float)
-    px = np.array([s["px_px"] if s.get("status") == "found" else np.nan for s in steps], float)
-    py = np.array([s["py_px"] if s.get("status") == "found" else np.nan for s in steps], float)
-    light = np.array([s["intensity_w_mm2"] for s in steps], float)
+    found = [s.particle if s.particle.found else None for s in steps]
+    x = np.array([p.x_px if p else np.nan for p in found], float)
+    y = np.array([p.y_px if p else np.nan for p in found], float)
+    px = np.array([p.px_px if p and p.px_px is not None else np.nan for p in found], float)
+    py = np.array([p.py_px if p and p.py_px is not None else np.nan for p in found], float)
+    light = np.array([s.intensity_w_mm2 for s in steps], float)
     return _orientation(x * pixel, y * pixel, px, py, light, dt, lag, bins, threshold=threshold)
 
 
@@ -444,8 +445,7 @@ def _orientation(x: FloatArray, y: FloatArray, px: FloatArray, py: FloatArray,
 
 def write_orientation(result: dict[str, Any], path: Path, rig: str, source: str) -> Path:
     data = _meta("orientation", rig) | {"source": source} | result
-    path.write_text(json.dumps(json_safe(data), indent=2))
-    return path
+    return write_result(path, json.dumps(json_safe(data), indent=2), "orientation calibration")
 
 
 

@@ -33,9 +33,12 @@ import numpy as np
 import tifffile
 from numpy.typing import NDArray
 
+from navctl.controller import signals
 from navctl.controller.config import RigConfig
+from navctl.controller.inputs import read_json_object
 from navctl.controller.live.loop import Decider
-from navctl.controller.live.recording import read_json_object, read_steps
+from navctl.controller.live.recording import read_steps
+from navctl.controller.live.steps import Step
 from navctl.controller.merit import from_trajectory
 from navctl.controller.output import json_safe
 from navctl.controller.policy_files import resolve_strategy
@@ -146,7 +149,9 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
         config = RigConfig.model_validate(header["config"])
         recorded_imaging = ImagingSettings.model_validate(header["imaging"])
         start = header["start"]
-        shape = tuple(int(n) for n in start["frame_shape"])
+        shape = frame_shape(start["frame_shape"], run_dir / "run.json")
+        if shape is None:
+            raise ValueError("start.frame_shape is empty")
         r0, r_t = np.array(start["r0_um"], float), np.array(start["target_um"], float)
         pixel = float(header["pixel_size_um"])
     except (KeyError, TypeError, ValueError) as exc:  # ValidationError is a ValueError
@@ -183,11 +188,12 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
     prev_t: float | None = None
     prev_intensity = energy = 0.0
     for step in steps:
-        t_s = float(step["t_s"])
+        signals.check()  # a safe point: a long replay stops at once on Ctrl-C
+        t_s = step.t_s
         if prev_t is not None:
             energy += prev_intensity * (t_s - prev_t)
-        prev_t, prev_intensity = t_s, float(step["intensity_w_mm2"])
-        if step.get("frame_index") is None:
+        prev_t, prev_intensity = t_s, step.intensity_w_mm2
+        if step.frame_index is None:
             continue  # no fresh frame that tick: nothing to redo
         try:
             crop = read_crop(run_dir, step)
@@ -199,36 +205,36 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
             result.damaged_frames += 1  # junk or cut short: like a missing frame
             tracker.skip()
             continue
-        x0, y0 = int(step.get("frame_x0_px", 0)), int(step.get("frame_y0_px", 0))
+        x0, y0 = step.frame_origin_px or (0, 0)
         try:
             canvas = canvas_of(crop, shape, x0, y0)
         except ValueError:  # a crop that does not fit the recorded frame: damaged
             result.damaged_frames += 1
             tracker.skip()
             continue
-        window = step.get("window")
+        particle = step.particle
+        window = particle.window
         inside = window is not None and (x0 <= window[0] and y0 <= window[1]
                                          and window[2] <= x0 + crop.shape[1]
                                          and window[3] <= y0 + crop.shape[0])
         if crop.shape != shape and not inside:
             result.approximate += 1  # the loop looked at pixels that were not recorded
         detection = tracker.update(canvas)
-        leg = step.get("leg", 0) if isinstance(step.get("leg"), int) else 0
-        decision = deciders.setdefault(leg, decider_of(leg)).decide(detection)
+        decision = deciders.setdefault(particle.leg, decider_of(particle.leg)).decide(detection)
         result.frames += 1
         result.compared = (result.compared or 0) + 1
-        row = _row(step["tick"], t_s, detection, pixel) | {
-            "v_recorded_um_s": step["v_um_s"], "v_replayed_um_s": decision.speed_um_s,
-            "intensity_w_mm2": step["intensity_w_mm2"]}
+        row = _row(step.tick, t_s, detection, pixel) | {
+            "v_recorded_um_s": particle.v_um_s, "v_replayed_um_s": decision.speed_um_s,
+            "intensity_w_mm2": step.intensity_w_mm2}
         rows.append(row)
         if detection.found:
             result.found += 1
             points.append(np.array([detection.x_px, detection.y_px]) * pixel)
-        if decision.speed_um_s != step["v_um_s"]:
+        if decision.speed_um_s != particle.v_um_s:
             result.mismatches.append(Mismatch(
-                step["tick"], step["v_um_s"], decision.speed_um_s,
-                _describe(step.get("status"), step.get("x_px"), step.get("y_px"),
-                          _phi(step.get("px_px"), step.get("py_px")), step.get("note")),
+                step.tick, particle.v_um_s, decision.speed_um_s,
+                _describe(particle.status, particle.x_px, particle.y_px,
+                          _phi(particle.px_px, particle.py_px), particle.note),
                 _describe(detection.status.value, detection.x_px, detection.y_px,
                           _phi(detection.px_px, detection.py_px), decision.note)))
     result.path_um, result.deviation_um = _figures(points, r0, r_t, config.loop.period_s)
@@ -254,10 +260,10 @@ def _write_summary(out_dir: Path, result: ReplayResult) -> None:
     (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
 
 
-def read_crop(run_dir: Path, step: dict[str, Any]) -> NDArray[Any]:
+def read_crop(run_dir: Path, step: Step) -> NDArray[Any]:
     """The recorded frame (or crop) of ``step``: FileNotFoundError when it was not recorded
     (or is lost), InputFileError when its file is damaged."""
-    path = run_dir / "frames" / f"{step['tick']:06d}.tif"
+    path = run_dir / "frames" / f"{step.tick:06d}.tif"
     if not path.is_file():
         raise FileNotFoundError(path)
     try:
@@ -266,6 +272,23 @@ def read_crop(run_dir: Path, step: dict[str, Any]) -> NDArray[Any]:
         raise
     except (OSError, ValueError, KeyError, tifffile.TiffFileError) as exc:
         raise InputFileError(f"{path}: a damaged frame ({exc})") from None
+
+
+#: The largest frame a recording may say it had (pixels per side): a canvas is made of it.
+MAX_FRAME_SIDE_PX = 16384
+
+
+def frame_shape(value: Any, where: Path) -> tuple[int, int] | None:
+    """A recorded ``frame_shape`` ([height, width]) checked, or None when it is empty;
+    InputFileError naming the key otherwise (a canvas is made of it: no 9 GiB frames)."""
+    if value is None or value == []:
+        return None
+    if not (isinstance(value, list) and len(value) == 2 and all(
+            type(v) is int and 1 <= v <= MAX_FRAME_SIDE_PX for v in value)):
+        raise InputFileError(f"{where}: start.frame_shape must be [height, width], each a "
+                             f"whole number of pixels in 1..{MAX_FRAME_SIDE_PX}, got "
+                             f"{str(value)[:80]}")
+    return value[0], value[1]
 
 
 def canvas_of(crop: NDArray[Any], shape: tuple[int, ...], x0: int, y0: int) -> NDArray[Any]:

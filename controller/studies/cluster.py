@@ -19,9 +19,12 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import re
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
+from navctl.controller import signals
 from navctl.controller.studies.ensemble import Executor, Outputs, Task, run_task
 from navctl.hardware.errors import ConfigError
 
@@ -40,13 +43,19 @@ def _distributed() -> Any:
     return distributed
 
 
+def max_local_workers() -> int:
+    """The most workers ``local:N`` starts: one per core of this machine (more only queue)."""
+    return max(1, min(os.cpu_count() or 1, MAX_LOCAL_WORKERS))
+
+
 def parse_address(address: str) -> tuple[str, int | str]:
     """("local", N) or ("tcp", address); ConfigError naming what is allowed otherwise."""
     if address.startswith("local:"):
         text = address.removeprefix("local:")
-        if not text.isdigit() or not 1 <= int(text) <= MAX_LOCAL_WORKERS:
+        most = max_local_workers()
+        if not re.fullmatch(r"[0-9]{1,4}", text) or not 1 <= int(text) <= most:
             raise ConfigError(f"--scheduler {address!r}: local:N needs a whole number of "
-                              f"workers N in [1, {MAX_LOCAL_WORKERS}]")
+                              f"workers N in [1, {most}] (the cores of this machine)")
         return "local", int(text)
     if address.startswith("tcp://") and len(address) > len("tcp://"):
         return "tcp", address
@@ -73,6 +82,12 @@ def connect(address: str) -> Iterator[Executor]:
             except OSError as exc:
                 raise ConfigError(f"--scheduler {value}: no Dask scheduler answers there "
                                   f"({exc})") from None
+            except Exception as exc:  # it answered, but not as Dask does (garbage, a web server)
+                log.warning("--scheduler %s: the handshake failed", value, exc_info=True)
+                raise ConfigError(f"--scheduler {value}: what answers there is not a Dask "
+                                  f"scheduler ({type(exc).__name__}: "
+                                  f"{str(exc).splitlines()[0][:120] if str(exc) else ''})"
+                                  ) from None
         client.run(load_kernel)  # every worker now, not inside the first tasks
         log.info("dask: %s, %d workers", address, len(client.scheduler_info()["workers"]))
         yield executor_of(client, threads=1 if kind == "local" else None)
@@ -95,9 +110,19 @@ def executor_of(client: Any, threads: int | None = None) -> Executor:
     def run(tasks: Sequence[Task], done: Callable[[int], None]) -> list[Outputs]:
         futures = client.map(run_task, list(tasks), pure=False, threads=threads)
         index = {future.key: i for i, future in enumerate(futures)}
+        pending = set(futures)
         try:
-            for future in distributed.as_completed(futures):
-                done(index[future.key])
+            while pending:  # polling for signals between the waits (a safe point)
+                signals.check()
+                finished = {f for f in pending if f.done()}
+                if not finished:
+                    with contextlib.suppress(distributed.TimeoutError, TimeoutError):
+                        distributed.wait(list(pending), timeout=signals.SLICE_S * 4,
+                                         return_when="FIRST_COMPLETED")
+                    continue
+                for future in finished:
+                    pending.discard(future)
+                    done(index[future.key])
             return list(client.gather(futures))
         except BaseException:
             client.cancel(futures)

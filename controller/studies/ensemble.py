@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from navctl.controller import signals
 from navctl.controller.merit import FiguresOfMerit, figures_from_sums
 from navctl.controller.studies import _kernel
 from navctl.hardware.calibration import PropulsionCalibration
@@ -309,8 +310,9 @@ def make_tasks(conditions: Sequence[Condition], settings: EnsembleSettings,
 
 
 def _interruptible(kernel: Callable[..., Outputs], *args: Any) -> Outputs:
-    """``kernel(*args, stop)`` in a worker thread, while the main thread waits in short slices,
-    so that a signal handler runs within 50 ms and stops the kernel (it polls ``stop``)."""
+    """``kernel(*args, stop)`` in a worker thread, while the main thread polls for signals in
+    short slices (:func:`navctl.controller.signals.check`); on a signal the kernel is told to
+    stop (it polls ``stop``) and waited for, then RunAborted goes on up."""
     stop = np.zeros(1, np.uint8)
     failure: list[BaseException] = []
     result: list[Outputs] = []
@@ -325,7 +327,8 @@ def _interruptible(kernel: Callable[..., Outputs], *args: Any) -> Outputs:
     worker.start()
     try:
         while worker.is_alive():
-            worker.join(0.05)
+            signals.check()
+            worker.join(signals.SLICE_S)
     except BaseException:
         stop[0] = 1
         worker.join()

@@ -17,6 +17,12 @@ The budget is counted in *nominal* seconds: simulated particle-steps at a fixed 
 fixed cost per task (:data:`NOMINAL_STEPS_PER_S`, :data:`NOMINAL_TASK_S`, about this machine's
 2-core figures), never the wall clock, so that a seed gives the same policy on any machine and
 on any cluster.
+
+The budget is the budget: a search that cannot fit in it is refused before it starts (its
+least cost, :func:`least_budget_s`, is known from the runs and distances), or, when the start's
+measured cost shows that one generation, the validation and the fresh evaluation will not fit,
+right after the start (:class:`BudgetError`, exit 2, naming the least budget). Generations
+run while the next one, the validation and the fresh evaluation still fit.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ from navctl.controller.studies.ensemble import (
     simulate,
 )
 from navctl.controller.studies.family import ConeFamily
+from navctl.hardware.errors import ConfigError
 from navctl.strategies.policy import PolicyTable
 
 #: The budget's exchange rate (see the module docstring): particle-steps per nominal second,
@@ -142,6 +149,28 @@ def nominal_cost_s(results: Sequence[ConditionResult]) -> float:
     return steps / NOMINAL_STEPS_PER_S + tasks * NOMINAL_TASK_S
 
 
+#: Evaluations a search always makes besides its generations, in units of the start's cost:
+#: the validation of three finalists and the fresh evaluation of the winner.
+RESERVE_EVALUATIONS = 3 + FRESH_RUNS_FACTOR
+
+
+class BudgetError(ConfigError):
+    """The budget cannot hold the least a search does (bad input, exit 2)."""
+
+
+def least_budget_s(objective: Objective, settings: EnsembleSettings,
+                   search_settings: SearchSettings | None = None) -> float:
+    """A lower bound of the nominal budget of the least search (the start, one generation,
+    the validation and the fresh evaluation), known before anything runs: every run is at
+    least one step, and every task costs :data:`NOMINAL_TASK_S`."""
+    cem = search_settings or SearchSettings()
+    evaluations = 1 + cem.population + RESERVE_EVALUATIONS
+    blocks = math.ceil(settings.runs / RUNS_PER_STREAM)
+    tasks = math.ceil(blocks / BLOCKS_PER_TASK) * len(objective.distances_um)
+    steps = settings.runs * len(objective.distances_um)
+    return evaluations * (tasks * NOMINAL_TASK_S + steps / NOMINAL_STEPS_PER_S)
+
+
 def evaluate(tables: Sequence[PolicyTable], objective: Objective, settings: EnsembleSettings,
              seed: int, executor: Executor = run_here
              ) -> tuple[list[float], list[list[ConditionResult]], float]:
@@ -175,13 +204,25 @@ def search(family: ConeFamily, start: NDArray[np.float64], objective: Objective,
     def tables(params: NDArray[np.float64]) -> list[PolicyTable]:
         return [family.table(p, f"{name}-candidate") for p in params]
 
+    least = least_budget_s(objective, settings, cem)
+    if budget_s < least:
+        raise BudgetError(f"--budget-s {budget_s:g}: the least search (the start, one "
+                             f"generation of {cem.population}, the validation and the fresh "
+                             f"evaluation) needs at least {least:.3g} nominal s with these "
+                             "runs and distances; give more, or fewer --runs or distances")
     start = family.clip(start)
     (start_score,), _, spent = evaluate(tables(start[None]), objective, settings, seed, executor)
+    reserve = RESERVE_EVALUATIONS * spent  # the validation and the fresh evaluation, to come
+    if spent * (1 + cem.population) + reserve > budget_s:
+        raise BudgetError(f"--budget-s {budget_s:g}: the start alone cost {spent:.3g} "
+                             f"nominal s, so the least search needs about "
+                             f"{spent * (1 + cem.population) + reserve:.3g}; give more, or "
+                             "fewer --runs or distances")
     best, best_score = start, start_score
     mean, sigma = start.copy(), np.full(family.size, cem.initial_sigma_deg)
-    evaluations, generation, last_cost = 1, 0, 0.0
+    evaluations, generation, last_cost = 1, 0, spent * cem.population
     history = [best_score]
-    while spent + last_cost <= budget_s and sigma.max() > cem.converged_sigma_deg:
+    while spent + last_cost + reserve <= budget_s and sigma.max() > cem.converged_sigma_deg:
         generation += 1
         candidates = family.clip(mean + sigma * rng.standard_normal((cem.population,
                                                                      family.size)))

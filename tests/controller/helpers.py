@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from navctl.controller.config import load_config
-from navctl.controller.live.loop import ControlLoop
-from navctl.controller.live.rig_factory import Rig, build_loop, build_rig
+from navctl.controller.config import RigConfig, load_config
+from navctl.controller.live.events import StepCallback
+from navctl.controller.live.loop import ControlLoop, RunResult
+from navctl.controller.live.rig import Rig
+from navctl.controller.live.session import LiveRun
 
 
 def small(**overrides: Any) -> dict[str, Any]:
@@ -21,8 +24,21 @@ def small(**overrides: Any) -> dict[str, Any]:
     return base
 
 
-def make_loop(record: Path | None = None, on_step: Any = None, **overrides: Any
-              ) -> tuple[ControlLoop, Rig]:
-    config = load_config(None, small(**overrides))
-    rig = build_rig(config)
-    return build_loop(config, rig, record, on_step=on_step), rig
+def small_config(**overrides: Any) -> RigConfig:
+    return load_config(None, small(**overrides))
+
+
+def make_run(record: Path | None = None, on_step: Callable[..., Any] | None = None,
+             **overrides: Any) -> LiveRun:
+    """A run on the small simulated rig; ``on_step`` is a subscriber (it gets each Step)."""
+    subscribers = [StepCallback(on_step, "the test's on_step")] if on_step else []
+    return LiveRun(small_config(**overrides), record_root=record, subscribers=subscribers)
+
+
+def run_small(record: Path | None = None, on_step: Callable[..., Any] | None = None,
+              prepare: Callable[[ControlLoop, Rig], None] | None = None,
+              **overrides: Any) -> tuple[RunResult, Rig]:
+    """Run it to the end (the rig torn down); ``prepare`` sees the loop and the open rig
+    before the loop starts (to wrap the camera, replace the strategy, ...)."""
+    run = make_run(record, on_step, **overrides)
+    return run.execute(prepare), run.rig

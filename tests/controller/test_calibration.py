@@ -10,7 +10,7 @@ import pytest
 
 from navctl.controller.commands.cli import main
 from navctl.controller.config import load_config
-from navctl.controller.live.rig_factory import build_rig
+from navctl.controller.live.rig import open_rig
 from navctl.controller.offline.calibrate import (
     CalibrationError,
     Field,
@@ -24,7 +24,7 @@ from navctl.controller.offline.calibrate import (
     speed_along_p,
 )
 from navctl.imaging import Tracker
-from tests.controller.helpers import make_loop
+from tests.controller.helpers import run_small
 
 
 def test_the_hinge_fit_recovers_exact_data():
@@ -57,16 +57,12 @@ def test_speed_along_p_is_unbiased_by_diffusion():
 def calibrate_sim(seed: int, intensities, dwell_s: float, d_t: float):
     config = load_config(None, {"seed": seed, "sim": {"start_px": [640.0, 512.0],
                                                       "d_t_um2_s": d_t}})
-    rig = build_rig(config)
-    rig.camera.open()
-    rig.illumination.arm()
-    try:
+    with open_rig(config) as rig:
+        rig.illumination.arm()
         levels = measure_levels(rig.camera, rig.illumination,
                                 Tracker(config.imaging_settings()), intensities, dwell_s, 0.5,
-                                0.305, 1.45, rig.clock, rig.sleep)
-    finally:
-        report = rig.illumination.safe_off()
-    assert report.confirmed
+                                0.305, 1.45, rig.clock, rig.wait)
+    assert rig.safe_off.confirmed
     return fit_levels(levels)
 
 
@@ -135,9 +131,8 @@ def test_foreign_calibration_files_are_refused(capsys, tmp_path, content, messag
 
 
 def test_orientation_from_a_recorded_run(capsys, tmp_path):
-    loop, _ = make_loop(record=tmp_path / "rec", loop={"max_duration_s": 900.0},
+    result, _ = run_small(record=tmp_path / "rec", loop={"max_duration_s": 900.0},
                         target={"distance_um": 40.0}, seed=2)
-    result = loop.run()
     orientation = orientation_from_run(tmp_path / "rec" / next(
         (tmp_path / "rec").iterdir()).name)
     assert 1.2 < orientation["in_plane_p_px"] < 1.8
@@ -174,15 +169,12 @@ def test_a_level_that_lost_the_particle_is_flagged_and_left_out_of_the_fit():
 def test_the_particle_is_steered_back_to_the_middle_before_a_level(tmp_path):
     config = load_config(None, {"seed": 1, "sim": {"width_px": 320, "height_px": 256,
                                                    "start_px": [40.0, 40.0]}})
-    rig = build_rig(config)
-    rig.camera.open()
-    rig.illumination.arm()
-    try:
+    with open_rig(config) as rig:
+        rig.illumination.arm()
         levels = measure_levels(rig.camera, rig.illumination,
                                 Tracker(config.imaging_settings()), (0.68, 0.1), 20.0, 0.5,
-                                0.305, 1.45, rig.clock, rig.sleep)
-    finally:
-        assert rig.illumination.safe_off().confirmed
+                                0.305, 1.45, rig.clock, rig.wait)
+    assert rig.safe_off.confirmed
     field = Field(320, 256)
     assert levels[0].return_s == 0  # the first level starts where the particle is
     assert levels[1].return_s > 0  # near the corner after it: brought back before the next

@@ -17,7 +17,7 @@ from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simu
 from navctl.hardware.errors import CameraTimeoutError
 from navctl.hardware.protocols import Frame
 from navctl.sim_camera.devices import Fault
-from tests.controller.helpers import make_loop
+from tests.controller.helpers import make_run, run_small
 
 
 def assert_safe(rig, result) -> None:
@@ -30,8 +30,7 @@ def assert_safe(rig, result) -> None:
 
 @pytest.mark.parametrize("name", ["onoff", "linscl", "mindev"])
 def test_every_controlled_strategy_reaches_the_target(name):
-    loop, rig = make_loop(strategy={"name": name}, target={"distance_um": 20.0}, seed=2)
-    result = loop.run()
+    result, rig = run_small(strategy={"name": name}, target={"distance_um": 20.0}, seed=2)
     assert result.outcome is RunState.REACHED, result.reason
     assert result.time_to_target_s is not None and result.time_to_target_s > 20 / 0.3
     assert result.safe_off.confirmed
@@ -46,8 +45,8 @@ def test_every_controlled_strategy_reaches_the_target(name):
 def _closed_loop_times(seeds: list[int]) -> list[float | None]:
     out = []
     for seed in seeds:
-        loop, _ = make_loop(strategy={"name": "onoff"}, target={"distance_um": 20.0}, seed=seed)
-        result = loop.run()
+        result, _ = run_small(strategy={"name": "onoff"}, target={"distance_um": 20.0},
+                              seed=seed)
         out.append(result.time_to_target_s if result.outcome is RunState.REACHED else None)
     return out
 
@@ -87,10 +86,14 @@ class SlowCamera:
 
 
 def test_ticks_follow_the_deadline_schedule_and_overruns_skip_deadlines():
-    loop, rig = make_loop(loop={"max_duration_s": 10.0})
-    camera = SlowCamera(rig.camera, rig.clock, {3: 0.2, 6: 0.8})  # tick 6 overruns
-    loop.camera = camera
-    result = loop.run()
+    cameras = []
+
+    def slow(loop, rig):
+        cameras.append(SlowCamera(rig.camera, rig.clock, {3: 0.2, 6: 0.8}))  # tick 6 overruns
+        loop.camera = cameras[0]
+
+    result, rig = run_small(prepare=slow, loop={"max_duration_s": 10.0})
+    camera = cameras[0]
     assert result.overruns == 1
     starts = [t - camera.grabs[1] for t in camera.grabs[1:]]
     # tick 6 starts at 3.0 s and works until 3.8 s: deadline 7 (3.5 s) is skipped, tick 8
@@ -102,8 +105,7 @@ def test_ticks_follow_the_deadline_schedule_and_overruns_skip_deadlines():
 
 
 def test_a_timeout_is_a_normal_end_and_safe():
-    loop, rig = make_loop(loop={"max_duration_s": 30.0})
-    result = loop.run()
+    result, rig = run_small(loop={"max_duration_s": 30.0})
     assert result.outcome is RunState.TIMEOUT and result.steps == 61
     assert result.elapsed_s == pytest.approx(30.0) and result.time_to_target_s is None
     assert_safe(rig, result)
@@ -111,6 +113,7 @@ def test_a_timeout_is_a_normal_end_and_safe():
 
 class Boom:
     name = "boom"
+    uses_alpha0 = True
 
     def __init__(self, at: int, result=None):
         self.calls, self.at = 0, at
@@ -127,9 +130,8 @@ class Boom:
 
 @pytest.mark.parametrize("failure", [RuntimeError("strategy failed"), math.nan, -0.1])
 def test_an_exception_or_a_nan_speed_in_the_strategy_ends_as_fault_and_safe(failure):
-    loop, rig = make_loop()
-    loop.strategy = Boom(at=10, result=failure)
-    result = loop.run()
+    result, rig = run_small(prepare=lambda loop, rig: setattr(
+        loop, "strategy", Boom(at=10, result=failure)))
     assert result.outcome is RunState.FAULT
     assert ("strategy failed" in result.reason) or ("finite number >= 0" in result.reason)
     assert result.steps == 9
@@ -139,11 +141,12 @@ def test_an_exception_or_a_nan_speed_in_the_strategy_ends_as_fault_and_safe(fail
 
 def test_a_device_error_mid_run_ends_as_fault_and_the_aod_is_blanked():
     def fail_at_tick_20(step):
-        if step["tick"] == 20:
+        if step.tick == 20:
             rig.sim.laser.set_fault(Fault.DISCONNECT)
 
-    loop, rig = make_loop(on_step=fail_at_tick_20, strategy={"name": "always-on"})
-    result = loop.run()
+    run = make_run(on_step=fail_at_tick_20, strategy={"name": "always-on"})
+    rig = run.rig
+    result = run.execute()
     assert result.outcome is RunState.FAULT and "device error" in result.reason
     assert not any(rig.sim.aod.rf_on.values())  # blanked although the laser is gone
     assert result.safe_off.aod_rf_off is True and result.safe_off.laser_off is None
@@ -167,23 +170,22 @@ class VanishingCamera:
 
 
 def test_a_lost_particle_is_blanked_at_once_and_the_run_ends_lost():
-    loop, rig = make_loop(strategy={"name": "always-on"}, loop={"lost_timeout_s": 3.0})
-    loop.camera = VanishingCamera(rig.camera, at=11)
     steps = []
-    loop.on_step = steps.append
-    result = loop.run()
+    result, rig = run_small(
+        on_step=steps.append, strategy={"name": "always-on"}, loop={"lost_timeout_s": 3.0},
+        prepare=lambda loop, rig: setattr(loop, "camera", VanishingCamera(rig.camera, at=11)))
     assert result.outcome is RunState.LOST and "not seen" in result.reason
-    gone = [s for s in steps if s["status"] == "not_found"]
-    assert gone and all(s["intensity_w_mm2"] == 0.0 for s in gone)  # blanked at once
-    assert steps[gone[0]["tick"] - 1]["intensity_w_mm2"] > 0
+    gone = [s for s in steps if s.particle.status == "not_found"]
+    assert gone and all(s.intensity_w_mm2 == 0.0 for s in gone)  # blanked at once
+    assert steps[gone[0].tick - 1].intensity_w_mm2 > 0
     assert len(gone) == 6  # last seen at tick 9; unseen 10..15, and tick 15 is 3 s later
     assert_safe(rig, result)
 
 
 def test_no_particle_at_the_start_ends_lost_without_switching_on():
-    loop, rig = make_loop(loop={"lost_timeout_s": 2.0})
-    loop.camera = VanishingCamera(rig.camera, at=0)
-    result = loop.run()
+    result, rig = run_small(
+        loop={"lost_timeout_s": 2.0},
+        prepare=lambda loop, rig: setattr(loop, "camera", VanishingCamera(rig.camera, at=0)))
     assert result.outcome is RunState.LOST and "at the start" in result.reason
     assert not any(c == "l1" for _, c in rig.sim.laser.commands)
 
@@ -198,24 +200,22 @@ class TimingOutCamera(VanishingCamera):
 
 
 def test_camera_timeouts_count_as_unseen():
-    loop, rig = make_loop(strategy={"name": "always-on"}, loop={"lost_timeout_s": 3.0})
-    loop.camera = TimingOutCamera(rig.camera, at=5)
-    result = loop.run()
+    result, rig = run_small(
+        strategy={"name": "always-on"}, loop={"lost_timeout_s": 3.0},
+        prepare=lambda loop, rig: setattr(loop, "camera", TimingOutCamera(rig.camera, at=5)))
     assert result.outcome is RunState.LOST and "no fresh frame" in result.reason
     assert result.overruns > 0  # each 1 s wait overran the 0.5 s period
     assert_safe(rig, result)
 
 
 def test_a_target_outside_the_field_is_a_usage_error():
-    loop, rig = make_loop(target={"distance_um": 200.0})
-    result = loop.run()
+    result, rig = run_small(target={"distance_um": 200.0})
     assert result.outcome is RunState.FAULT and "outside the camera's field" in result.usage_error
     assert not any(c == "l1" for _, c in rig.sim.laser.commands)
 
 
 def test_the_recording_holds_every_step_and_frame(tmp_path):
-    loop, _ = make_loop(record=tmp_path, loop={"max_duration_s": 20.0})
-    result = loop.run()
+    result, _ = run_small(record=tmp_path, loop={"max_duration_s": 20.0})
     run_dir = next(tmp_path.iterdir())
     assert result.record_dir == str(run_dir)
     header = json.loads((run_dir / "run.json").read_text())
@@ -223,11 +223,12 @@ def test_the_recording_holds_every_step_and_frame(tmp_path):
     assert header["start"]["target_um"] == pytest.approx(list(result.target_um))
     steps = read_steps(run_dir)
     assert len(steps) == result.steps == 41
+    first = json.loads((run_dir / "steps.jsonl").read_text().splitlines()[0])
     for key in ("t_grab", "t_analysis", "t_decision", "t_actuation", "v_um_s",
                 "intensity_w_mm2", "x_px", "window"):
-        assert key in steps[0]
-    assert all(s["t_grab"] <= s["t_analysis"] <= s["t_decision"] <= s["t_actuation"]
-               for s in steps)
+        assert key in first
+    assert all(s.times["t_grab"] <= s.times["t_analysis"] <= s.times["t_decision"]
+               <= s.times["t_actuation"] for s in steps)
     frames = sorted((run_dir / "frames").glob("*.tif"))
     assert len(frames) == 41
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -242,9 +243,8 @@ def test_a_path_of_waypoints_is_followed_in_order_and_replays(tmp_path, capsys):
 
     start = (60.0 * 0.305, 96.0 * 0.305)
     points = [[start[0] + 8, start[1]], [start[0] + 8, start[1] + 8], [start[0], start[1] + 8]]
-    loop, _ = make_loop(record=tmp_path, strategy={"name": "onoff"}, seed=2,
-                        target={"waypoints_um": points})
-    result = loop.run()
+    result, _ = run_small(record=tmp_path, strategy={"name": "onoff"}, seed=2,
+                          target={"waypoints_um": points})
     assert result.outcome is RunState.REACHED and result.legs is not None
     assert [leg["target_um"] for leg in result.legs] == points
     assert all(leg["T_s"] is not None and leg["T_s"] > 0 for leg in result.legs)

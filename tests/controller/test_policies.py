@@ -13,7 +13,7 @@ from navctl.controller.commands.cli import main
 from navctl.controller.policy_files import read_policy, shipped_names
 from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
 from navctl.strategies.policy import PolicyTable
-from tests.controller.helpers import make_loop
+from tests.controller.helpers import run_small
 
 
 def onoff_table(path: Path, alpha0: float = 63.0) -> Path:
@@ -83,9 +83,8 @@ def test_the_config_key_takes_a_policy_too(capsys, tmp_path):
 
 def test_a_run_with_a_policy_records_its_table_and_replays_every_decision(capsys, tmp_path):
     path = onoff_table(tmp_path / "onoff.json", alpha0=50.0)
-    loop, _ = make_loop(record=tmp_path, strategy={"name": f"policy:{path}"},
+    result, _ = run_small(record=tmp_path, strategy={"name": f"policy:{path}"},
                         target={"distance_um": 8.0}, seed=3)
-    result = loop.run()
     assert result.outcome.value == "reached"
     header = json.loads((Path(result.record_dir) / "run.json").read_text())
     assert header["policy"]["axes"][0]["edges"] == [0, 50.0, 180]
@@ -109,9 +108,8 @@ def test_the_shipped_policies_load_and_name_their_provenance():
 @pytest.mark.parametrize("name", ["front-30um-w0", "front-30um-w1000"])
 def test_the_live_loop_with_a_shipped_policy_reaches_the_target_and_replays(capsys, tmp_path,
                                                                           name):
-    loop, _ = make_loop(record=tmp_path, strategy={"name": f"policy:{name}"},
+    result, _ = run_small(record=tmp_path, strategy={"name": f"policy:{name}"},
                         target={"distance_um": 6.0}, seed=5)
-    result = loop.run()
     assert result.outcome.value == "reached"
     main(["replay", str(result.record_dir), "--json"])
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])

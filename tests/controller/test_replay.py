@@ -14,7 +14,7 @@ import pytest
 from navctl.controller.commands.cli import main
 from navctl.controller.live.recording import read_steps
 from navctl.sim_camera.render import CameraModel, ParticleView, Renderer
-from tests.controller.helpers import make_loop
+from tests.controller.helpers import run_small
 from tests.data import make_recordings
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -26,10 +26,12 @@ def replay(capsys, *argv: str) -> tuple[int, dict]:
     return code, json.loads(out.strip().splitlines()[-1])
 
 
-@pytest.fixture
-def committed_run(tmp_path) -> Path:
-    run = tmp_path / "run_onoff"
-    shutil.copytree(DATA / "run_onoff", run)
+@pytest.fixture(params=["run_onoff", "run_onoff_v1"])
+def committed_run(tmp_path, request) -> Path:
+    """The committed run as navctl records today, and one recorded by an earlier navctl
+    (run_onoff_v1, frozen: untyped steps, no devices in run.json) that must still replay."""
+    run = tmp_path / request.param
+    shutil.copytree(DATA / request.param, run)
     return run
 
 
@@ -47,8 +49,8 @@ def test_the_committed_run_replays_with_every_decision_and_position(capsys, comm
     for step, row in zip(steps, rows[1:], strict=True):
         values = dict(zip(header, row.split(","), strict=True))
         # the committed frames were analysed on another machine: equal up to rounding
-        assert float(values["x_px"]) == pytest.approx(step["x_px"], abs=1e-9)
-        assert float(values["y_px"]) == pytest.approx(step["y_px"], abs=1e-9)
+        assert float(values["x_px"]) == pytest.approx(step.particle.x_px, abs=1e-9)
+        assert float(values["y_px"]) == pytest.approx(step.particle.y_px, abs=1e-9)
     recorded = json.loads((committed_run / "summary.json").read_text())
     assert summary["S_um"] == pytest.approx(recorded["S_um"], rel=1e-9)
     assert summary["D_um"] == pytest.approx(recorded["D_um"], rel=1e-9)
@@ -68,9 +70,8 @@ def test_an_altered_threshold_changes_decisions_and_says_which(capsys, committed
 
 @pytest.mark.parametrize("frames", ["roi", "full"])
 def test_a_fresh_recording_replays_with_zero_mismatches(capsys, tmp_path, frames):
-    loop, _ = make_loop(record=tmp_path, loop={"max_duration_s": 30.0},
+    result, _ = run_small(record=tmp_path, loop={"max_duration_s": 30.0},
                         recording={"frames": frames}, strategy={"name": "mindev"}, seed=8)
-    result = loop.run()
     code, summary = replay(capsys, result.record_dir)
     assert code == 0 and summary["decisions"]["compared"] == result.steps
     assert summary["decisions"]["mismatched"] == 0

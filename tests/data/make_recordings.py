@@ -20,7 +20,7 @@ import numpy as np
 import tifffile
 
 from navctl.controller.config import load_config
-from navctl.controller.live.rig_factory import build_loop, build_rig
+from navctl.controller.live.session import LiveRun
 from navctl.sim_camera.render import CameraModel, ParticleView, Renderer
 
 HERE = Path(__file__).resolve().parent
@@ -41,7 +41,7 @@ def make_run(where: Path = HERE) -> Path:
     scratch = where / "_scratch"
     shutil.rmtree(scratch, ignore_errors=True)
     config = load_config(None, RUN_CONFIG)
-    result = build_loop(config, build_rig(config), scratch).run()
+    result = LiveRun(config, record_root=scratch).execute()
     made = Path(result.record_dir)  # type: ignore[arg-type]
     (made / "navctl.log").unlink(missing_ok=True)
     made.rename(target)

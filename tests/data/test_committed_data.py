@@ -1,5 +1,8 @@
 """The committed recordings are what tests/data/make_recordings.py makes today.
 
+(tests/data/run_onoff_v1 is not regenerated: it is a run as an earlier navctl recorded it,
+kept to prove that old recordings still replay.)
+
 Regenerated into tmp_path and compared with the committed files: the same steps, frames and
 summary, up to what may differ between machines and runs (measured compute times, library
 versions, and rounding: a pixel may differ by 1 DN, a position by a millipixel)."""
@@ -32,7 +35,8 @@ def test_the_committed_run_is_what_the_generator_makes(tmp_path):
     ours, theirs = (json.loads((d / "run.json").read_text()) for d in (made, committed))
     ours.pop("versions"), theirs.pop("versions")
     assert ours == theirs
-    new, old = read_steps(made), read_steps(committed)
+    new = [s.to_json() for s in read_steps(made)]
+    old = [s.to_json() for s in read_steps(committed)]
     assert len(new) == len(old)
     for a, b in zip(new, old, strict=True):
         assert set(a) == set(b)

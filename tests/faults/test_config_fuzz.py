@@ -18,7 +18,7 @@ from pydantic import BaseModel
 
 from navctl.controller.config import RigConfig, load_config
 from navctl.controller.live.loop import RunState
-from navctl.controller.live.rig_factory import StartFailed, build_loop, build_rig
+from navctl.controller.live.session import LiveRun
 from navctl.hardware.errors import ConfigError
 
 SKIPPED = {"laser.port", "aod.port", "camera.source", "propulsion_calibration",
@@ -79,12 +79,13 @@ def test_a_generated_config_loads_and_ends_dark_or_is_refused_in_one_line(values
         "lost_timeout_s": min(config.loop.lost_timeout_s, 5.0)}),
         "target": config.target.model_copy(update={
             "alignment_timeout_s": min(config.target.alignment_timeout_s, 10.0)})})
+    run = LiveRun(config)
     try:
-        rig = build_rig(config)
-    except StartFailed as failed:  # refused by a device (the simulated laser's maximum...)
-        assert failed.report.laser_off in (True, None) and "\n" not in str(failed.cause)
+        result = run.execute()
+    except ConfigError as exc:  # refused by a device (the simulated laser's maximum...)
+        assert run.rig.safe_off.laser_off in (True, None) and "\n" not in str(exc)
         return
-    result = build_loop(config, rig).run()
+    rig = run.rig
     assert result.outcome in set(RunState), result.reason
     assert not (rig.sim.laser.emitting and rig.sim.aod.all_on)  # no light on the sample
     assert not rig.sim.laser.emitting and not any(rig.sim.aod.rf_on.values())

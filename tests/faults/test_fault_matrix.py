@@ -24,7 +24,7 @@ from navctl.controller.live.recording import read_steps
 from navctl.controller.logs import Console
 from navctl.sim_camera.devices import Fault
 from navctl.sim_camera.rig import CameraFault
-from tests.controller.helpers import make_loop
+from tests.controller.helpers import make_run, run_small
 
 INJECT_AT_TICK = 10
 SERIAL_BOUND_S = 6.0
@@ -76,11 +76,11 @@ CASES = [
 ]
 
 
-def run_with_fault(case: Case, tmp_path) -> tuple[Any, Any, list[dict], float]:
+def run_with_fault(case: Case, tmp_path) -> tuple[Any, Any, list[Any], float]:
     injected: dict[str, float] = {}
 
-    def inject(step: dict) -> None:
-        if step["tick"] == INJECT_AT_TICK:
+    def inject(step) -> None:
+        if step.tick == INJECT_AT_TICK:
             injected["t"] = rig.clock()
             if case.device == "laser":
                 rig.sim.laser.set_fault(case.fault)
@@ -89,12 +89,13 @@ def run_with_fault(case: Case, tmp_path) -> tuple[Any, Any, list[dict], float]:
             else:
                 rig.camera.set_fault(case.fault)
 
-    loop, rig = make_loop(record=tmp_path, on_step=inject, strategy={"name": "always-on"},
-                          loop={"lost_timeout_s": 3.0})
+    run = make_run(record=tmp_path, on_step=inject, strategy={"name": "always-on"},
+                   loop={"lost_timeout_s": 3.0})
+    rig = run.rig
     stderr = io.StringIO()
     console = Console(debug=False, stream=stderr)  # what the operator's terminal would show
     try:
-        result = loop.run()
+        result = run.execute()
     finally:
         console.close()
     operator_sees = stderr.getvalue().splitlines()
@@ -123,20 +124,21 @@ def test_fault_matrix(case: Case, tmp_path):
         assert report.aod_rf_off is not aod_on
     assert to_safe_s <= case.bound_s, f"{to_safe_s:.2f} s from the fault to SAFE"
     # Everything up to the fault was recorded, and the summary says how it ended.
-    assert [s["tick"] for s in steps[:INJECT_AT_TICK + 1]] == list(range(INJECT_AT_TICK + 1))
-    assert all(s["intensity_w_mm2"] > 0 for s in steps[1:INJECT_AT_TICK])
+    assert [s.tick for s in steps[:INJECT_AT_TICK + 1]] == list(range(INJECT_AT_TICK + 1))
+    assert all(s.intensity_w_mm2 > 0 for s in steps[1:INJECT_AT_TICK])
     if case.device == "camera":  # blanked at once, the first tick without a usable frame
-        after = [s for s in steps if s["tick"] > INJECT_AT_TICK]
-        assert after and after[0]["intensity_w_mm2"] == 0.0
+        after = [s for s in steps if s.tick > INJECT_AT_TICK]
+        assert after and after[0].intensity_w_mm2 == 0.0
 
 
 def test_out_of_order_frames_are_skipped_and_the_run_goes_on(tmp_path):
     def inject(step):
-        if step["tick"] == INJECT_AT_TICK:
+        if step.tick == INJECT_AT_TICK:
             rig.camera.set_fault(CameraFault.OUT_OF_ORDER)
 
-    loop, rig = make_loop(on_step=inject, loop={"max_duration_s": 40.0})
-    result = loop.run()
+    run = make_run(on_step=inject, loop={"max_duration_s": 40.0})
+    rig = run.rig
+    result = run.execute()
     assert result.outcome is RunState.TIMEOUT and exit_code(result) == 0
     assert result.stale_frames >= 30  # every other frame, from tick 10 on
     assert not rig.sim.laser.emitting and not any(rig.sim.aod.rf_on.values())
@@ -147,14 +149,15 @@ def test_a_second_particle_drifting_in_is_not_followed(tmp_path):
     seen: list[tuple[float, float]] = []
 
     def inject(step):
-        if step["tick"] == INJECT_AT_TICK:
+        if step.tick == INJECT_AT_TICK:
             rig.camera.set_fault(CameraFault.SECOND_PARTICLE)
-        if step.get("x_px") is not None and step["status"] == "found":
+        if step.particle.found:
             truth.append(rig.sim.position_px)
-            seen.append((step["x_px"], step["y_px"]))
+            seen.append((step.particle.x_px, step.particle.y_px))
 
-    loop, rig = make_loop(on_step=inject, loop={"max_duration_s": 60.0})
-    result = loop.run()
+    run = make_run(on_step=inject, loop={"max_duration_s": 60.0})
+    rig = run.rig
+    result = run.execute()
     assert result.outcome is RunState.TIMEOUT and len(seen) == result.steps
     error = [math.hypot(a[0] - b[0], a[1] - b[1]) for a, b in zip(seen, truth, strict=True)]
     assert max(error) < 1.0  # always the original particle, never the intruder
@@ -164,23 +167,25 @@ def test_a_second_particle_drifting_in_is_not_followed(tmp_path):
 def test_an_exception_inside_the_strategy_or_imaging_ends_as_fault(where, tmp_path,
                                                                     monkeypatch):
     monkeypatch.setattr("tempfile.tempdir", str(tmp_path))  # where an unrecorded bug's trace goes
-    loop, rig = make_loop(strategy={"name": "always-on"})
-    target = loop.tracker if where == "imaging" else loop.strategy
     name = "update" if where == "imaging" else "speed_one"
-    original = getattr(target, name)
     calls = {"n": 0}
 
-    def failing(*args, **kwargs):
-        calls["n"] += 1
-        if calls["n"] == INJECT_AT_TICK + 2:
-            raise ZeroDivisionError(f"bug in {where}")
-        return original(*args, **kwargs)
+    def break_it(loop, rig):
+        target = loop.tracker if where == "imaging" else loop.strategy
+        original = getattr(target, name)
 
-    object.__setattr__(target, name, failing)
+        def failing(*args, **kwargs):
+            calls["n"] += 1
+            if calls["n"] == INJECT_AT_TICK + 2:
+                raise ZeroDivisionError(f"bug in {where}")
+            return original(*args, **kwargs)
+
+        object.__setattr__(target, name, failing)
+
     stderr = io.StringIO()
     console = Console(debug=False, stream=stderr)
     try:
-        result = loop.run()
+        result, rig = run_small(prepare=break_it, strategy={"name": "always-on"})
     finally:
         console.close()
     assert result.outcome is RunState.FAULT and f"bug in {where}" in result.reason
@@ -195,15 +200,16 @@ def test_an_exception_inside_the_strategy_or_imaging_ends_as_fault(where, tmp_pa
 
 
 def test_overruns_are_counted_and_the_run_goes_on():
-    loop, rig = make_loop(loop={"max_duration_s": 30.0})
-    original = rig.camera.grab
+    def slow(loop, rig):
+        original = rig.camera.grab
 
-    def slow_grab(timeout_s=None):
-        rig.clock.sleep(0.7)  # every tick takes longer than the period
-        return original(timeout_s)
+        def slow_grab(timeout_s=None):
+            rig.clock.sleep(0.7)  # every tick takes longer than the period
+            return original(timeout_s)
 
-    loop.camera.grab = slow_grab
-    result = loop.run()
+        loop.camera.grab = slow_grab
+
+    result, rig = run_small(prepare=slow, loop={"max_duration_s": 30.0})
     assert result.outcome is RunState.TIMEOUT and result.overruns >= 20
     assert result.steps < 61  # ticks were skipped, not queued up
     assert not rig.sim.laser.emitting and not any(rig.sim.aod.rf_on.values())

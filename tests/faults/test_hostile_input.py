@@ -21,7 +21,7 @@ import tifffile
 
 from navctl.controller.commands.cli import main
 from navctl.sim_camera.devices import PtyServer, SimCobolt, SimMPDS
-from tests.controller.helpers import make_loop
+from tests.controller.helpers import run_small
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 SMALL = "[sim]\nwidth_px = 256\nheight_px = 192\nstart_px = [60.0, 96.0]\n"
@@ -294,9 +294,8 @@ def test_a_junk_or_truncated_frame_counts_as_damaged(capsys, run_dir, how):
 
 
 def test_after_a_gap_of_deleted_frames_replay_finds_the_particle_again(capsys, tmp_path):
-    loop, _ = make_loop(record=tmp_path / "rec", loop={"max_duration_s": 35.0},
-                        strategy={"name": "always-on"}, seed=3)
-    result = loop.run()
+    result, _ = run_small(record=tmp_path / "rec", loop={"max_duration_s": 35.0},
+                          strategy={"name": "always-on"}, seed=3)
     run = Path(result.record_dir)
     for tick in range(10, 50):  # 20 s without frames: it moved ~20 px meanwhile
         (run / "frames" / f"{tick:06d}.tif").unlink()

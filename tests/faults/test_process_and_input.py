@@ -22,7 +22,7 @@ from navctl.controller.live.loop import RunState
 from navctl.controller.live.recording import FRAME_QUEUE, read_steps
 from navctl.sim_camera.devices import PtyServer, SimCobolt
 from navctl.sim_camera.render import ParticleView
-from tests.controller.helpers import make_loop
+from tests.controller.helpers import run_small
 
 SMALL_RIG = "[sim]\nwidth_px = 256\nheight_px = 192\nstart_px = [60.0, 96.0]\n"
 
@@ -49,12 +49,12 @@ def test_sigkill_leaves_a_recording_readable_up_to_the_last_full_tick(tmp_path, 
     header = json.loads((run_dir / "run.json").read_text())  # complete: written atomically
     assert header["config"]["strategy"]["name"] == "onoff"
     steps = read_steps(run_dir)  # a torn last line, if any, is skipped
-    assert len(steps) >= 40 and [s["tick"] for s in steps] == list(range(len(steps)))
+    assert len(steps) >= 40 and [s.tick for s in steps] == list(range(len(steps)))
     frames = {p.name for p in (run_dir / "frames").glob("*.tif")}
-    missing = [s["tick"] for s in steps if f"{s['tick']:06d}.tif" not in frames]
+    missing = [s.tick for s in steps if f"{s.tick:06d}.tif" not in frames]
     # at most the frames still queued for the writer (FRAME_QUEUE) and the one in flight,
     # all at the end: every frame before them is on disk, whole
-    assert missing == [s["tick"] for s in steps[len(steps) - len(missing):]]
+    assert missing == [s.tick for s in steps[len(steps) - len(missing):]]
     assert len(missing) <= FRAME_QUEUE + 1
     assert not (run_dir / "summary.json").exists()
     # The crashed run still replays, decision for decision, and counts the lost frames.
@@ -94,26 +94,28 @@ def test_a_laser_that_starts_refusing_mid_run_gives_one_line_per_problem(capsys,
 
 
 def test_two_touching_particles_are_blanked_not_steered_as_one():
-    loop, rig = make_loop(strategy={"name": "always-on"}, loop={"lost_timeout_s": 3.0})
-    original = rig.camera.grab
     count = {"n": 0}
 
-    def with_a_neighbour_touching(timeout_s=None):
-        frame = original(timeout_s)
-        count["n"] += 1
-        if count["n"] <= 12:
-            return frame
-        x, y = rig.sim.position_px  # a second particle right beside it: one blob of two
-        views = [rig.sim.view(), ParticleView(x + 13.0, y, 1.0)]
-        return type(frame)(rig.sim.renderer.render(views), frame.index, frame.timestamp_s)
+    def touch(loop, rig):
+        original = rig.camera.grab
 
-    loop.camera.grab = with_a_neighbour_touching
-    steps: list[dict] = []
-    loop.on_step = steps.append
-    result = loop.run()
+        def with_a_neighbour_touching(timeout_s=None):
+            frame = original(timeout_s)
+            count["n"] += 1
+            if count["n"] <= 12:
+                return frame
+            x, y = rig.sim.position_px  # a second particle right beside it: one blob of two
+            views = [rig.sim.view(), ParticleView(x + 13.0, y, 1.0)]
+            return type(frame)(rig.sim.renderer.render(views), frame.index, frame.timestamp_s)
+
+        loop.camera.grab = with_a_neighbour_touching
+
+    steps: list = []
+    result, rig = run_small(on_step=steps.append, prepare=touch,
+                            strategy={"name": "always-on"}, loop={"lost_timeout_s": 3.0})
     assert result.outcome is RunState.LOST
     touching = steps[11:]
-    assert touching and all(s["intensity_w_mm2"] == 0.0 for s in touching)
+    assert touching and all(s.intensity_w_mm2 == 0.0 for s in touching)
     assert not rig.sim.laser.emitting and not any(rig.sim.aod.rf_on.values())
 
 

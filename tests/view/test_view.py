@@ -280,13 +280,14 @@ def test_a_client_that_never_reads_does_not_slow_the_loop(start_run, tmp_path):
     assert summary["steps"] >= 38 and summary["overruns"] <= 1  # 40 ticks of 0.1 s
 
 
-def test_without_the_extra_the_view_is_one_line_saying_how_to_install(tmp_path):
+def test_a_broken_install_without_the_views_server_is_one_line_saying_how_to_mend(tmp_path):
+    """starlette and uvicorn are core dependencies; a broken environment says what to do."""
     script = ("import sys; sys.modules['starlette'] = None\n"
               "from navctl.controller.commands.cli import main\n"
               "sys.exit(main(['--strategy', 'onoff', '--view', '0']))\n")
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                           cwd=tmp_path, timeout=60, env=os.environ)
-    assert proc.returncode == 2 and "pip install 'navctl[view]'" in proc.stderr
+    assert proc.returncode == 2 and "pip install starlette uvicorn" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
 
 

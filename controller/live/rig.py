@@ -1,0 +1,359 @@
+"""The rig: the one owner of the devices' lifetime.
+
+::
+
+    with open_rig(config, guard) as rig:   # camera checked, laser and AOD opened (each off at
+        ...                                # connect, read back), kernels warm, camera open
+    rig.safe_off                           # what the teardown read back
+
+Entering opens, in this order: the camera source is checked (a bad file or URL is bad input,
+with nothing opened), the laser, then the AOD (each switched off at connect and read back; when
+one fails the other is still opened, so that it too is off), the illumination on them, the
+compiled kernels (warmed up while signals are polled), and the camera. Leaving, whatever
+happened inside or while entering, runs the one teardown, each step guarded on its own:
+
+    safe-off (AOD RF off, laser off, both read back) -> close the camera -> close the devices
+    -> a port that answered the *other* instrument's protocol (swapped cables) is switched off
+       in the protocol it answered
+
+and keeps what was read back in :attr:`Rig.safe_off`. Nothing else in navctl switches a
+device off or closes one: the loop, the calibration and every command borrow an open rig. The
+teardown never polls for signals, so a signal cannot cut it short.
+
+A device with a port is real, a device without is simulated; the camera ``sim`` is the
+simulated rig, a path is a recording played as if live. Without real hardware (no port, no
+``opencv:N`` or ``mmcore:`` camera) the run is in virtual time unless ``realtime`` is set.
+Simulated camera with a real laser and AOD is the *mixed* mode for commissioning: the
+simulated particle then follows the commanded intensity.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+from navctl.controller import signals
+from navctl.controller.config import LaserConfig, RigConfig
+from navctl.hardware.aod import MPDSDeflector
+from navctl.hardware.cameras import FileCamera, OpenCVCamera
+from navctl.hardware.errors import ConfigError, HardwareError, WrongDeviceError
+from navctl.hardware.files import check_frame_source
+from navctl.hardware.illumination import Illumination, SafeOffReport, safe_off
+from navctl.hardware.laser import CoboltLaser
+from navctl.hardware.protocols import Camera
+from navctl.sim_camera.clock import VirtualClock
+from navctl.sim_camera.devices import SimCobolt, SimMPDS, SimSerial
+from navctl.sim_camera.rig import SimRig
+
+log = logging.getLogger(__name__)
+
+
+class StartFailed(Exception):  # noqa: N818 (it carries the cause; the cause is the error)
+    """The rig could not be brought up: ``cause`` says why (a bad port or value: exit 2; a
+    device fault: exit 1; a signal: 130/143). Every device opened before was switched off and
+    released; ``report`` says what was read back (None: unknown, e.g. never answered)."""
+
+    def __init__(self, cause: BaseException, report: SafeOffReport) -> None:
+        super().__init__(str(cause))
+        self.cause, self.report = cause, report
+
+
+@dataclass
+class DeviceInfo:
+    """One device of the rig, as the contract's ``devices`` list describes it (DESIGN.md,
+    Commissioning): its role, whether it is real, its port, what it said of itself, and how
+    its teardown ended."""
+
+    role: str  # laser | aod | camera | watchdog
+    real: bool
+    url: str | None = None
+    identity: dict[str, Any] = field(default_factory=dict)
+    state_before: dict[str, Any] = field(default_factory=dict)
+    off_confirmed: bool | None = None
+    problem: str | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"role": self.role, "real": self.real, "url": self.url,
+                "identity": dict(self.identity), "state_before": dict(self.state_before),
+                "off_confirmed": self.off_confirmed, "problem": self.problem}
+
+
+class Rig:
+    """Everything a run uses; see the module docstring. Open it with ``with open_rig(...)``.
+
+    ``clock`` is the run's clock (virtual in a simulated run); ``sleep`` advances it (the
+    devices' own waits); ``wait`` is the loop's: it sleeps in slices and polls for signals.
+    """
+
+    def __init__(self, config: RigConfig, guard: signals.SignalGuard | None = None,
+                 warm_up: bool = True) -> None:
+        self.config = config
+        self.guard = guard
+        self._warm_up = warm_up
+        virtual = not (config.real_hardware or config.realtime)
+        self.virtual_time = virtual
+        if virtual:
+            vc = VirtualClock(start_s=1000.0)
+            self.clock: Callable[[], float] = vc
+            self.sleep: Callable[[float], None] = vc.sleep
+        else:
+            self.clock, self.sleep = time.monotonic, time.sleep
+        self.sim: SimRig | None = None
+        self.camera: Camera | None = None
+        self.laser: CoboltLaser | None = None
+        self.aod: MPDSDeflector | None = None
+        self.illumination: Illumination | None = None
+        self.pixel_size_um = config.camera.pixel_size_um
+        self.pixel_size_from = "camera.pixel_size_um"
+        self.devices: dict[str, DeviceInfo] = {}
+        self.safe_off: SafeOffReport | None = None
+        self._failures: dict[str, BaseException] = {}
+        self._camera_open = False
+        self._entered = False
+
+    def wait(self, seconds: float, also: Callable[[], None] | None = None) -> None:
+        """The loop's sleep: ``seconds`` on the run's clock, polling for signals (and calling
+        ``also``, e.g. the view's stop) in slices in real time; in virtual time at once (it
+        costs no wall-clock time, and one step keeps the clock's sums exact)."""
+        if self.virtual_time:
+            signals.check()
+            if also is not None:
+                also()
+            self.sleep(seconds)
+        else:
+            signals.sleep(seconds, self.sleep, also)
+
+    # -- up ----------------------------------------------------------------------------------
+
+    def __enter__(self) -> Self:
+        if self._entered:
+            raise RuntimeError("a rig is opened once")
+        self._entered = True
+        try:
+            self._open()
+        except BaseException as exc:
+            self._teardown()
+            cause = exc if not self._failures else next(iter(self._failures.values()))
+            if isinstance(exc, signals.RunAborted):
+                cause = exc  # stopped while starting: that is what the operator did
+            assert self.safe_off is not None
+            raise StartFailed(cause, self.safe_off) from cause
+        return self
+
+    def _open(self) -> None:
+        config = self.config
+        mmcore = config.camera.source.startswith("mmcore:")
+        needs_sim = config.simulated_camera or (mmcore and not (config.laser.port and
+                                                                 config.aod.port))
+        if needs_sim:
+            self.sim = SimRig(config.sim_settings(), seed=config.seed, clock=self.clock,
+                              sleep=self.sleep)
+        self.camera = _camera(config, self.sim, self.clock, self.sleep)  # bad input first
+        self.devices["camera"] = DeviceInfo("camera", not config.simulated_camera,
+                                            config.camera.source)
+        mm_pixel = getattr(self.camera, "pixel_size_um", None) if mmcore else None
+        if mm_pixel and "pixel_size_um" not in config.camera.model_fields_set:
+            self.pixel_size_um = float(mm_pixel)
+            self.pixel_size_from = "the Micro-Manager configuration"
+        for role, opener in (("laser", self._open_laser), ("aod", self._open_aod)):
+            signals.check()
+            try:
+                opener()
+            except (HardwareError, ConfigError, ValueError) as exc:
+                self._failures[role] = exc
+                self.devices[role].problem = str(exc)
+        if self._failures:
+            raise next(iter(self._failures.values()))
+        signals.check()
+        assert self.laser is not None and self.aod is not None
+        sim = self.sim
+        self.illumination = Illumination(
+            self.laser, self.aod, config.optics, config.calibration.max_intensity_w_mm2,
+            before_change=sim.sync if sim is not None else None)
+        if sim is not None and (config.laser.port or config.aod.port):
+            illumination = self.illumination  # mixed mode: the particle follows the command
+            sim.commanded_intensity = lambda: illumination.intensity_w_mm2
+        if self._warm_up:
+            from navctl.imaging import warm_up
+
+            signals.wait_for(warm_up, "warm-up")  # compiled kernels ready before any light
+        self.camera.open()
+        self._camera_open = True
+
+    def _open_laser(self) -> None:
+        lc = self.config.laser
+        self.devices["laser"] = DeviceInfo("laser", bool(lc.port), lc.port)
+        if lc.port:
+            self.laser = CoboltLaser.open(lc.serial_settings(), lc.max_power_w, *lc.terminators)
+        else:
+            device = self.sim.laser if self.sim is not None else SimCobolt(self.clock)
+            self.laser = CoboltLaser(SimSerial(device, self.clock, self.sleep, lc.timeout_s,
+                                               lc.write_timeout_s), lc.max_power_w, lc.retries)
+        self.devices["laser"].identity = {"serial_number": self.laser.serial_number}
+
+    def _open_aod(self) -> None:
+        ac = self.config.aod
+        self.devices["aod"] = DeviceInfo("aod", bool(ac.port), ac.port)
+        if ac.port:
+            self.aod = MPDSDeflector.open(ac.serial_settings(), ac.channels, ac.rf_power_dbm,
+                                          *ac.terminators)
+        else:
+            device = self.sim.aod if self.sim is not None else SimMPDS(self.clock)
+            self.aod = MPDSDeflector(SimSerial(device, self.clock, self.sleep, ac.timeout_s,
+                                               ac.write_timeout_s), ac.channels, ac.retries,
+                                     ac.rf_power_dbm)
+        self.devices["aod"].identity = {"product_id": self.aod.product}
+
+    # -- down --------------------------------------------------------------------------------
+
+    def __exit__(self, t: type[BaseException] | None, e: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self._teardown()
+
+    def _teardown(self) -> None:
+        """The one teardown (see the module docstring). Never raises, never polls."""
+        if self.safe_off is not None:
+            return
+        if self.illumination is not None:
+            report = self.illumination.safe_off()
+        else:
+            # a start that failed: the caller says what happened (and what was read back)
+            report = safe_off(self.laser, self.aod, logging.WARNING)
+        report.errors[:0] = [f"{role}: {exc}" for role, exc in self._failures.items()]
+        for role, device in (("laser", self.laser), ("AOD", self.aod)):
+            if device is None and role.lower() not in self._failures:
+                report.errors.append(f"{role}: never opened (the start ended before it)")
+        if self.camera is not None and self._camera_open:
+            try:
+                self.camera.close()
+            except BaseException as exc:
+                log.warning("teardown: closing the camera failed: %s", exc, exc_info=True)
+        for name, device in (("AOD", self.aod), ("laser", self.laser)):
+            if device is not None:
+                try:
+                    device.close()
+                except BaseException as exc:
+                    log.warning("teardown: closing the %s failed: %s", name, exc,
+                                exc_info=True)
+        self._switch_off_swapped(report)
+        if self.sim is not None:
+            self.sim.close()
+        if "laser" in self.devices:
+            self.devices["laser"].off_confirmed = report.laser_off
+        if "aod" in self.devices:
+            self.devices["aod"].off_confirmed = report.aod_rf_off
+        self.safe_off = report
+        if self._failures:  # the caller reports it (a fault's summary, or bad input's line)
+            log.warning("start failed; devices released: AOD RF off %s, laser off %s",
+                        report.aod_rf_off, report.laser_off)
+
+    def _switch_off_swapped(self, report: SafeOffReport) -> None:
+        """A port that answered the other instrument's protocol: switch that instrument off
+        in its own protocol, on that port (the given port's settings, the other driver).
+        Each read-back then covers every device that answered in that protocol: a port that
+        answered as the other instrument holds none of this kind."""
+        laser_port, aod_port = self.config.laser.port, self.config.aod.port
+        swapped_laser = isinstance(self._failures.get("laser"), WrongDeviceError)
+        swapped_aod = isinstance(self._failures.get("aod"), WrongDeviceError)
+        if not (swapped_laser or swapped_aod):
+            return
+        aods = [] if swapped_aod else [report.aod_rf_off]
+        lasers = [] if swapped_laser else [report.laser_off]
+        if swapped_laser and laser_port:
+            aods.append(_switch_off_aod_on(laser_port, self.config, report))
+        if swapped_aod and aod_port:
+            lasers.append(_switch_off_laser_on(aod_port, self.config, report))
+        report.aod_rf_off, report.laser_off = _all(aods), _all(lasers)
+
+    # -- what the rig is -----------------------------------------------------------------------
+
+    def device_list(self) -> list[dict[str, Any]]:
+        """The contract's ``devices`` list (run.json, ``navctl check``)."""
+        return [d.as_dict() for d in self.devices.values()]
+
+
+def open_rig(config: RigConfig, guard: signals.SignalGuard | None = None,
+             warm_up: bool = True) -> Rig:
+    """The rig of ``config``, to be opened with ``with``: see the module docstring.
+    ``warm_up``: compile (or load) the imaging kernels while entering."""
+    return Rig(config, guard, warm_up)
+
+
+def _camera(config: RigConfig, sim: SimRig | None, clock: Callable[[], float],
+            sleep: Callable[[float], None]) -> Camera:
+    """The configured camera; a recording is checked (its first frame read) here, before any
+    device is opened, so a bad file is bad input with nothing switched on."""
+    source = config.camera.source
+    if source == "sim":
+        assert sim is not None
+        return sim.camera(config.camera.timeout_s)
+    if source.startswith("mmcore:"):
+        from navctl.hardware.mmcore import MMCoreCamera, require_extra
+
+        require_extra()
+        cfg = source.removeprefix("mmcore:")
+        if not Path(cfg).is_file():
+            raise ConfigError(f"camera {source!r}: no Micro-Manager configuration file {cfg!r}")
+        if sim is not None:  # a simulated laser or AOD: the sim device renders their particle
+            from navctl.sim_camera import mm_device
+
+            mm_device.attach(sim)
+        camera = MMCoreCamera(cfg, config.camera.mm_device, config.camera.exposure_ms, clock,
+                              config.camera.timeout_s)
+        camera.load()  # a configuration that does not load: bad input, nothing else opened
+        return camera
+    if source.startswith("opencv:"):
+        try:
+            index = int(source.removeprefix("opencv:"))
+        except ValueError:
+            raise ConfigError(f"camera {source!r}: expected opencv:N with N a device "
+                              "number, e.g. opencv:0") from None
+        return OpenCVCamera(index, clock, config.camera.timeout_s)
+    path = Path(source)
+    if not source.strip() or not path.exists():
+        raise ConfigError(f"camera {source!r}: not sim, opencv:N or an existing recording")
+    check_frame_source(path)
+    return FileCamera(path, config.loop.period_s, clock, sleep, config.camera.timeout_s)
+
+
+def _all(readings: list[bool | None]) -> bool | None:
+    """Several read-backs of one kind of device as one: False if any is, else None if any is
+    unknown (or there is none: no such device answered), else True."""
+    if False in readings:
+        return False
+    return None if not readings or None in readings else True
+
+
+def _switch_off_aod_on(url: str, config: RigConfig, report: SafeOffReport) -> bool | None:
+    """The laser's port answered like an MPDS driver: switch that driver's RF off."""
+    try:
+        with MPDSDeflector.open(config.aod.serial_settings(url), config.aod.channels, None,
+                                *config.aod.terminators):  # RF off at connect, confirmed
+            pass
+    except (HardwareError, ValueError) as exc:
+        report.errors.append(f"the AOD driver on the laser's port {url}: {exc}")
+        return None
+    report.errors.append(f"the laser's port {url} has the AOD driver on it: its RF was "
+                         "switched off and read back")
+    return True
+
+
+def _switch_off_laser_on(url: str, config: RigConfig, report: SafeOffReport) -> bool | None:
+    """The AOD's port answered like a Cobolt laser: switch that laser off."""
+    laser: LaserConfig = config.laser
+    try:
+        # any configured maximum will do: nothing is set but off; the smallest passes gmlp?
+        with CoboltLaser.open(laser.serial_settings(url), 1e-6, *laser.terminators):
+            pass  # off at connect, read back with l?
+    except (HardwareError, ValueError) as exc:
+        report.errors.append(f"the laser on the AOD's port {url}: {exc}")
+        return None
+    report.errors.append(f"the AOD's port {url} has the laser on it: it was switched off "
+                         "and read back")
+    return True
+
