@@ -1,11 +1,14 @@
-"""SIGINT and SIGTERM at any moment of a command, once and twice, as whole processes.
+"""SIGINT and SIGTERM at any moment of a command, once and twice, as whole processes, while
+other processes keep both cores busy (CI's machine is shared).
 
 From 0.15 s after the process starts (before that, the interpreter is still starting: no
-Python code can handle a signal there, see controller/entry.py) to the teardown of the run:
-every case ends with exit 130 (SIGINT) or 143 (SIGTERM), at most one line of ``navctl: ...``
-on stderr and no traceback, and each device either confirmed off by the run or never opened.
-The moments are drawn from a seeded generator; the processes run in real time (with the
-laser and the AOD on ptys, both switched on before each case) and in virtual time.
+Python code can handle a signal there, see controller/commands/entry.py) to the teardown of
+the run: every case ends with exit 130 (SIGINT) or 143 (SIGTERM) within 5 s of the signal, at
+most one line of ``navctl: ...`` on stderr and no traceback, a run that had begun ends as
+``aborted`` (never ``reached``: the signal is recorded, never raised, so it cannot be lost in a
+``__del__``), and each device is either confirmed off by the run or never opened. The moments
+are drawn from a seeded generator; the processes run in real time (with the laser and the AOD
+on ptys, both switched on before each case) and in virtual time.
 """
 
 from __future__ import annotations
@@ -28,7 +31,24 @@ DRAWS = np.random.default_rng(20261214)
 #: (first signal, seconds after start, second signal or None, gap between them)
 MOMENTS = [(DRAWS.choice([signal.SIGINT, signal.SIGTERM]), float(t),
             DRAWS.choice([None, signal.SIGINT, signal.SIGTERM]), float(DRAWS.uniform(0.005, 0.3)))
-           for t in [0.15, 0.25, 0.4, 0.6, 0.8, 1.0, *DRAWS.uniform(0.15, 2.5, 4)]]
+           for t in [0.15, 0.25, 0.4, 0.6, 0.8, 1.0, 1.3, 1.6, 2.0, 2.5,
+                     *DRAWS.uniform(0.15, 3.0, 8)]]
+#: the longest from the signal to the process's exit, whatever was running
+TO_EXIT_S = 5.0
+
+
+@pytest.fixture(autouse=True, scope="module")
+def both_cores_busy():
+    """Two processes that spin for the whole module: every signal test runs on a loaded
+    machine, as CI's may be."""
+    spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                for _ in range(2)]
+    try:
+        yield
+    finally:
+        for spinner in spinners:
+            spinner.kill()
+            spinner.wait()
 
 
 def signalled(cmd: list[str], first: int, at_s: float, second: int | None, gap_s: float,
@@ -42,7 +62,7 @@ def signalled(cmd: list[str], first: int, at_s: float, second: int | None, gap_s
         if second is not None:
             time.sleep(gap_s)
             proc.send_signal(second)
-        out, err = proc.communicate(timeout=30)
+        out, err = proc.communicate(timeout=60)
     return proc.returncode, out, err, time.monotonic() - sent
 
 
@@ -76,7 +96,7 @@ def test_a_signal_at_any_moment_with_real_ports(tmp_path, first, at_s, second, g
         for server in servers:
             server.stop()
     summary = check_outcome(code, out, err, first)
-    assert teardown_s < 5.0  # a second signal does not hold it up
+    assert teardown_s < TO_EXIT_S  # a second signal does not hold it up
     laser_opened = bool(laser.commands)
     aod_opened = bool(aod.commands)
     if laser_opened:
@@ -93,8 +113,9 @@ def test_a_signal_at_any_moment_with_real_ports(tmp_path, first, at_s, second, g
                          ids=[f"{signal.Signals(f).name}@{t:.2f}s" for f, t, _, _ in MOMENTS[::2]])
 def test_a_signal_at_any_moment_in_virtual_time(tmp_path, first, at_s, second, gap_s):
     cmd = [NAVCTL, "--strategy", "mindev", "--distance", "60", "--json"]
-    code, out, err, _ = signalled(cmd, first, at_s, second, gap_s, tmp_path)
+    code, out, err, to_exit_s = signalled(cmd, first, at_s, second, gap_s, tmp_path)
     summary = check_outcome(code, out, err, first)
+    assert to_exit_s < TO_EXIT_S
     if summary is not None:  # each simulated device read back off, or never opened
         report = summary["safe_off"]
         for kind, off in (("laser", report["laser_off"]), ("AOD", report["aod_rf_off"])):

@@ -315,3 +315,29 @@ def test_a_recorded_run_in_the_view_with_its_time_slider(browser, tmp_path):
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=30) == 130
         proc.stderr.close()  # type: ignore[union-attr]
+
+
+def test_after_stop_with_stalled_clients_the_process_exits_within_2_s(start_run):
+    run = start_run("--max-duration", "600")
+    run.wait_state("running")
+    host, port = run.netloc.split(":")
+    stalled = []
+    for _ in range(3):  # stream clients that never read a byte
+        s = socket.create_connection((host, int(port)))
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        s.sendall(f"GET /api/events HTTP/1.1\r\nHost: {run.netloc}\r\nAuthorization: "
+                  f"Bearer {run.token}\r\n\r\n".encode())
+        stalled.append(s)
+    time.sleep(1.0)  # let their buffers fill
+    try:
+        status, _ = run.request("POST", "/api/stop", body={})
+        stopped = time.monotonic()
+        assert status == 200
+        code, summary = run.result(timeout_s=30)
+        took_s = time.monotonic() - stopped
+    finally:
+        for s in stalled:
+            s.close()
+    assert code == 130 and summary["outcome"] == "aborted"
+    assert summary["safe_off"]["confirmed"]
+    assert took_s < 2.0, f"{took_s:.1f} s from Stop to the exit"
