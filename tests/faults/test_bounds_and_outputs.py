@@ -29,7 +29,7 @@ NAVCTL = str(Path(sys.executable).with_name("navctl"))
 
 def one_line(capsys, code: int, argv: list[str]) -> str:
     assert main(argv) == code
-    out, err = capsys.readouterr()
+    _out, err = capsys.readouterr()
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in err and "internal error" not in err, err
     return lines[0]

@@ -172,7 +172,7 @@ def test_a_malformed_or_refused_pick_is_422_and_changes_nothing(view, body, what
 
 
 def test_bodies_over_the_bound_are_refused_before_they_are_read(view):
-    server, loop = view
+    server, _loop = view
     status, _ = post(server, "/api/target", b"[" * 100_000 + b"]" * 100_000)
     assert status == 413
     status, _ = post(server, "/api/stop", b" " * (MAX_BODY_BYTES + 1))
