@@ -7,19 +7,17 @@ A port left empty means that device is simulated; a camera ``sim`` means the sim
 
 from __future__ import annotations
 
-import json
-import math
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
     ValidationError,
-    field_validator,
     model_validator,
 )
 
@@ -106,14 +104,10 @@ class CameraConfig(BaseModel):
 
 class StrategyConfig(BaseModel):
     model_config = _STRICT
-    name: str = "onoff"
+    #: a strategy's name or policy:NAME|FILE (the table is read when the run starts)
+    name: Annotated[str, AfterValidator(check_strategy_name)] = "onoff"
     alpha0_deg: float = Field(63.0, gt=0.0, le=180.0)
     v_max_um_s: float = Field(0.2, gt=0.0, le=1000.0)
-
-    @field_validator("name")
-    @classmethod
-    def _known(cls, name: str) -> str:
-        return check_strategy_name(name)
 
 
 class TargetConfig(BaseModel):
@@ -287,13 +281,17 @@ def read_toml(path: Path) -> dict[str, Any]:
 
 
 def load_config(path: Path | None = None, overrides: Mapping[str, Any] | None = None,
-                flags: Mapping[str, str] | None = None) -> RigConfig:
-    """Defaults, then the TOML file (if any), then ``overrides`` (nested dict, from flags).
+                flags: Mapping[str, str] | None = None,
+                base: Mapping[str, Any] | None = None) -> RigConfig:
+    """Defaults (or ``base``, a config's JSON form), then the TOML file (if any), then
+    ``overrides`` (nested dict, from flags).
 
     The same rules hold for a key and the flag that sets it: a bad value in the file is
     reported as the file's, one from the command line names the flag (``flags`` maps dotted
     keys to flag names)."""
     data = read_toml(path) if path is not None else {}
+    if base is not None:
+        data = _merge(dict(base), data)
     source = str(path) if path is not None else "config"
     if path is not None:
         try:
@@ -329,30 +327,23 @@ def _with_calibration_files(data: dict[str, Any], config_path: Path | None) -> d
 
 
 def to_toml(config: BaseModel) -> str:
-    """The config as TOML (what ``navctl config --show`` prints); unset optional keys are
-    written as comments."""
-    lines: list[str] = []
+    """The config as TOML (what ``navctl config --show`` prints, written by tomli-w); keys
+    that are not set (TOML has no null) are named in a comment at the top."""
+    import tomli_w
 
-    def value(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, int | float):
-            return repr(v) if not (isinstance(v, float) and math.isinf(v)) else "inf"
-        if isinstance(v, str):
-            return json.dumps(v)  # a JSON string is a valid TOML basic string, escapes and all
-        if isinstance(v, list | tuple):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        raise TypeError(v)
+    unset: list[str] = []
 
-    def section(model: BaseModel, name: str) -> None:
-        scalars = [(k, v) for k, v in model if not isinstance(v, BaseModel)]
-        nested = [(k, v) for k, v in model if isinstance(v, BaseModel)]
-        if name:
-            lines.append(f"\n[{name}]")
-        for key, v in scalars:
-            lines.append(f"# {key} =  (not set)" if v is None else f"{key} = {value(v)}")
-        for key, v in nested:
-            section(v, f"{name}.{key}" if name else key)
+    def without_none(data: dict[str, Any], prefix: str) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for key, value in data.items():
+            if value is None:
+                unset.append(prefix + key)
+            elif isinstance(value, dict):
+                out[key] = without_none(value, f"{prefix}{key}.")
+            else:
+                out[key] = value
+        return out
 
-    section(config, "")
-    return "\n".join(lines).lstrip("\n") + "\n"
+    data = without_none(config.model_dump(mode="json"), "")
+    header = f"# not set (their defaults apply): {', '.join(unset)}\n\n" if unset else ""
+    return header + tomli_w.dumps(data)

@@ -1,8 +1,9 @@
 """The acousto-optic deflector's RF driver, AA Opto-Electronic MPDS-compatible.
 
-Protocol (PROTOCOLS.md): commands end with CR, replies with LF CR. ``L{ch}O1``/``L{ch}O0`` switch
-a channel's RF on/off (the fast blanking of the beam), ``L{ch}D{dBm}`` sets its power (0 to
-22 dBm), ``S`` reports one line per channel (``l1 F=95.000 P=18.00 ON``), ``q`` the product id.
+Protocol (docs/protocols.md): commands end with CR, replies with LF CR. ``L{ch}O1`` /
+``L{ch}O0`` switch a channel's RF on/off (the fast blanking of the beam), ``L{ch}D{dBm}`` sets
+its power (0 to 22 dBm), ``S`` reports one line per channel (``l1 F=95.000 P=18.00 ON``),
+``q`` the product id.
 Firmware versions answer a setting with nothing, an empty line or an echo, and ``?`` to a
 command they did not accept. So the driver clears the input, sends the setting(s) and then
 ``S`` at once, and reads until it has every channel's status line: a ``?`` before them is a

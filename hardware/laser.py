@@ -5,7 +5,7 @@ powers, clamps to ``max_power_w`` (which may not exceed what the laser itself al
 then calls ``_do_set_power_w``. ``set_emission`` reads the state back and explains a refusal
 (open interlock, fault code). Safety limits live here, once.
 
-Cobolt protocol (PROTOCOLS.md): commands end with CR, replies with CR LF; every command is
+Cobolt protocol (docs/protocols.md): commands end with CR, replies with CR LF; every command is
 answered with ``OK``, a value, or a line starting ``Syntax error``. Right after connecting the
 driver sends ``@cobas 0``, ``l0`` and ``p 0`` and reads ``l?`` back, before anything else; it
 never sends ``@cob1``.

@@ -1,5 +1,7 @@
-"""What the loop needs from the rig, as Protocols (the devices' shared behaviour lives in the
-base classes of :mod:`navctl.hardware.laser` and :mod:`navctl.hardware.aod`).
+"""What the loop needs from the rig, as Protocols. Shared behaviour lives in a base class
+only where there is some: the checks every laser gets (:class:`navctl.hardware.laser.LaserBase`)
+and the cameras' context manager (:class:`OpensOnEnter`); the one AOD driver
+(:class:`navctl.hardware.aod.MPDSDeflector`) implements :class:`Deflector` directly.
 
 Units: power in W, RF power in dBm, frequency in MHz, time in s of the injected monotonic clock.
 """

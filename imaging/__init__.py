@@ -1,6 +1,7 @@
 """The controller's eyes: frame -> Detection (position, orientation p, |p|, area, status).
 
-Pure functions plus a small ROI tracker; numpy and OpenCV only. Image axes: x = column,
+Pure functions plus a small ROI tracker; numpy, OpenCV and a numba-compiled per-blob kernel
+(:mod:`navctl.imaging._kernel`), no other package of navctl's. Image axes: x = column,
 y = row, origin at the centre of pixel (0, 0), y down; p points from the particle's barycenter
 to its intensity centroid, i.e. away from the cap.
 

@@ -281,4 +281,4 @@ def _cells(value: Any, shape: tuple[int, ...]) -> list[float]:
                                  f"{depth}")
             nxt.extend(item)
         level = nxt
-    return [_number(v, "speed_fraction values") for v in level]
+    return [_number(v, "speed_fraction values (in [0, 1])") for v in level]

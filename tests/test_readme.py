@@ -32,6 +32,22 @@ def examples() -> list[str]:
     return lines
 
 
+def python_examples() -> list[str]:
+    """The README's ``python`` blocks (the Python API's examples), each a whole script."""
+    return re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)
+
+
+def test_every_python_example_of_the_readme_runs_as_written(tmp_path):
+    found = python_examples()
+    assert found, "the README shows the Python API"
+    env = os.environ | {"MPLBACKEND": "Agg"}  # a notebook draws; a script on CI writes
+    for code in found:
+        result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env,
+                                text=True, capture_output=True, timeout=600)
+        assert result.returncode == 0, f"{code}\n{result.stderr[-1500:]}"
+        assert "Traceback" not in result.stderr
+
+
 def test_the_readme_has_examples_and_marks_the_others():
     found = examples()
     assert len(found) >= 15 and any(c.startswith("navctl replay") for c in found)

@@ -20,7 +20,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="navctl-mypy-") as tmp:
         package = Path(tmp) / "navctl"
         package.mkdir()
-        (package / "__init__.py").symlink_to(ROOT / "navctl" / "__init__.py")
+        for module in (ROOT / "navctl").glob("*.py"):  # the API, at the top of the house
+            (package / module.name).symlink_to(module)
         for folder in FOLDERS:
             (package / folder).symlink_to(ROOT / folder, target_is_directory=True)
         return subprocess.call([sys.executable, "-m", "mypy", "--config-file",

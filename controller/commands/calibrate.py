@@ -12,11 +12,11 @@ import numpy as np
 
 from navctl.controller import signals
 from navctl.controller.calibration_files import is_calibration_file
-from navctl.controller.commands.config import resolve
+from navctl.controller.commands.settings import resolve
+from navctl.controller.live.calibration import measure_levels
 from navctl.controller.live.rig import StartFailed, open_rig
 from navctl.controller.offline.calibrate import (
     fit_levels,
-    measure_levels,
     orientation_from_frames,
     orientation_from_run,
     write_orientation,
@@ -53,7 +53,7 @@ def propulsion(args: argparse.Namespace) -> int:
                 rig.camera, rig.illumination, Tracker(config.imaging_settings()), intensities,
                 args.dwell, config.loop.period_s, rig.pixel_size_um,
                 config.loop.in_plane_p_px, rig.clock, rig.wait,
-                progress=Progress("calibrate: levels"))
+                progress=Progress("calibrate: levels"), timeout_s=config.camera.timeout_s)
     except StartFailed as failed:  # every device opened was switched off and released
         raise failed.cause from None
     report = rig.safe_off

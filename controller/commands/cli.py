@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
-import math
 import os
+import re
 import signal
 import sys
 from collections.abc import Sequence
@@ -20,6 +20,7 @@ from importlib import import_module
 from typing import Any, NoReturn
 
 from navctl.controller import signals
+from navctl.controller.commands.settings import IMAGING, RUN, STEERING, STUDY, add
 from navctl.controller.logs import Console, write_traceback
 from navctl.controller.output import (
     EXIT_FAILED,
@@ -29,7 +30,6 @@ from navctl.controller.output import (
     EXIT_USAGE,
     UsageError,
 )
-from navctl.controller.policy_files import check_strategy_name
 from navctl.controller.signals import RunAborted, SignalGuard
 from navctl.hardware.errors import (
     ConfigError,
@@ -38,126 +38,35 @@ from navctl.hardware.errors import (
     NavctlError,
     PortError,
 )
-from navctl.strategies import NAMES
-
-STRATEGY_HELP = f"one of: {', '.join(NAMES)}, or policy:NAME (shipped) | policy:FILE.json"
 
 log = logging.getLogger("navctl")
 
 
 class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line on stderr and exit code 2."""
+    """An ArgumentParser whose errors are one line on stderr and exit code 2. A flag's bad
+    value reads ``--alpha0 '0': must be greater than 0 (the rule of the config key ...)``."""
 
     def error(self, message: str) -> NoReturn:
+        flag = re.match(r"argument (-[\w-]+)(?:/-[\w-]+)*: ('.*)", message)
+        if flag is not None:  # a value our check refused: "--flag 'value': why"
+            raise UsageError(f"{self.prog}: {flag.group(1)} {flag.group(2)}")
         raise UsageError(f"{self.prog}: {message}")
-
-
-# -- value checks shared by the sub-commands ------------------------------------------------
-
-def _number(text: str, what: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{what} must be a finite number, got {text!r}")
-    return value
-
-
-def number(text: str) -> float:
-    """A finite number; its range is the config key's rule (see config_cmd.FLAGS)."""
-    return _number(text, "the value")
-
-
-def integer(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-
-
-def strategy_name(text: str) -> str:
-    try:
-        return check_strategy_name(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def alpha0_deg(text: str) -> float:
-    value = _number(text, "alpha0")
-    if not 0.0 < value <= 180.0:
-        raise argparse.ArgumentTypeError(f"alpha0 must be in (0, 180] degrees, got {text}")
-    return value
-
-
-def positive_seconds(text: str) -> float:
-    value = _number(text, "a duration")
-    if value <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds > 0, got {text}")
-    return value
-
-
-def distance_um(text: str) -> float:
-    value = _number(text, "distance")
-    if value <= 0.0:
-        raise argparse.ArgumentTypeError(f"distance must be a number of µm > 0, got {text}")
-    return value
-
-
-def nonnegative(text: str) -> float:
-    value = _number(text, "the value")
-    if value < 0.0:
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text}")
-    return value
-
-
-def count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text}")
-    return value
-
-
-def seed_value(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        message = f"seed must be a whole number >= 0, got {text!r}"
-        raise argparse.ArgumentTypeError(message) from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"seed must be a whole number >= 0, got {text}")
-    return value
 
 
 # -- sub-commands ----------------------------------------------------------------------------
 
 def _add_study_flags(p: argparse.ArgumentParser) -> None:
-    """The flags that set a study's physics (their config keys: STUDY_FLAGS), its seed and
+    """The flags that set a study's physics (their config keys: flags.STUDY), its seed and
     where it runs."""
     p.add_argument("--config", metavar="FILE", help="a rig.toml: its [sim] physics, "
                    "calibration, strategy.v_max_um_s, target.diameter_um, loop.period_s and "
                    "loop.max_duration_s are the study's (the flags win)")
-    p.add_argument("--seed", type=seed_value, help="random seed (default 0)")
-    p.add_argument("--dt", type=number, metavar="S",
-                   help="sampling period in s, 0.01 to 60 (default 0.5)")
-    p.add_argument("--epsilon", type=number, metavar="E",
-                   help="rotation-control factor: D_R* = E D_R while v = 0 (default 1)")
-    p.add_argument("--max-duration", type=number, metavar="S",
-                   help="time limit of a run in s, at most a week (default 21600, six hours)")
-    p.add_argument("--d-t", type=number, metavar="UM2_S",
-                   help="translational diffusion in µm²/s (default 0.027)")
-    p.add_argument("--d-r", type=number, metavar="1_S",
-                   help="rotational diffusion in 1/s (default 1/120)")
-    p.add_argument("--v-max", type=number, metavar="UM_S",
-                   help="the speed at full propulsion in µm/s (default 0.2)")
-    p.add_argument("--target-diameter", type=number, metavar="UM",
-                   help="diameter of the target circle in µm (default 4.2)")
+    for name in STUDY:
+        add(p, name)
     p.add_argument("--scheduler", metavar="ADDR",
                    help="run on Dask: tcp://HOST:PORT of a scheduler, or local:N for N local "
-                   "worker processes (needs navctl[cluster]; default: in this process)")
+                   "worker processes, at most one per core (needs navctl[cluster]; default: "
+                   "in this process)")
 
 
 def _add_simulate(sub: Any) -> None:
@@ -167,12 +76,10 @@ def _add_simulate(sub: Any) -> None:
         "--distance make a sweep: one condition per (alpha0, distance) pair. Every condition "
         "at one distance sees the same noise (common random numbers).",
     )
-    p.add_argument("--strategy", type=strategy_name, required=True, help=STRATEGY_HELP)
-    p.add_argument("--alpha0", type=alpha0_deg, nargs="+", default=[63.0], metavar="DEG",
-                   help="OnOff/LinScl cone half-angle in degrees, (0, 180] (default 63)")
-    p.add_argument("--distance", type=distance_um, nargs="+", default=[30.0], metavar="UM",
-                   help="start-to-target distance l in µm (default 30)")
-    p.add_argument("--runs", type=count, default=600, help="runs per condition (default 600)")
+    add(p, "--strategy", required=True)
+    add(p, "--alpha0s", option="--alpha0", dest="alpha0", default=[63.0])
+    add(p, "--distances", option="--distance", dest="distance", default=[30.0])
+    add(p, "--runs", default=600)
     _add_study_flags(p)
     p.add_argument("--json", action="store_true", help="print one JSON line per condition")
     p.set_defaults(command="navctl.controller.commands.studies:simulate")
@@ -186,22 +93,15 @@ def _add_optimize(sub: Any) -> None:
         "mean(T_s + W_d D_um + W_e E_J_mm2) over the distances (a run that does not arrive "
         "counts T as the time limit). The winner is evaluated again on fresh seeds and written "
         "as a navctl-policy/1 file with its provenance.")
-    p.add_argument("--distance", type=distance_um, nargs="+", default=[30.0], metavar="UM",
-                   help="the distances l in µm to optimise over (default 30)")
-    p.add_argument("--weight-d", type=number, default=0.0, metavar="W",
-                   help="seconds that one µm of D is worth, >= 0 (default 0: fastest)")
-    p.add_argument("--weight-e", type=number, default=0.0, metavar="W",
-                   help="seconds that one J/mm² of E is worth, >= 0 (default 0)")
-    p.add_argument("--runs", type=count, default=400,
-                   help="runs per distance and candidate (default 400; the winner is "
-                   "evaluated again on 3x as many fresh runs)")
-    p.add_argument("--budget-s", type=number, default=300.0, metavar="S",
-                   help="the search's budget: simulated particle-steps worth S seconds at a "
-                   "fixed nominal rate, so that a seed gives the same policy on any machine "
-                   "(default 300)")
-    p.add_argument("--start", type=strategy_name, metavar="STRATEGY",
-                   help="the starting point: policy:NAME|FILE of the same family (default: "
-                   "OnOff 63 written in the family)")
+    add(p, "--distances", option="--distance", dest="distance", default=[30.0],
+        help="the distances l in µm to optimise over")
+    add(p, "--weight-d", default=0.0)
+    add(p, "--weight-e", default=0.0)
+    add(p, "--runs", default=400, help="runs per distance and candidate (the winner is "
+        "evaluated again on 3x as many fresh runs)")
+    add(p, "--budget-s", default=300.0)
+    add(p, "--start", help="the starting point: policy:NAME|FILE of the same family "
+        "(default: OnOff 63 written in the family)")
     p.add_argument("--name", metavar="NAME", help="the table's name (default: from the file)")
     p.add_argument("--out", metavar="FILE", default="policy.json",
                    help="the policy file to write (default ./policy.json); an existing file "
@@ -213,27 +113,9 @@ def _add_optimize(sub: Any) -> None:
     p.set_defaults(command="navctl.controller.commands.studies:optimize")
 
 
-def fraction(text: str) -> float:
-    value = _number(text, "the fraction")
-    if not 0.0 < value < 1.0:
-        raise argparse.ArgumentTypeError(f"must be a fraction in (0, 1), got {text}")
-    return value
-
-
-def positive(text: str) -> float:
-    value = _number(text, "the value")
-    if value <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text}")
-    return value
-
-
 def _add_imaging_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--threshold", type=fraction, metavar="F",
-                   help="particle pixels are darker than F times the background (default 0.7)")
-    p.add_argument("--fixed-threshold", type=positive, metavar="DN",
-                   help="particle pixels are darker than this grey level instead")
-    p.add_argument("--diameter-px", type=positive, metavar="PX",
-                   help="expected particle diameter in pixels (default 13.8)")
+    for name in IMAGING:
+        add(p, name)
 
 
 def _add_analyze(sub: Any) -> None:
@@ -256,27 +138,9 @@ def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True,
                    steering: bool = True) -> None:
     """The flags of a run; without ``steering`` (a calibration) only those of the rig."""
     p.add_argument("--config", metavar="FILE", help="a rig.toml (see rig.example.toml)")
-    if steering:
-        p.add_argument("--strategy", type=strategy_name, help=STRATEGY_HELP)
-        p.add_argument("--alpha0", type=number, metavar="DEG",
-                       help="cone half-angle in degrees, (0, 180]; MinDev uses it for its "
-                       "OnOff case, off and always-on ignore it (default 63)")
-        p.add_argument("--distance", type=number, metavar="UM",
-                       help="target distance from the start in µm (default 30)")
-    p.add_argument("--laser-port", metavar="URL",
-                   help="the laser's serial port (a device path or pyserial URL); given, the "
-                   "laser is real, else simulated")
-    p.add_argument("--aod-port", metavar="URL", help="the AOD driver's serial port, likewise")
-    p.add_argument("--camera", metavar="SOURCE",
-                   help="sim | opencv:N | a recording to play as if live (default sim)")
-    if steering:
-        p.add_argument("--max-duration", type=number, metavar="S",
-                       help="time limit in s, at most a week (default 21600)")
-    p.add_argument("--period", type=number, metavar="S",
-                   help="sampling period in s, 0.01 to 60 (default 0.5)")
-    p.add_argument("--seed", type=integer, help="seed of the simulated rig (default 0)")
-    p.add_argument("--realtime", action="store_true",
-                   help="pace the simulated rig at the period (default: virtual time)")
+    for name in RUN:
+        if steering or name not in STEERING:
+            add(p, name)
     if for_run:
         p.add_argument("--record", metavar="DIR",
                        help="record the run in a new run directory inside DIR")
@@ -305,7 +169,7 @@ def _add_config(sub: Any) -> None:
                        "--config FILE, then the flags) as TOML.")
     p.add_argument("--show", action="store_true", help="print the resolved config (default)")
     _add_run_flags(p, for_run=False)
-    p.set_defaults(command="navctl.controller.commands.config:show_config")
+    p.set_defaults(command="navctl.controller.commands.settings:show_config")
 
 
 def _add_replay(sub: Any) -> None:
@@ -316,11 +180,9 @@ def _add_replay(sub: Any) -> None:
         "writes trajectory.csv and summary.json, and for a run directory redoes every "
         "decision and compares it with the recorded one.")
     p.add_argument("path", metavar="PATH")
-    p.add_argument("--pixel-size-um", type=positive, metavar="X",
-                   help="µm per pixel of a foreign recording (default: the config's)")
-    p.add_argument("--period", type=positive_seconds, metavar="S",
-                   help="frame interval of a foreign recording (default: the video's frame "
-                   "rate, else the config's period)")
+    add(p, "--pixel-size-um")
+    add(p, "--period", help="frame interval of a foreign recording (default: the video's "
+        "frame rate, else the config's period)")
     _add_imaging_flags(p)
     p.add_argument("--config", metavar="FILE", help="defaults for foreign recordings")
     p.add_argument("--out", metavar="DIR", help="where to write (default: RUN/replay, or "
@@ -339,7 +201,7 @@ def _add_plot(sub: Any) -> None:
         "of navctl simulate --json lines (figure-of-merit curves, fingerprints).")
     p.add_argument("path", metavar="PATH")
     p.add_argument("--out", metavar="DIR", help="where to write the PNGs")
-    p.set_defaults(command="navctl.controller.commands.replay:plot")
+    p.set_defaults(command="navctl.controller.commands.plot:main")
 
 
 def _add_calibrate(sub: Any) -> None:
@@ -354,11 +216,8 @@ def _add_calibrate(sub: Any) -> None:
         "for DWELL seconds, estimates its speed from the displacement along p, and fits "
         "v = k (I - I_th). Writes a calibration file that navctl run reads "
         "(propulsion_calibration = FILE in rig.toml).")
-    prop.add_argument("--intensities", type=nonnegative, nargs="+", metavar="W_MM2",
-                      default=list(DEFAULT_INTENSITIES), help="levels in W/mm² (default "
-                      f"{' '.join(f'{i:g}' for i in DEFAULT_INTENSITIES)})")
-    prop.add_argument("--dwell", type=positive_seconds, default=DEFAULT_DWELL_S, metavar="S",
-                      help=f"time at each level, after 5 s to settle (default {DEFAULT_DWELL_S:g})")
+    add(prop, "--intensities", default=list(DEFAULT_INTENSITIES))
+    add(prop, "--dwell", default=DEFAULT_DWELL_S)
     prop.add_argument("--out", metavar="FILE", default="propulsion-calibration.json",
                       help="the calibration file to write (default ./propulsion-calibration.json)")
     prop.add_argument("--force", action="store_true",
@@ -372,8 +231,9 @@ def _add_calibrate(sub: Any) -> None:
         "particle (loop.in_plane_p_px), the speed along p against |p|, and the angle between "
         "p and the displacement for active and passive steps.")
     orient.add_argument("path", metavar="RUN_DIR|VIDEO")
-    orient.add_argument("--pixel-size-um", type=positive, metavar="X")
-    orient.add_argument("--period", type=positive_seconds, metavar="S")
+    add(orient, "--pixel-size-um")
+    add(orient, "--period", help="frame interval of a recording (default: the video's frame "
+        "rate, else the config's period)")
     orient.add_argument("--config", metavar="FILE")
     orient.add_argument("--out", metavar="FILE", default="orientation-calibration.json",
                         help="the calibration file to write (default "

@@ -8,10 +8,11 @@ import math
 import signal
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
-from navctl.controller.commands.config import resolve
+from navctl.controller.commands.settings import resolve
 from navctl.controller.config import RigConfig
 from navctl.controller.live.control import LiveControl
 from navctl.controller.live.events import Subscriber
@@ -92,28 +93,7 @@ def summary_table(result: RunResult, config: RigConfig) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    config = resolve(args)
-    record = Path(args.record) if args.record else None
-    if record is not None:
-        prepare_root(record)  # a path that cannot hold a recording: exit 2, nothing opened
-    view_at = getattr(args, "view", None)
-    if getattr(args, "pick_target", False) and view_at is None:
-        raise ConfigError("--pick-target needs --view [HOST:]PORT: the target is picked there")
-    if view_at is not None:  # someone watches: the run keeps real time
-        config = config.model_copy(update={"realtime": True})
-    live = Live(view_at, getattr(args, "pick_target", False)) if view_at is not None else None
-    try:
-        subscribers: list[Subscriber] = [StatusLine()]
-        if live is not None:
-            subscribers.append(live.server)
-        run = LiveRun(config, guard=getattr(args, "guard", None), record_root=record,
-                      subscribers=subscribers, control=live.control if live else None,
-                      pick_target=live.pick_target if live else False,
-                      console=getattr(args, "console", None))
-        result = run.execute()
-    finally:
-        if live is not None:
-            live.close()
+    result, config = execute(args)
     if result.usage_error is not None:  # bad input found only once the run began: one line
         print(f"navctl: error: {result.usage_error}", file=sys.stderr)
         if result.safe_off is not None and not result.safe_off.confirmed:
@@ -124,6 +104,38 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print_json(result.summary())
     return exit_code(result)
+
+
+def execute(args: argparse.Namespace, subscribers: Sequence[Subscriber] = (),
+            keep_steps: bool = False, status_line: bool = True,
+            config: RigConfig | None = None) -> tuple[RunResult, RigConfig]:
+    """The run the command line asks for (``navctl run``, and ``navctl.run()``): bad input
+    raises (ConfigError, exit 2); every outcome is a result. ``config``: the configuration
+    to start from instead of the defaults (``--config`` and the flags still apply)."""
+    config = resolve(args, config)
+    record = Path(args.record) if args.record else None
+    if record is not None:
+        prepare_root(record)  # a path that cannot hold a recording: exit 2, nothing opened
+    view_at = getattr(args, "view", None)
+    if getattr(args, "pick_target", False) and view_at is None:
+        raise ConfigError("--pick-target needs --view [HOST:]PORT: the target is picked there")
+    if view_at is not None:  # someone watches: the run keeps real time
+        config = config.model_copy(update={"realtime": True})
+    live = Live(view_at, getattr(args, "pick_target", False)) if view_at is not None else None
+    try:
+        listeners: list[Subscriber] = [StatusLine()] if status_line else []
+        if live is not None:
+            listeners.append(live.server)
+        run = LiveRun(config, guard=getattr(args, "guard", None), record_root=record,
+                      subscribers=[*listeners, *subscribers],
+                      control=live.control if live else None,
+                      pick_target=live.pick_target if live else False,
+                      console=getattr(args, "console", None), keep_steps=keep_steps)
+        result = run.execute()
+    finally:
+        if live is not None:
+            live.close()
+    return result, config
 
 
 class Live:

@@ -1,7 +1,7 @@
 """``navctl simulate`` (the ensemble study) and ``navctl optimize`` (a search over a family of
 policy tables for the best trade-off of T, D and E; the search itself:
 :mod:`navctl.controller.studies.optimize`). Both take the physics from the study flags and the
-config (:func:`navctl.controller.commands.config.resolve_study`) and run in-process or on Dask."""
+config (:func:`navctl.controller.commands.settings.resolve_study`) and run in-process or on Dask."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from navctl.controller.commands.config import resolve_study
+from navctl.controller.commands.settings import resolve_study
 from navctl.controller.output import EXIT_OK, UsageError, check_output_file, print_json
 from navctl.controller.policy_files import is_policy_file, table_of, write_policy
 from navctl.controller.progress import Progress
@@ -48,6 +48,17 @@ def where(args: argparse.Namespace) -> contextlib.AbstractContextManager[Executo
 
 
 def simulate(args: argparse.Namespace) -> int:
+    results, seed = study(args)
+    for result in results:
+        if args.json:
+            print_json(result.summary() | {"seed": seed})
+    if not args.json:
+        print(format_table(results))
+    return EXIT_OK
+
+
+def study(args: argparse.Namespace, progress: bool = True) -> tuple[list[ConditionResult], int]:
+    """The conditions ``navctl simulate`` asks for, run (and the seed they ran with)."""
     config = resolve_study(args)
     table = table_of(args.strategy)
     try:
@@ -56,15 +67,11 @@ def simulate(args: argparse.Namespace) -> int:
                       for a, d in itertools.product(args.alpha0, args.distance)]
         with where(args) as run:
             results = run_ensemble(conditions, settings, seed=config.seed,
-                                   progress=Progress("simulate: runs"), executor=run)
+                                   progress=Progress("simulate: runs") if progress else None,
+                                   executor=run)
     except ValueError as exc:
         raise UsageError(f"navctl simulate: {exc}") from None
-    for result in results:
-        if args.json:
-            print_json(result.summary() | {"seed": config.seed})
-    if not args.json:
-        print(format_table(results))
-    return EXIT_OK
+    return results, config.seed
 
 
 def _cell(stat: dict[str, float | None], digits: int) -> str:

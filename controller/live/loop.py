@@ -45,10 +45,11 @@ from navctl.controller.config import LoopConfig, TargetConfig
 from navctl.controller.live.control import LiveControl
 from navctl.controller.live.events import Hub, RunInfo, SubscriberFailed
 from navctl.controller.live.steps import ParticleStep, Step
+from navctl.controller.live.ticks import FreshFrames, Schedule
 from navctl.controller.merit import MeritAccumulator, combined
 from navctl.controller.signals import RunAborted
 from navctl.hardware.calibration import PropulsionCalibration
-from navctl.hardware.errors import CameraTimeoutError, ConfigError, HardwareError
+from navctl.hardware.errors import ConfigError, HardwareError
 from navctl.hardware.illumination import SafeOffReport
 from navctl.hardware.protocols import Frame
 from navctl.imaging import Detection, ImagingSettings, Tracker
@@ -221,11 +222,11 @@ class ControlLoop:
         self.r0: np.ndarray | None = None
         self.r_t: np.ndarray | None = None
         self.merit: MeritAccumulator | None = None
-        self.steps = self.overruns = self.stale_frames = 0
+        self.steps = 0
         self.energy_j_mm2 = 0.0
         self.latencies_ms: list[float] = []
-        self._last_index = -1
-        self._last_frame_t: float | None = None
+        self.schedule = Schedule(self.clock, self.wait, loop.period_s, self._check_stop)
+        self.frames = FreshFrames(self.camera, self.clock, loop.period_s, self.camera_timeout_s)
         self._last_seen_t = -math.inf
         self._prev_r: np.ndarray | None = None
         self._prev: tuple[float, float] | None = None  # (grab time, intensity) of the last tick
@@ -240,6 +241,8 @@ class ControlLoop:
         switches them off when the caller's ``with open_rig(...)`` block ends."""
         outcome, reason, usage = RunState.FAULT, "not started", None
         aborted: int | None = None
+        self.frames = FreshFrames(self.camera, self.clock, self.config.period_s,
+                                  self.camera_timeout_s)
         try:
             self._acquire()
             if self.pick_target:
@@ -318,8 +321,8 @@ class ControlLoop:
         lat = np.asarray(self.latencies_ms) if self.latencies_ms else np.zeros(1)
         elapsed = (self._prev[0] - self._t0) if self._prev is not None else 0.0
         return RunResult(
-            outcome, reason, steps=self.steps, overruns=self.overruns,
-            stale_frames=self.stale_frames, dropped_frames=self.camera.dropped_frames,
+            outcome, reason, steps=self.steps, overruns=self.schedule.overruns,
+            stale_frames=self.frames.stale, dropped_frames=self.camera.dropped_frames,
             elapsed_s=elapsed,
             time_to_target_s=elapsed if outcome is RunState.REACHED else None,
             deviation_um=float(merit.deviation_um[0]) if merit is not None else math.nan,
@@ -473,48 +476,19 @@ class ControlLoop:
     # -- ticks ---------------------------------------------------------------------------------
 
     def _run_ticks(self) -> None:
-        period = self.config.period_s
         last = self.tracker.last  # where the window is as the ticks begin: replay starts there
         self._tracker_start = (float(last[0]), float(last[1])) if last else None
         self.hub.state(self.state.value, self.info())
-        self._t0 = self.clock()
-        k = 0
-        while True:
-            deadline = self._t0 + k * period
-            now = self.clock()
-            if now < deadline:
-                self._pause(deadline - now)
-            self._check_stop()
+        for k, deadline in self.schedule.ticks():
+            self._t0 = self.schedule.t0
             ended = self._tick(k, deadline)
             if ended is not None:
                 # raised here, not kept in a variable: an exception held by a frame on its
                 # own traceback is a reference cycle that keeps the whole run in memory
                 raise _EndOfRun(*ended)
-            k += 1
-            now = self.clock()
-            if now > self._t0 + k * period:
-                self.overruns += 1
-                skipped = math.floor((now - self._t0) / period) + 1 - k
-                log.warning("tick %d overran its period; %d deadline(s) skipped", k - 1, skipped)
-                k += skipped
 
     def _fresh_frame(self) -> Frame | None:
-        """The newest frame, or None (timeout, or a frame older than the last one used)."""
-        try:
-            frame = self.camera.grab(self.camera_timeout_s)
-        except CameraTimeoutError as exc:
-            log.warning("camera: %s", exc)
-            return None
-        if frame.index <= self._last_index or (
-                self._last_frame_t is not None and frame.timestamp_s < self._last_frame_t):
-            self.stale_frames += 1
-            return None
-        if self.clock() - frame.timestamp_s > self.config.period_s:  # late: an old state
-            self.stale_frames += 1
-            self._last_index = frame.index
-            return None
-        self._last_index, self._last_frame_t = frame.index, frame.timestamp_s
-        return frame
+        return self.frames.grab()
 
     def _tick(self, k: int, deadline: float) -> tuple[RunState, str] | None:
         """One tick; how the run ends, if it ends with this tick."""
@@ -578,7 +552,7 @@ class ControlLoop:
                            "t_actuation": t_actuation},
                     frame_index=frame.index if frame is not None else None,
                     compute_ms=self.latencies_ms[-1], stage_ms=stage_ms,
-                    overruns=self.overruns)
+                    overruns=self.schedule.overruns)
         self.hub.step(step, frame.image if frame is not None else None)
         return end
 

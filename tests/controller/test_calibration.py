@@ -10,18 +10,20 @@ import pytest
 
 from navctl.controller.commands.cli import main
 from navctl.controller.config import load_config
-from navctl.controller.live.rig import open_rig
-from navctl.controller.offline.calibrate import (
-    CalibrationError,
+from navctl.controller.live.calibration import (
     Field,
     Level,
     Track,
-    fit_hinge,
-    fit_levels,
     measure_levels,
     msd_fit,
-    orientation_from_run,
     speed_along_p,
+)
+from navctl.controller.live.rig import open_rig
+from navctl.controller.offline.calibrate import (
+    CalibrationError,
+    fit_hinge,
+    fit_levels,
+    orientation_from_run,
 )
 from navctl.imaging import Tracker
 from tests.controller.helpers import run_small

@@ -55,4 +55,4 @@ def test_not_an_image_exits_2(capsys, tmp_path):
 
 def test_bad_threshold_exits_2(capsys, stack):
     assert main(["analyze", str(stack[0]), "--threshold", "1.5"]) == 2
-    assert "fraction" in capsys.readouterr().err
+    assert "--threshold '1.5': must be less than 1, in (0, 1)" in capsys.readouterr().err

@@ -60,7 +60,7 @@ def test_a_particle_that_is_never_seen_exits_1(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("argv, named", [
-    (["--strategy", "onoff", "--max-duration", "0"], "--max-duration 0.0: must be greater than 0"),
+    (["--strategy", "onoff", "--max-duration", "0"], "--max-duration '0': must be greater than 0"),
     (["--strategy", "onoff", "--camera", "/no/such/video.avi"], "not sim, opencv:N"),
     (["--strategy", "onoff", "--camera", "opencv:x"], "opencv:N"),
 ])

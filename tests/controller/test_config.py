@@ -83,7 +83,9 @@ def test_config_show_prints_toml_that_loads_back(capsys, tmp_path):
     data = tomllib.loads(text)
     assert data["strategy"]["name"] == "linscl" and data["loop"]["period_s"] == 0.25
     assert RigConfig.model_validate(data).strategy.name == "linscl"
-    assert to_toml(RigConfig()).startswith("seed = 0")
+    written = to_toml(RigConfig())
+    assert written.startswith("# not set (their defaults apply): ") and "laser.port" in written
+    assert RigConfig.model_validate(tomllib.loads(written)) == RigConfig()
 
 
 def test_the_particle_diameter_in_px_follows_the_pixel_size():

@@ -2,7 +2,7 @@
 other processes keep both cores busy (CI's machine is shared).
 
 From 0.15 s after the process starts (before that, the interpreter is still starting: no
-Python code can handle a signal there, see controller/commands/entry.py) to the teardown of
+Python code can handle a signal there, see controller/commands/__main__.py) to the teardown of
 the run: every case ends with exit 130 (SIGINT) or 143 (SIGTERM) within 5 s of the signal, at
 most one line of ``navctl: ...`` on stderr and no traceback, a run that had begun ends as
 ``aborted`` (never ``reached``: the signal is recorded, never raised, so it cannot be lost in a

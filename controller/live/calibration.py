@@ -1,0 +1,246 @@
+"""The propulsion calibration at the rig, a live procedure beside the loop: each intensity
+level held for a dwell, the particle tracked every period, the speed measured from the
+displacement along p; between levels the particle is steered back to the middle of the field.
+
+It ticks on the loop's own schedule and frame feed (:mod:`navctl.controller.live.ticks`: the
+deadline schedule, overruns skipped, stale and late frames refused), on a rig that it borrows
+(``with open_rig(...)``: the rig switches the light off at the end, whatever happens).
+
+Speed at a level: per step, the displacement projected on the measured direction p̂ is
+sqrt(2) v dt |p| plus diffusion, which has zero mean along any direction, so regressing the
+projections on |p| (in units of the in-plane |p|) through the origin gives v without a
+diffusion bias (the paper's speed-versus-|p| relation, its Fig. 2d). A mean-squared-displacement
+fit, MSD(tau) = 4 D_T tau + v^2 tau^2 over short lags, is reported beside it as a cross-check
+that does not use the orientation at all. The fit of v = k (I - I_th) to the levels is
+:mod:`navctl.controller.offline.calibrate`'s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from navctl.controller.live.ticks import FreshFrames, Schedule
+from navctl.hardware.illumination import Illumination
+from navctl.hardware.protocols import Camera
+from navctl.imaging import Tracker
+from navctl.strategies.laws import onoff_law
+
+FloatArray = NDArray[np.float64]
+Wait = Callable[[float, Callable[[], None] | None], None]
+
+
+@dataclass(frozen=True)
+class Track:
+    """Detected positions r (µm) and orientations p (in-plane units) at successive periods;
+    NaN where the particle was not found."""
+
+    r_um: FloatArray
+    p: FloatArray
+    dt_s: float
+
+
+def speed_along_p(track: Track) -> tuple[float, float, int]:
+    """(v, standard error, steps used): the regression of the displacement along p̂ on |p|."""
+    r, p = track.r_um, track.p
+    ok = np.isfinite(r[:-1, 0]) & np.isfinite(r[1:, 0]) & np.isfinite(p[:-1, 0])
+    step = (r[1:] - r[:-1])[ok]
+    length = np.hypot(p[:-1, 0], p[:-1, 1])[ok]
+    usable = length > 1e-9
+    step, length, direction = step[usable], np.minimum(length[usable], 1.0), p[:-1][ok][usable]
+    if len(length) < 3:
+        return math.nan, math.nan, len(length)
+    projection = np.sum(step * direction / np.hypot(direction[:, 0], direction[:, 1])[:, None],
+                        axis=1)
+    scale = math.sqrt(2.0) * track.dt_s
+    slope = float(np.sum(projection * length) / np.sum(length**2))
+    residual = projection - slope * length
+    se = float(np.sqrt(np.sum(residual**2) / (len(length) - 1) / np.sum(length**2)))
+    return slope / scale, se / scale, len(length)
+
+
+def msd_fit(track: Track, max_lag: int = 20) -> tuple[float, float]:
+    """(v, D_T) from MSD(tau) = 4 D_T tau + v^2 tau^2 over lags 1..max_lag (found frames)."""
+    r = track.r_um
+    lags = np.arange(1, max_lag + 1)
+    msd, used = [], []
+    for lag in lags:
+        d = r[lag:] - r[:-lag]
+        d = d[np.isfinite(d[:, 0])]
+        if len(d) > 10:
+            msd.append(float(np.mean(np.sum(d * d, axis=1))))
+            used.append(lag)
+    if len(used) < 3:
+        return math.nan, math.nan
+    tau = np.asarray(used) * track.dt_s
+    (four_d, v2), *_ = np.linalg.lstsq(np.vstack([4 * tau, tau**2]).T, np.asarray(msd),
+                                       rcond=None)
+    return math.sqrt(max(float(v2), 0.0)), float(four_d)
+
+
+@dataclass
+class Level:
+    """One intensity level: the speed measured there, and how the measurement went.
+
+    ``frames`` were taken (fewer than ``planned_frames`` when the level was cut short because
+    the particle neared the field's edge), ``found`` of them with the particle; a level is
+    ``usable`` when the particle was found in at least half of the frames taken and they give
+    at least ``MIN_STEPS`` steps. ``return_s``: how long the particle was steered back to the
+    middle of the field before the level."""
+
+    intensity_w_mm2: float
+    speed_um_s: float
+    speed_se_um_s: float
+    steps: int
+    frames: int
+    found: int
+    msd_speed_um_s: float
+    msd_d_t_um2_s: float
+    planned_frames: int = 0
+    cut_short: bool = False
+    return_s: float = 0.0
+
+    @property
+    def usable(self) -> bool:
+        return self.found >= 0.5 * max(self.frames, 1) and self.steps >= MIN_STEPS
+
+    def note(self) -> str:
+        """What went wrong at this level, or ''."""
+        notes = []
+        if self.found < 0.5 * max(self.frames, 1):
+            notes.append(f"particle lost: found in {self.found} of {self.frames} frames")
+        elif self.steps < MIN_STEPS:
+            notes.append(f"only {self.steps} usable steps (at least {MIN_STEPS})")
+        if self.cut_short:
+            notes.append(f"cut short at the field's edge after {self.frames} of "
+                         f"{self.planned_frames} frames")
+        return "; ".join(notes)
+
+
+#: Fewest steps (particle found in two successive frames) for a level's speed to count.
+MIN_STEPS = 60
+#: Fewest steps (particle found in two successive frames) for a level's speed to count.
+MIN_STEPS = 60
+
+
+@dataclass(frozen=True)
+class Field:
+    """The camera's field (px) and the rules that keep the particle inside it: a level is cut
+    short when the particle comes within ``edge_px`` of an edge, and before each level the
+    particle is steered back to within ``home_px`` of the middle when it is farther than
+    ``leave_px`` from it."""
+
+    width_px: int
+    height_px: int
+
+    @property
+    def centre_px(self) -> tuple[float, float]:
+        return (self.width_px - 1) / 2, (self.height_px - 1) / 2
+
+    @property
+    def edge_px(self) -> float:
+        return 0.08 * min(self.width_px, self.height_px)
+
+    @property
+    def home_px(self) -> float:
+        return 0.08 * min(self.width_px, self.height_px)
+
+    @property
+    def leave_px(self) -> float:
+        return 0.2 * min(self.width_px, self.height_px)
+
+    def near_edge(self, x_px: float, y_px: float) -> bool:
+        return min(x_px, y_px, self.width_px - 1 - x_px, self.height_px - 1 - y_px) < self.edge_px
+
+    def from_centre(self, x_px: float, y_px: float) -> float:
+        cx, cy = self.centre_px
+        return math.hypot(x_px - cx, y_px - cy)
+
+
+def measure_levels(
+    camera: Camera, illumination: Illumination, tracker: Tracker,
+    intensities: Sequence[float], dwell_s: float, period_s: float, pixel_size_um: float,
+    in_plane_p_px: float, clock: Callable[[], float], wait: Wait,
+    settle_s: float = 5.0, progress: Callable[[int, int], None] | None = None,
+    return_timeout_s: float = 3600.0, timeout_s: float = 1.0,
+) -> list[Level]:
+    """Hold each intensity for ``settle_s`` + ``dwell_s`` and estimate the speed there, as a
+    careful experimenter would: the particle is steered back to the middle of the field
+    between levels (OnOff at the highest level's intensity), and a level is cut short when it
+    nears the edge, so that no level loses its frames to a particle that left the field.
+    ``wait(s, poll)`` is the rig's (it polls for signals); ``timeout_s`` the camera's."""
+    levels = []
+    field: Field | None = None
+    frames = FreshFrames(camera, clock, period_s, timeout_s)
+    steer_intensity = max(intensities)
+    for n, intensity in enumerate(intensities):
+        planned = round((settle_s + dwell_s) / period_s) + 1
+        skip = round(settle_s / period_s)
+        returned = 0.0
+        if field is not None:
+            returned = steer_home(frames, illumination, tracker, field, steer_intensity,
+                                  period_s, in_plane_p_px, clock, wait, return_timeout_s)
+        illumination.set_intensity_w_mm2(intensity)
+        r = np.full((planned, 2), np.nan)
+        p = np.full((planned, 2), np.nan)
+        found = taken = 0
+        cut_short = False
+        for k, _ in Schedule(clock, wait, period_s).ticks():
+            if k >= planned:
+                break
+            taken = k + 1
+            frame = frames.grab()
+            if frame is None:
+                continue
+            if field is None:
+                field = Field(frame.image.shape[1], frame.image.shape[0])
+            d = tracker.update(frame.image)
+            illumination.check()
+            if d.found:
+                found += k >= skip
+                r[k] = (d.x_px * pixel_size_um, d.y_px * pixel_size_um)
+                p[k] = (d.px_px / in_plane_p_px, d.py_px / in_plane_p_px)
+                if k > skip and field.near_edge(d.x_px, d.y_px):
+                    cut_short = True
+                    break
+        track = Track(r[skip:taken], p[skip:taken], period_s)
+        v, se, steps = speed_along_p(track)
+        v_msd, d_t = msd_fit(track)
+        levels.append(Level(float(intensity), v, se, steps, max(taken - skip, 0), found, v_msd,
+                            d_t, planned - skip, cut_short, returned))
+        if progress is not None:
+            progress(n + 1, len(intensities))
+    return levels
+
+
+def steer_home(frames: FreshFrames, illumination: Illumination, tracker: Tracker, field: Field,
+               intensity: float, period_s: float, in_plane_p_px: float,
+               clock: Callable[[], float], wait: Wait, timeout_s: float) -> float:
+    """Steer the particle back to the middle of the field with the OnOff law (63°) when it is
+    far from it; returns the time it took (0 when it was close enough). Blanked when done,
+    when the particle is not seen, and when the time is up."""
+    start = clock()
+    ticks = 0
+    for k, _ in Schedule(clock, wait, period_s).ticks():
+        if clock() - start >= timeout_s:
+            break
+        ticks = k + 1
+        frame = frames.grab()
+        d = tracker.update(frame.image) if frame is not None else None
+        illumination.check()
+        if d is None or not d.found:
+            illumination.set_intensity_w_mm2(0.0)
+            continue
+        distance = field.from_centre(d.x_px, d.y_px)
+        if (k == 0 and distance <= field.leave_px) or distance <= field.home_px:
+            break
+        cx, cy = field.centre_px
+        on = onoff_law(d.x_px, d.y_px, d.px_px / in_plane_p_px, d.py_px / in_plane_p_px,
+                       d.x_px, d.y_px, cx, cy, 1.0, math.radians(63.0), 0.0) > 0
+        illumination.set_intensity_w_mm2(intensity if on else 0.0)
+    illumination.set_intensity_w_mm2(0.0)
+    return clock() - start if ticks > 1 else 0.0
