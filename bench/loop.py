@@ -49,7 +49,7 @@ def one_run(frames: str, ticks: int, realtime: bool, root: Path | None) -> dict[
     writer = run.recorder.writer if run.recorder is not None else None
     compute = np.asarray(run.loop.latencies_ms[1:])  # the first tick loads compiled kernels
     out: dict[str, Any] = {
-        "ticks": result.steps, "outcome": result.outcome.value, "overruns": result.overruns,
+        "ticks": result.step_count, "outcome": result.outcome.value, "overruns": result.overruns,
         "compute_ms": {"p50": float(np.percentile(compute, 50)),
                        "p99": float(np.percentile(compute, 99)), "max": float(compute.max())},
     }
@@ -121,7 +121,7 @@ def view_run(client: str, seconds: float, root: Path) -> dict[str, Any]:
     compute = np.asarray(run.loop.latencies_ms[1:])
     steps = read_steps(Path(result.record_dir))[1:]  # type: ignore[arg-type]
     errors = np.array([s.times["t_start"] - s.times["t_deadline"] for s in steps]) * 1e3
-    return {"ticks": result.steps, "overruns": result.overruns,
+    return {"ticks": result.step_count, "overruns": result.overruns,
             "compute_ms": {"p50": float(np.percentile(compute, 50)),
                            "p99": float(np.percentile(compute, 99))},
             "deadline_error_ms": {"p50": float(np.percentile(errors, 50)),

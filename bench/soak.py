@@ -50,12 +50,12 @@ def virtual_runs(n: int) -> dict[str, Any]:
         config = load_config(None, {"strategy": {"name": name}, "seed": k})
         result = LiveRun(config).execute()
         outcomes[f"{name}: {result.outcome.value}"] += 1
-        ticks += result.steps
+        ticks += result.step_count
         overruns += result.overruns
         rss.append(rss_mb())
         assert result.safe_off is not None and result.safe_off.confirmed, result.reason
         print(f"run {k + 1}/{n}: {name} {result.outcome.value} after {result.elapsed_s:.0f} s "
-              f"({result.steps} ticks), RSS {rss[-1]:.1f} MB", file=sys.stderr, flush=True)
+              f"({result.step_count} ticks), RSS {rss[-1]:.1f} MB", file=sys.stderr, flush=True)
     base = rss[min(9, len(rss) - 1)]
     return {"runs": n, "ticks": ticks, "virtual_hours": ticks * 0.5 / 3600,
             "wall_s": time.perf_counter() - wall, "overruns": overruns,
@@ -84,7 +84,7 @@ def realtime_run(seconds: float) -> dict[str, Any]:
     error = np.array([s.times["t_start"] - s.times["t_deadline"] for s in steps[1:]]) * 1e3
     assert run.loop is not None
     compute = np.asarray(run.loop.latencies_ms[1:])
-    return {"seconds": seconds, "ticks": result.steps, "outcome": result.outcome.value,
+    return {"seconds": seconds, "ticks": result.step_count, "outcome": result.outcome.value,
             "overruns": result.overruns, "stale_frames": result.stale_frames,
             "deadline_error_ms": {"p50": float(np.percentile(error, 50)),
                                   "p99": float(np.percentile(error, 99)),

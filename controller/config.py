@@ -148,6 +148,26 @@ class LoopConfig(BaseModel):
         "in_plane_p_px (orientation unknown); 0 = off, as in the paper")
 
 
+class WatchdogConfig(BaseModel):
+    """An external hardware watchdog fed a heartbeat line (docs/watchdog.md); ``port`` not
+    set: no watchdog (the summary says so)."""
+
+    model_config = _STRICT
+    port: str | None = Field(None, min_length=1, description="device path or pyserial URL")
+    baudrate: int = Field(9600, ge=50, le=10_000_000)
+    command: str = Field("HB", min_length=1, max_length=32, pattern=r"^[ -~]+$",
+                         description="the heartbeat line (printable ASCII)")
+    timeout_s: float = Field(2.0, ge=0.2, le=60.0, description="the watchdog blanks when no "
+                             "line came for this long; navctl writes one every timeout_s / 4")
+    write_timeout_s: float = Field(0.5, gt=0.0, le=30.0)
+
+    def serial_settings(self) -> SerialSettings:
+        if self.port is None:
+            raise ConfigError("no watchdog port")
+        return SerialSettings(url=self.port, baudrate=self.baudrate, timeout_s=0.5,
+                              write_timeout_s=self.write_timeout_s, retries=0)
+
+
 class RecordingConfig(BaseModel):
     model_config = _STRICT
     frames: Literal["roi", "full", "none"] = "roi"
@@ -174,6 +194,7 @@ class RigConfig(BaseModel):
     optics: OpticalCalibration = Field(default_factory=OpticalCalibration)
     calibration: PropulsionCalibration = Field(default_factory=PropulsionCalibration)
     recording: RecordingConfig = Field(default_factory=RecordingConfig)
+    watchdog: WatchdogConfig = Field(default_factory=WatchdogConfig)
     sim: SimRigSettings = Field(default_factory=SimRigSettings)
 
     @model_validator(mode="after")
@@ -206,8 +227,9 @@ class RigConfig(BaseModel):
 
     @property
     def real_hardware(self) -> bool:
-        """A real serial device or a live camera: the run must keep real time."""
-        return bool(self.laser.port or self.aod.port
+        """A real serial device (a watchdog too) or a live camera: the run must keep real
+        time."""
+        return bool(self.laser.port or self.aod.port or self.watchdog.port
                     or self.camera.source.startswith(("opencv:", "mmcore:")))
 
     def imaging_settings(self) -> ImagingSettings:

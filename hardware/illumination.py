@@ -89,13 +89,37 @@ class Illumination:
         self.intensity_w_mm2 = 0.0  # last commanded (0 = blanked)
         self._power_w: float | None = None
         self._rf_on: bool | None = None  # None: unknown, set it
+        #: what the devices last *confirmed* (read back), not what was commanded; None while
+        #: unknown (never read, a reply failed, or replies out of step)
+        self.emission_confirmed: bool | None = None
+        self.rf_confirmed: bool | None = None
+
+    def light(self) -> dict[str, str]:
+        """The confirmed state, for the operator: laser emission and AOD RF each ``on``,
+        ``off`` or ``unknown`` (a device whose replies are no longer trusted is unknown)."""
+        def word(state: bool | None, trusted: bool) -> str:
+            return "unknown" if state is None or not trusted else ("on" if state else "off")
+
+        return {"laser": word(self.emission_confirmed, self.laser.replies_trusted),
+                "aod": word(self.rf_confirmed, self.deflector.replies_trusted)}
+
+    def _rf(self, on: bool) -> None:
+        """RF on/off, confirmed from the status (set_rf raises otherwise)."""
+        self.rf_confirmed = None
+        self.deflector.set_rf(on)
+        self.rf_confirmed = on
+
+    def _emission(self, on: bool) -> None:
+        self.emission_confirmed = None
+        self.laser.set_emission(on)  # read back with the laser's own query
+        self.emission_confirmed = on
 
     def arm(self) -> None:
         """Ready to illuminate: beam blanked, laser at zero power, emission on (read back)."""
         self.blank()
         self._set_power(0.0)
         self._changing()
-        self.laser.set_emission(True)
+        self._emission(True)
         self.armed = True
         log.info("illumination armed: laser emitting, beam blanked")
 
@@ -113,7 +137,7 @@ class Illumination:
             self._set_power(self.optics.power_w(intensity))
             if self._rf_on is not True:
                 self._changing()
-                self.deflector.set_rf(True)
+                self._rf(True)
                 self._rf_on = True
         self.intensity_w_mm2 = intensity
         return intensity
@@ -127,13 +151,18 @@ class Illumination:
         raises its own error."""
         if not self.armed:
             return
-        if not self.laser.emission():
+        self.emission_confirmed = None
+        self.emission_confirmed = self.laser.emission()
+        if not self.emission_confirmed:
             reason = self.laser.why_not_emitting()
             raise DeviceFaultError(f"laser will not emit: {reason}" if reason else
                                    "the laser stopped emitting by itself")
         self.deflector.ping()
         if self._rf_on is not None:
-            wrong = [s.channel for s in self.deflector.status().values() if s.on != self._rf_on]
+            self.rf_confirmed = None
+            status = self.deflector.status().values()
+            self.rf_confirmed = any(s.on for s in status)  # any channel on: light may pass
+            wrong = [s.channel for s in status if s.on != self._rf_on]
             if wrong:
                 raise DeviceFaultError(f"AOD channel(s) {wrong} are not "
                                        f"{'on' if self._rf_on else 'off'} as set")
@@ -143,7 +172,7 @@ class Illumination:
         if self._rf_on is not False:
             self._changing()
             self._rf_on = None
-            self.deflector.set_rf(False)
+            self._rf(False)
             self._rf_on = False
         self.intensity_w_mm2 = 0.0
 
@@ -163,7 +192,10 @@ class Illumination:
         self.intensity_w_mm2 = 0.0
         self._changing()
         self._rf_on = None
-        return safe_off(self.laser, self.deflector)
+        report = safe_off(self.laser, self.deflector)
+        self.emission_confirmed = None if report.laser_off is None else not report.laser_off
+        self.rf_confirmed = None if report.aod_rf_off is None else not report.aod_rf_off
+        return report
 
 
 def safe_off(laser: Laser | None, deflector: Deflector | None,

@@ -149,10 +149,13 @@ class CoboltLaser(LaserBase):
         # Off before anything else, whatever state the laser woke up in.
         try:
             reply = self.io.query("@cobas 0")
-        except DeviceTimeoutError as exc:  # an MPDS driver frames its '?' with LF CR
-            if exc.received.strip() != b"?":
+        except DeviceTimeoutError as exc:  # an MPDS driver frames its replies with LF CR
+            if not (exc.received.strip() == b"?" or exc.received.endswith(b"\n\r")):
                 raise
-            reply = "?"
+            reply = exc.received.decode("latin-1").strip() or "(an empty line, framed LF CR)"
+            raise WrongDeviceError(f"{self.io.name}: answered {reply!r} to '@cobas 0', as an "
+                                   "MPDS AOD driver does, not a Cobolt laser: are the laser "
+                                   "and AOD ports swapped?") from None
         if reply == "?":  # what an MPDS AOD driver answers to a command it does not know
             raise WrongDeviceError(f"{self.io.name}: answered '?' to '@cobas 0', as an MPDS "
                                    "AOD driver does, not a Cobolt laser: are the laser and AOD "
@@ -168,6 +171,7 @@ class CoboltLaser(LaserBase):
         if self.max_power_w > device_max:
             raise ConfigError(f"laser max_power_w {self.max_power_w} W exceeds what the laser "
                               f"allows (gmlp? = {device_max} W); configure at most {device_max}")
+        self.device_max_power_w = device_max
         self.serial_number = self.io.query("sn?")
         log.info("laser %s connected: off, max %.4f W (laser allows %.4f W)",
                  self.serial_number, self.max_power_w, device_max)

@@ -10,7 +10,7 @@ arguments, and returns what they print with ``--json``::
 
     import navctl
     result = navctl.run("mindev", distance_um=20, seed=1)   # a simulated run, virtual time
-    result.summary()["outcome"], len(result.steps_taken)
+    result.summary()["outcome"], len(result.steps)
     rows = navctl.simulate("onoff", alpha0_deg=[32, 63], runs=200)
 
 ``import navctl`` itself imports nothing heavy: the API loads on first use.

@@ -121,7 +121,7 @@ def run(strategy: str = "mindev", config: str | Path | RigConfig | None = None, 
     Returns
     -------
     RunResult
-        ``.summary()`` is the ``navctl run --json`` object; ``.steps_taken`` the typed steps
+        ``.summary()`` is the ``navctl run --json`` object; ``.steps`` the typed steps
         (also ``.outcome``, ``.safe_off``, ``.devices``, ...).
 
     Examples

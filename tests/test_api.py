@@ -27,9 +27,9 @@ def test_run_returns_the_run_json_object_and_the_typed_steps(capsys):
     result = navctl.run("onoff", distance_um=10, seed=1)
     summary = result.summary()
     assert summary["outcome"] == "reached" and result.outcome is RunState.REACHED
-    assert summary["steps"] == len(result.steps_taken) > 10
-    assert all(isinstance(s, navctl.Step) for s in result.steps_taken)
-    assert result.steps_taken[-1].particle.distance_um <= 2.1
+    assert summary["steps"] == len(result.steps) > 10
+    assert all(isinstance(s, navctl.Step) for s in result.steps)
+    assert result.steps[-1].particle.distance_um <= 2.1
     assert summary["safe_off"]["confirmed"]
     # the command's own JSON for the same run: the same numbers
     from navctl.controller.commands.cli import main

@@ -158,3 +158,20 @@ def test_the_strategy_names_match_the_registry():
     from navctl.strategies import NAMES, STRATEGIES
 
     assert tuple(STRATEGIES) == NAMES
+
+
+def test_the_install_adds_one_top_level_import_name(tmp_path):
+    """After the install, navctl's folders are importable as navctl.* only: a lab's own
+    ``controller`` or ``imaging`` module is never shadowed."""
+    import subprocess
+    import sys
+    from importlib.metadata import distribution
+
+    assert distribution("navctl").read_text("top_level.txt").split() == ["navctl"]
+    for bare in PACKAGES:
+        probe = subprocess.run([sys.executable, "-c", f"import {bare}"], cwd=tmp_path,
+                               capture_output=True, text=True)
+        assert probe.returncode != 0 and "ModuleNotFoundError" in probe.stderr, bare
+    ok = subprocess.run([sys.executable, "-c", "import navctl.controller.live.loop"],
+                        cwd=tmp_path, capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr

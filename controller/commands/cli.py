@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import math
 import os
 import re
 import signal
@@ -256,13 +257,41 @@ def _add_view(sub: Any) -> None:
     p.set_defaults(command="navctl.controller.commands.view:main")
 
 
+def _add_check(sub: Any) -> None:
+    p = sub.add_parser(
+        "check", help="bring a rig up: identify each device, read it, switch it off, read back",
+        description="Open every device the config and the flags name (one without a port is "
+        "the simulated one, and says so), identify it, read its state, switch it off and read "
+        "it back. --dry-run S then grabs frames for S seconds with the light at the "
+        "threshold intensity (lit, not driven) and reports the frame rate, the frames dropped "
+        "and how often the particle was found. Exit 0 when every device answered and ended "
+        "off, 1 otherwise.")
+    p.add_argument("--config", metavar="FILE", help="a rig.toml (see rig.example.toml)")
+    for name in ("--laser-port", "--aod-port", "--camera", "--seed"):
+        add(p, name)
+    p.add_argument("--dry-run", type=_seconds, metavar="S",
+                   help="grab frames for S seconds, light at the threshold (0 < S <= 3600)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(command="navctl.controller.commands.check:check")
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 < value <= 3600:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be seconds in (0, 3600]")
+    return value
+
+
 def _add_warmup(sub: Any) -> None:
     p = sub.add_parser(
         "warmup", help="compile navctl's kernels now (the first command otherwise does it)",
         description="Compile, or load from numba's cache, the ensemble kernel, the imaging "
         "kernels and the renderer's kernel, so that the first run or simulation starts at once. "
         "The compiled code is cached beside the installed sources.")
-    p.set_defaults(command="navctl.controller.commands.warmup:main")
+    p.set_defaults(command="navctl.controller.commands.check:warmup")
 
 
 class _Version(argparse.Action):
@@ -303,6 +332,7 @@ def build_parser() -> _Parser:
     _add_calibrate(sub)
     _add_config(sub)
     _add_view(sub)
+    _add_check(sub)
     _add_warmup(sub)
     return parser
 

@@ -35,9 +35,20 @@ log = logging.getLogger("navctl")
 
 
 class StatusLine(Subscriber):
-    """A live status line on stderr: a terminal gets it rewritten, a log one line a minute."""
+    """A live status line on stderr: a terminal gets it rewritten, a log one line a minute.
+    Its first line says, per device, whether it is real (and who) or simulated."""
 
     name = "the status line"
+    _said_devices = False
+
+    def on_state(self, state: str, info: Any) -> None:
+        if self._said_devices or not info.devices:
+            return
+        self._said_devices = True
+        devices = list(info.devices)
+        print("devices: " + "; ".join(f"{role} {describe_device(devices, role)}" for role in
+                                      ("laser", "aod", "camera", "watchdog")),
+              file=self.stream, flush=True)
 
     def __init__(self, stream: TextIO | None = None, clock: Any = time.monotonic) -> None:
         self.stream = stream if stream is not None else sys.stderr
@@ -65,6 +76,22 @@ class StatusLine(Subscriber):
             print(file=self.stream)
 
 
+def describe_device(devices: list[dict[str, Any]], role: str) -> str:
+    """One device in a few words: real or simulated, who it said it is, where."""
+    found = next((d for d in devices if d.get("role") == role), None)
+    if found is None:
+        return "none (no [watchdog] port: nothing blanks the light if navctl dies)" \
+            if role == "watchdog" else "-"
+    who = ", ".join(str(v) for v in (found.get("identity") or {}).values()
+                    if not isinstance(v, dict))
+    if role == "watchdog":
+        return f"{found.get('url')}, {who}" + (f"; {found['problem']}" if found.get("problem")
+                                               else "")
+    if not found.get("real"):
+        return "simulated" + (f" ({who})" if who and role != "camera" else "")
+    return f"real: {who + ' on ' if who else ''}{found.get('url')}"
+
+
 def summary_table(result: RunResult, config: RigConfig) -> str:
     def num(value: float | None, digits: int, unit: str) -> str:
         if value is None or (isinstance(value, float) and not math.isfinite(value)):
@@ -81,11 +108,13 @@ def summary_table(result: RunResult, config: RigConfig) -> str:
         ("propulsion energy E", num(result.energy_j_mm2, 1, "J/mm²")),
         ("path length S", num(result.path_um, 1, "µm")),
         ("steps / overruns / stale frames",
-         f"{result.steps} / {result.overruns} / {result.stale_frames}"),
+         f"{result.step_count} / {result.overruns} / {result.stale_frames}"),
         ("tick compute p50 / p99 / max", " / ".join(
             num(result.latency_ms.get(k), 2, "") for k in ("p50", "p99", "max")) + " ms"),
         ("laser and AOD", "off, read back" if safe and safe.confirmed else
          f"NOT CONFIRMED OFF ({'; '.join(safe.errors) if safe else 'safe-off did not run'})"),
+        *[(role, describe_device(result.devices, role)) for role in ("laser", "aod", "camera")],
+        ("watchdog", describe_device(result.devices, "watchdog")),
         ("recording", result.record_dir or "-"),
     ]
     width = max(len(k) for k, _ in rows)

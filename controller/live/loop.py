@@ -147,7 +147,7 @@ class RunResult:
 
     outcome: RunState
     reason: str
-    steps: int = 0
+    step_count: int = 0
     overruns: int = 0
     stale_frames: int = 0
     dropped_frames: int = 0
@@ -166,13 +166,14 @@ class RunResult:
     signal: int | None = None
     legs: list[dict[str, Any]] | None = None
     devices: list[dict[str, Any]] = field(default_factory=list)
-    steps_taken: list[Step] = field(default_factory=list)  # filled when asked for (the API)
+    #: the typed steps of the run (kept when asked for: the Python API keeps them)
+    steps: list[Step] = field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         return {
             "outcome": self.outcome.value, "reason": self.reason,
             "T_s": self.time_to_target_s, "D_um": self.deviation_um,
-            "E_J_mm2": self.energy_j_mm2, "S_um": self.path_um, "steps": self.steps,
+            "E_J_mm2": self.energy_j_mm2, "S_um": self.path_um, "steps": self.step_count,
             "overruns": self.overruns, "stale_frames": self.stale_frames,
             "dropped_frames": self.dropped_frames, "elapsed_s": self.elapsed_s,
             "latency_ms": self.latency_ms, "record_dir": self.record_dir,
@@ -321,7 +322,7 @@ class ControlLoop:
         lat = np.asarray(self.latencies_ms) if self.latencies_ms else np.zeros(1)
         elapsed = (self._prev[0] - self._t0) if self._prev is not None else 0.0
         return RunResult(
-            outcome, reason, steps=self.steps, overruns=self.schedule.overruns,
+            outcome, reason, step_count=self.steps, overruns=self.schedule.overruns,
             stale_frames=self.frames.stale, dropped_frames=self.camera.dropped_frames,
             elapsed_s=elapsed,
             time_to_target_s=elapsed if outcome is RunState.REACHED else None,
@@ -434,7 +435,8 @@ class ControlLoop:
                 particle = ParticleStep(status="found", x_px=detection.x_px,
                                         y_px=detection.y_px, px_px=detection.px_px,
                                         py_px=detection.py_px, note="waiting for a target")
-            self.hub.step(Step(tick=k, t_s=0.0, particles=(particle,)),
+            self.hub.step(Step(tick=k, t_s=0.0, particles=(particle,),
+                               light=self.illumination.light()),
                           frame.image if frame is not None else None)
             k += 1
             self._pause(self.config.period_s)
@@ -552,7 +554,7 @@ class ControlLoop:
                            "t_actuation": t_actuation},
                     frame_index=frame.index if frame is not None else None,
                     compute_ms=self.latencies_ms[-1], stage_ms=stage_ms,
-                    overruns=self.schedule.overruns)
+                    overruns=self.schedule.overruns, light=self.illumination.light())
         self.hub.step(step, frame.image if frame is not None else None)
         return end
 

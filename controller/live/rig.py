@@ -7,14 +7,15 @@
     rig.safe_off                           # what the teardown read back
 
 Entering opens, in this order: the camera source is checked (a bad file or URL is bad input,
-with nothing opened), the laser, then the AOD (each switched off at connect and read back; when
+with nothing opened), the watchdog's heartbeat (when configured: fed from now until the end of
+the teardown), the laser, then the AOD (each switched off at connect and read back; when
 one fails the other is still opened, so that it too is off), the illumination on them, the
 compiled kernels (warmed up while signals are polled), and the camera. Leaving, whatever
 happened inside or while entering, runs the one teardown, each step guarded on its own:
 
     safe-off (AOD RF off, laser off, both read back) -> close the camera -> close the devices
     -> a port that answered the *other* instrument's protocol (swapped cables) is switched off
-       in the protocol it answered
+       in the protocol it answered -> the watchdog's last line, ``stop``
 
 and keeps what was read back in :attr:`Rig.safe_off`. Nothing else in navctl switches a
 device off or closes one: the loop, the calibration and every command borrow an open rig. The
@@ -46,6 +47,7 @@ from navctl.hardware.files import check_frame_source
 from navctl.hardware.illumination import Illumination, SafeOffReport, safe_off
 from navctl.hardware.laser import CoboltLaser
 from navctl.hardware.protocols import Camera
+from navctl.hardware.watchdog import Heartbeat
 from navctl.sim_camera.clock import VirtualClock
 from navctl.sim_camera.devices import SimCobolt, SimMPDS, SimSerial
 from navctl.sim_camera.rig import SimRig
@@ -108,6 +110,7 @@ class Rig:
         self.laser: CoboltLaser | None = None
         self.aod: MPDSDeflector | None = None
         self.illumination: Illumination | None = None
+        self.watchdog: Heartbeat | None = None
         self.pixel_size_um = config.camera.pixel_size_um
         self.pixel_size_from = "camera.pixel_size_um"
         self.devices: dict[str, DeviceInfo] = {}
@@ -156,6 +159,15 @@ class Rig:
         self.camera = _camera(config, self.sim, self.clock, self.sleep)  # bad input first
         self.devices["camera"] = DeviceInfo("camera", not config.simulated_camera,
                                             config.camera.source)
+        if config.watchdog.port:  # fed from before anything is armed to after the read-back
+            wd = config.watchdog
+            self.devices["watchdog"] = DeviceInfo("watchdog", True, wd.port, {
+                "command": wd.command, "timeout_s": wd.timeout_s,
+                "interval_s": wd.timeout_s / 4})
+            self.watchdog = Heartbeat.open(wd.serial_settings(), wd.command, wd.timeout_s)
+            self.watchdog.start()
+            log.info("watchdog on %s: %r every %g s (it blanks after %g s without one)",
+                     wd.port, wd.command, wd.timeout_s / 4, wd.timeout_s)
         mm_pixel = getattr(self.camera, "pixel_size_um", None) if mmcore else None
         if mm_pixel and "pixel_size_um" not in config.camera.model_fields_set:
             self.pixel_size_um = float(mm_pixel)
@@ -175,6 +187,8 @@ class Rig:
         self.illumination = Illumination(
             self.laser, self.aod, config.optics, config.calibration.max_intensity_w_mm2,
             before_change=sim.sync if sim is not None else None)
+        # both read back off at connect (the drivers' own check): that is what is confirmed
+        self.illumination.emission_confirmed = self.illumination.rf_confirmed = False
         if sim is not None and (config.laser.port or config.aod.port):
             illumination = self.illumination  # mixed mode: the particle follows the command
             sim.commanded_intensity = lambda: illumination.intensity_w_mm2
@@ -194,7 +208,17 @@ class Rig:
             device = self.sim.laser if self.sim is not None else SimCobolt(self.clock)
             self.laser = CoboltLaser(SimSerial(device, self.clock, self.sleep, lc.timeout_s,
                                                lc.write_timeout_s), lc.max_power_w, lc.retries)
-        self.devices["laser"].identity = {"serial_number": self.laser.serial_number}
+        info = self.devices["laser"]
+        info.identity = {"serial_number": self.laser.serial_number}
+        # read after the switch-off at connect (navctl's first commands are always off)
+        interlock_open = self.laser.interlock_open()
+        info.state_before = {"emission": "off (switched off at connect, read back)",
+                             "max_power_w": self.laser.device_max_power_w,
+                             "interlock": "open" if interlock_open else "closed",
+                             "fault_code": self.laser.fault_code()}
+        if interlock_open:
+            log.warning("laser %s: its interlock is open: it will not emit until it is "
+                        "closed", self.laser.serial_number)
 
     def _open_aod(self) -> None:
         ac = self.config.aod
@@ -207,7 +231,11 @@ class Rig:
             self.aod = MPDSDeflector(SimSerial(device, self.clock, self.sleep, ac.timeout_s,
                                                ac.write_timeout_s), ac.channels, ac.retries,
                                      ac.rf_power_dbm)
-        self.devices["aod"].identity = {"product_id": self.aod.product}
+        info = self.devices["aod"]
+        info.identity = {"product_id": self.aod.product}
+        info.state_before = {"rf": "off (switched off at connect, read back)", "channels": {
+            str(c): {"frequency_mhz": s.frequency_mhz, "power_dbm": s.power_dbm}
+            for c, s in self.aod.status().items()}}
 
     # -- down --------------------------------------------------------------------------------
 
@@ -241,6 +269,12 @@ class Rig:
                     log.warning("teardown: closing the %s failed: %s", name, exc,
                                 exc_info=True)
         self._switch_off_swapped(report)
+        if self.watchdog is not None:  # the devices are read back: now the last line, stop
+            try:
+                self.watchdog.stop()
+            except BaseException as exc:
+                log.warning("teardown: stopping the watchdog failed: %s", exc, exc_info=True)
+            self.devices["watchdog"].problem = self.watchdog.failed
         if self.sim is not None:
             self.sim.close()
         if "laser" in self.devices:

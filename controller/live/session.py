@@ -104,7 +104,7 @@ class LiveRun:
             result.safe_off = self.rig.safe_off
             result.devices = self.rig.device_list()
             result.record_dir = str(self.recorder.path) if self.recorder is not None else None
-            result.steps_taken = self.steps
+            result.steps = self.steps
             info = self.loop.info() if self.loop is not None else RunInfo(
                 devices=tuple(result.devices))
             with contextlib.suppress(Exception):  # the hub isolates; a recorder's is logged

@@ -11,9 +11,11 @@ navctl has always written, one key per field::
      "t_actuation", "frame_index", "status", "x_px", "y_px", "px_px", "py_px", "window",
      "v_um_s", "intensity_w_mm2", "note", "compute_ms", "stage_ms", "overruns", "leg",
      ["target_um", "x_um", "y_um", "p_x", "p_y", "distance_um", "deviation_um"],
-     ["frame_x0_px", "frame_y0_px"]}
+     ["frame_x0_px", "frame_y0_px"], ["light"]}
 
-(the bracketed keys only when the particle was found, and when a frame was recorded). A step
+(the bracketed keys only when the particle was found, when a frame was recorded, and when
+the devices' state was read back: ``light`` is ``{"laser": "on", "aod": "off"}``, what the
+laser and the AOD confirmed after the tick; older recordings have none of it). A step
 of several particles keeps the tick's keys at the top and puts the particles' in a list,
 ``"particles": [{"id", "status", "x_px", ...}, ...]``. :meth:`Step.from_json` reads both, and
 old recordings (which lack keys added since, such as ``leg`` or ``stage_ms``) alike; a line
@@ -115,6 +117,8 @@ class Step:
     stage_ms: Mapping[str, float] = field(default_factory=dict)
     overruns: int = 0
     frame_origin_px: tuple[int, int] | None = None
+    #: what the devices confirmed after the tick: ``{"laser": on|off|unknown, "aod": ...}``
+    light: Mapping[str, str] = field(default_factory=dict)
 
     @property
     def particle(self) -> ParticleStep:
@@ -145,6 +149,8 @@ class Step:
             out["particles"] = [{"id": p.id} | p.to_json() for p in self.particles]
         if self.frame_origin_px is not None:
             out["frame_x0_px"], out["frame_y0_px"] = self.frame_origin_px
+        if self.light:
+            out["light"] = dict(self.light)
         return out
 
     @classmethod
@@ -167,6 +173,7 @@ class Step:
         stage = data.get("stage_ms")
         x0, y0 = data.get("frame_x0_px"), data.get("frame_y0_px")
         frame_index = data.get("frame_index")
+        light = data.get("light")
         return cls(
             tick=tick, t_s=_num(data.get("t_s"), "t_s"), particles=particles,
             intensity_w_mm2=_num(data.get("intensity_w_mm2"), "intensity_w_mm2"),
@@ -177,6 +184,8 @@ class Step:
             if isinstance(stage, Mapping) else {},
             overruns=data["overruns"] if type(data.get("overruns")) is int else 0,
             frame_origin_px=(x0, y0) if type(x0) is int and type(y0) is int else None,
+            light={str(k): str(v) for k, v in light.items() if v in ("on", "off", "unknown")}
+            if isinstance(light, Mapping) else {},
         )
 
 

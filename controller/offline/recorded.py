@@ -49,6 +49,9 @@ class RecordedRun:
                                      "pixel_size_um", positive=True)
         self.diameter_um = _number(target.get("diameter_um", 4.2), where,
                                    "config.target.diameter_um", positive=True)
+        devices = self.header.get("devices")
+        self.devices: list[dict[str, Any]] = [d for d in devices if isinstance(d, dict)] \
+            if isinstance(devices, list) else []
 
     def __len__(self) -> int:
         return len(self.steps)

@@ -433,13 +433,14 @@ class ViewServer(Subscriber):
         return self._info | {"latency_p99_ms": latency}
 
     def state(self) -> dict[str, Any]:
-        """The contract's state object (DESIGN.md, Live view)."""
+        """The contract's state object (the README's live view section)."""
         step = self._newest[0] if self._newest is not None else {}
         info = self._info
         waypoints = info.get("waypoints_um") or []
         return contract_state(self._state, step, info["pixel_size_um"], waypoints,
                               waypoints[0] if waypoints else None,
-                              step.get("tick", -1) + 1 if step else 0)
+                              step.get("tick", -1) + 1 if step else 0,
+                              info.get("devices") or [], self._final)
 
     def snapshot(self) -> dict[str, Any]:
         step, image = self._newest if self._newest is not None else ({}, None)
@@ -460,7 +461,8 @@ class ViewServer(Subscriber):
         info = run.info()
         state = contract_state(
             (run.summary or {}).get("outcome", "running") if last else "running", data,
-            run.pixel_size_um, info["waypoints_um"], run.start.get("target_um"), k + 1)
+            run.pixel_size_um, info["waypoints_um"], run.start.get("target_um"), k + 1,
+            run.devices, run.summary if last else None)
         frame = jpeg_base64(image, quality=85) if image is not None else None
         return {"state": state, "step": {k_: v for k_, v in data.items() if k_ != "stage_ms"},
                 "info": info | {"leg": step.particle.leg}, "frame": frame,
@@ -478,10 +480,30 @@ class ViewServer(Subscriber):
         return self._jpeg[1]
 
 
+def device_state(devices: list[dict[str, Any]], step: dict[str, Any],
+                 summary: dict[str, Any] | None) -> dict[str, Any]:
+    """The state's ``devices``: each device real or simulated, and what it last *confirmed*
+    (the step's read-back; after the run, the teardown's), never what was commanded."""
+    real = {d.get("role"): bool(d.get("real")) for d in devices if isinstance(d, dict)}
+    light = step.get("light") or {}
+    if summary is not None:  # the run is over: what the teardown read back
+        off = summary.get("safe_off") or {}
+
+        def word(confirmed_off: Any) -> str:
+            return {True: "off", False: "on"}.get(confirmed_off, "unknown")
+
+        light = {"laser": word(off.get("laser_off")), "aod": word(off.get("aod_rf_off"))}
+    return {"laser": {"real": real.get("laser", False),
+                      "emission": light.get("laser", "unknown")},
+            "aod": {"real": real.get("aod", False), "rf": light.get("aod", "unknown")}}
+
+
 def contract_state(state: str, step: dict[str, Any], pixel_size_um: float,
-                   waypoints_um: list[Any], target_um: Any, steps: int) -> dict[str, Any]:
-    """The contract's state object of ``step`` (a step's JSON form; DESIGN.md, Live view);
-    ``target_um`` is the target when the step names none."""
+                   waypoints_um: list[Any], target_um: Any, steps: int,
+                   devices: list[dict[str, Any]] | None = None,
+                   summary: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The contract's state object of ``step`` (a step's JSON form; the README's live view
+    section); ``target_um`` is the target when the step names none."""
     seen = step.get("x_px") is not None and step.get("status") == "found"
     return {
         "state": state, "t_s": step.get("t_s", 0.0),
@@ -492,6 +514,7 @@ def contract_state(state: str, step: dict[str, Any], pixel_size_um: float,
         "speed_um_s": step.get("v_um_s", 0.0),
         "intensity_w_mm2": step.get("intensity_w_mm2", 0.0), "steps": steps,
         "overruns": step.get("overruns", 0),
+        "devices": device_state(devices or [], step, summary),
     }
 
 

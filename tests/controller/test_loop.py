@@ -100,13 +100,13 @@ def test_ticks_follow_the_deadline_schedule_and_overruns_skip_deadlines():
     # starts on its own deadline, 4.0 s; the 0.2 s of work in tick 3 delays nothing
     expected = [0.5 * k for k in range(7)] + [0.5 * k for k in range(8, 21)]
     assert starts == pytest.approx(expected)
-    assert result.outcome is RunState.TIMEOUT and result.steps == 20
+    assert result.outcome is RunState.TIMEOUT and result.step_count == 20
     assert_safe(rig, result)
 
 
 def test_a_timeout_is_a_normal_end_and_safe():
     result, rig = run_small(loop={"max_duration_s": 30.0})
-    assert result.outcome is RunState.TIMEOUT and result.steps == 61
+    assert result.outcome is RunState.TIMEOUT and result.step_count == 61
     assert result.elapsed_s == pytest.approx(30.0) and result.time_to_target_s is None
     assert_safe(rig, result)
 
@@ -134,7 +134,7 @@ def test_an_exception_or_a_nan_speed_in_the_strategy_ends_as_fault_and_safe(fail
         loop, "strategy", Boom(at=10, result=failure)))
     assert result.outcome is RunState.FAULT
     assert ("strategy failed" in result.reason) or ("finite number >= 0" in result.reason)
-    assert result.steps == 9
+    assert result.step_count == 9
     assert result.safe_off.confirmed
     assert_safe(rig, result)
 
@@ -222,7 +222,7 @@ def test_the_recording_holds_every_step_and_frame(tmp_path):
     assert header["config"]["strategy"]["name"] == "onoff" and "versions" in header
     assert header["start"]["target_um"] == pytest.approx(list(result.target_um))
     steps = read_steps(run_dir)
-    assert len(steps) == result.steps == 41
+    assert len(steps) == result.step_count == 41
     first = json.loads((run_dir / "steps.jsonl").read_text().splitlines()[0])
     for key in ("t_grab", "t_analysis", "t_decision", "t_actuation", "v_um_s",
                 "intensity_w_mm2", "x_px", "window"):

@@ -91,7 +91,7 @@ def test_a_run_with_a_policy_records_its_table_and_replays_every_decision(capsys
     path.unlink()  # the replay decides with the recorded table, not the file
     main(["replay", str(result.record_dir), "--json"])
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["decisions"]["compared"] == result.steps
+    assert summary["decisions"]["compared"] == result.step_count
     assert summary["decisions"]["mismatched"] == 0
 
 
@@ -113,5 +113,5 @@ def test_the_live_loop_with_a_shipped_policy_reaches_the_target_and_replays(caps
     assert result.outcome.value == "reached"
     main(["replay", str(result.record_dir), "--json"])
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["decisions"]["compared"] == result.steps > 0
+    assert summary["decisions"]["compared"] == result.step_count > 0
     assert summary["decisions"]["mismatched"] == 0

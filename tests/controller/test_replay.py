@@ -73,7 +73,7 @@ def test_a_fresh_recording_replays_with_zero_mismatches(capsys, tmp_path, frames
     result, _ = run_small(record=tmp_path, loop={"max_duration_s": 30.0},
                         recording={"frames": frames}, strategy={"name": "mindev"}, seed=8)
     code, summary = replay(capsys, result.record_dir)
-    assert code == 0 and summary["decisions"]["compared"] == result.steps
+    assert code == 0 and summary["decisions"]["compared"] == result.step_count
     assert summary["decisions"]["mismatched"] == 0
 
 

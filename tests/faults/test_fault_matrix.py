@@ -158,7 +158,7 @@ def test_a_second_particle_drifting_in_is_not_followed(tmp_path):
     run = make_run(on_step=inject, loop={"max_duration_s": 60.0})
     rig = run.rig
     result = run.execute()
-    assert result.outcome is RunState.TIMEOUT and len(seen) == result.steps
+    assert result.outcome is RunState.TIMEOUT and len(seen) == result.step_count
     error = [math.hypot(a[0] - b[0], a[1] - b[1]) for a, b in zip(seen, truth, strict=True)]
     assert max(error) < 1.0  # always the original particle, never the intruder
 
@@ -211,5 +211,5 @@ def test_overruns_are_counted_and_the_run_goes_on():
 
     result, rig = run_small(prepare=slow, loop={"max_duration_s": 30.0})
     assert result.outcome is RunState.TIMEOUT and result.overruns >= 20
-    assert result.steps < 61  # ticks were skipped, not queued up
+    assert result.step_count < 61  # ticks were skipped, not queued up
     assert not rig.sim.laser.emitting and not any(rig.sim.aod.rf_on.values())

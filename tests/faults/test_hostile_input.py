@@ -301,7 +301,7 @@ def test_after_a_gap_of_deleted_frames_replay_finds_the_particle_again(capsys, t
         (run / "frames" / f"{tick:06d}.tif").unlink()
     summary = replay_of(capsys, run)
     assert summary["decisions"]["missing_frames"] == 40
-    assert summary["found"] == summary["frames"] == result.steps - 40
+    assert summary["found"] == summary["frames"] == result.step_count - 40
 
 
 @pytest.mark.parametrize("what", ["png", "binary", "summary"])

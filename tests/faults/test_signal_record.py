@@ -46,7 +46,7 @@ def test_a_signal_that_arrives_inside_a_del_still_ends_the_run_as_aborted():
         result, rig = run_small(on_step=at_tick_5, strategy={"name": "always-on"},
                                 target={"distance_um": 20.0})
     assert result.outcome is RunState.ABORTED and result.signal == signal.SIGINT
-    assert result.steps == 6  # the tick in flight finished; the next safe point stopped it
+    assert result.step_count == 6  # the tick in flight finished; the next safe point stopped it
     assert result.safe_off.confirmed
     assert not rig.sim.laser.emitting and not any(rig.sim.aod.rf_on.values())
 

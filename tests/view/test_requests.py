@@ -196,3 +196,23 @@ def test_a_port_in_use_says_so_in_one_line(view):
     taken = ViewServer("127.0.0.1", server.port, None)
     with pytest.raises(ConfigError, match="in use by another program"):
         taken.start()
+
+
+@pytest.fixture(scope="module")
+def stop_view() -> Iterator[ViewServer]:
+    server = ViewServer("127.0.0.1", 0, LiveControl())
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+@settings(max_examples=150)
+@given(st.one_of(JSON, st.binary(max_size=200)))
+def test_any_body_to_stop_is_answered_and_only_ever_stops(stop_view, body):
+    data = body if isinstance(body, bytes) else json.dumps(body).encode()
+    status, reply = post(stop_view, "/api/stop", data)
+    assert status == 200, (status, reply)  # a stop needs no body; whatever was sent, it stops
+    assert stop_view.control.stop_reason == "the live view"
+    assert not stop_view.control.waiting and stop_view.control.take_targets() is None
