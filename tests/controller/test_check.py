@@ -89,7 +89,7 @@ def test_a_dry_run_lights_the_particle_at_the_threshold_and_ends_off(capsys):
 
 
 def test_a_run_with_real_devices_records_who_they_are(capsys, tmp_path, instruments):
-    laser, aod, laser_port, aod_port = instruments
+    _laser, _aod, laser_port, aod_port = instruments
     (tmp_path / "rig.toml").write_text(SMALL)
     code = main(["--strategy", "onoff", "--config", "rig.toml", "--laser-port", laser_port,
                  "--aod-port", aod_port, "--period", "0.1", "--max-duration", "1",

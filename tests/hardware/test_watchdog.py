@@ -7,6 +7,8 @@ SIGKILL nothing more comes: the watchdog blanks, which is what it is there for.
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import json
 import os
 import signal
@@ -62,10 +64,8 @@ class PtyWatchdog:
         self._stop.set()
         self._thread.join(timeout=2)
         for fd in (self.master, self._slave):
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)
-            except OSError:
-                pass
 
 
 @pytest.fixture
@@ -87,7 +87,7 @@ def argv(servers, *extra: str) -> list[str]:
 
 
 def test_heartbeats_cover_the_whole_run_and_end_with_stop(capsys, rig):
-    laser, aod, servers, watchdog = rig
+    laser, _aod, servers, watchdog = rig
     assert main([*argv(servers, "--max-duration", "3", "--json")]) == 0
     deadline = time.monotonic() + 5
     while not (watchdog.lines and watchdog.lines[-1][1] == "stop") and \
@@ -97,7 +97,7 @@ def test_heartbeats_cover_the_whole_run_and_end_with_stop(capsys, rig):
     beats = [t for t, line in lines if line == "HB"]
     assert lines[-1][1] == "stop" and sum(line == "stop" for _, line in lines) == 1
     assert {line for _, line in lines} == {"HB", "stop"}
-    gaps = [b - a for a, b in zip(beats, beats[1:], strict=False)]
+    gaps = [b - a for a, b in itertools.pairwise(beats)]
     assert max(gaps) <= TIMEOUT_S / 4 + SLACK_S, max(gaps)
     armed = next(t for t, command in laser.commands if command == "l1")
     last_read_back = laser.commands[-1][0]
@@ -109,7 +109,7 @@ def test_heartbeats_cover_the_whole_run_and_end_with_stop(capsys, rig):
 
 
 def test_after_a_sigkill_no_heartbeat_comes(tmp_path, rig):
-    laser, aod, servers, watchdog = rig
+    laser, _aod, servers, watchdog = rig
     with subprocess.Popen([NAVCTL, *argv(servers, "--max-duration", "60")], cwd=tmp_path,
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as proc:
         deadline = time.monotonic() + 60
