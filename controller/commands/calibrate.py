@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
 import math
 import sys
 from pathlib import Path
@@ -10,12 +12,22 @@ from typing import Any
 
 import numpy as np
 
-from navctl.controller import signals
+from navctl.controller import logs, signals
 from navctl.controller.calibration_files import is_calibration_file
+from navctl.controller.commands.run import Live, StatusLine
 from navctl.controller.commands.settings import resolve
-from navctl.controller.live.calibration import measure_levels
+from navctl.controller.live.calibration import (
+    MIN_STEPS,
+    PROCEDURE,
+    StepPublisher,
+    measure_levels,
+)
+from navctl.controller.live.events import Hub, RunInfo
+from navctl.controller.live.loop import RunState
+from navctl.controller.live.recording import Recorder, prepare_root
 from navctl.controller.live.rig import StartFailed, open_rig
 from navctl.controller.offline.calibrate import (
+    MIN_LEVELS,
     fit_levels,
     orientation_from_frames,
     orientation_from_run,
@@ -25,6 +37,7 @@ from navctl.controller.offline.calibrate import (
 from navctl.controller.offline.replay import is_run_dir
 from navctl.controller.output import EXIT_OK, check_output_file, print_json
 from navctl.controller.progress import Progress
+from navctl.controller.signals import RunAborted
 from navctl.hardware.errors import InputFileError
 from navctl.hardware.files import iter_frames, video_fps
 from navctl.imaging import Tracker
@@ -44,18 +57,63 @@ def propulsion(args: argparse.Namespace) -> int:
     if top > config.calibration.max_intensity_w_mm2:  # let the rig's own limit decide
         config = config.model_copy(update={"calibration": config.calibration.model_copy(
             update={"max_intensity_w_mm2": top})})
+    if args.view is not None:  # someone watches: real time
+        config = config.model_copy(update={"realtime": True})
+    record = Path(args.record) if args.record else None
+    if record is not None:
+        prepare_root(record)
+    live = Live(args.view, pick_target=False) if args.view is not None else None
+    hub = Hub([StatusLine(), *([live.server] if live is not None else [])])
     rig = open_rig(config, getattr(args, "guard", None))
+    recorder: Recorder | None = None
+    run_log: logging.Handler | None = None
+    kept = logs.keep_records()
+    publisher: StepPublisher | None = None
+    outcome = "done"
     try:
         with rig:
             assert rig.camera is not None and rig.illumination is not None
+            if record is not None:  # a run directory like a run's: run.json, steps, frames
+                recorder = Recorder(record, "calibrate-propulsion", {
+                    "procedure": PROCEDURE, "config": config.model_dump(mode="json"),
+                    "imaging": config.imaging_settings().model_dump(mode="json"),
+                    "calibration": config.calibration.model_dump(mode="json"),
+                    "pixel_size_um": rig.pixel_size_um, "period_s": config.loop.period_s,
+                    "intensities_w_mm2": list(intensities), "dwell_s": args.dwell,
+                    "devices": rig.device_list()}, config.recording.frames,
+                    config.recording.roi_size_px)
+                run_log = logs.run_log(recorder.path / "navctl.log",
+                                       getattr(args, "console", None), kept)
+                hub.subscribers.insert(0, recorder)
+            publisher = StepPublisher(hub, rig.illumination, rig.pixel_size_um, rig.clock,
+                                      config.loop.in_plane_p_px, rig.device_list())
             rig.illumination.arm()
             levels = measure_levels(
                 rig.camera, rig.illumination, Tracker(config.imaging_settings()), intensities,
                 args.dwell, config.loop.period_s, rig.pixel_size_um,
                 config.loop.in_plane_p_px, rig.clock, rig.wait,
-                progress=Progress("calibrate: levels"), timeout_s=config.camera.timeout_s)
+                progress=Progress("calibrate: levels"), timeout_s=config.camera.timeout_s,
+                publish=publisher, poll=live.stop_poll if live is not None else None)
     except StartFailed as failed:  # every device opened was switched off and released
+        outcome = "fault"
         raise failed.cause from None
+    except RunAborted:
+        outcome = "aborted"
+        raise
+    finally:
+        ended = {"outcome": outcome, "procedure": PROCEDURE,
+                 "safe_off": rig.safe_off.as_dict() if rig.safe_off else None,
+                 "devices": rig.device_list()}
+        info = publisher.info if publisher is not None and publisher.info is not None else \
+            RunInfo(devices=tuple(rig.device_list()))
+        with contextlib.suppress(Exception):
+            hub.state(RunState.SAFE.value, info)
+        hub.end(ended)
+        if run_log is not None:
+            logs.close_run_log(run_log, getattr(args, "console", None))
+        kept.close()
+        if live is not None:
+            live.close()
     report = rig.safe_off
     assert report is not None
     for lv in levels:  # the operator hears of a level that went wrong, whatever comes next
@@ -70,6 +128,10 @@ def propulsion(args: argparse.Namespace) -> int:
         "slope_um_s_per_w_mm2": fit.slope_um_s_per_w_mm2,
         "slope_se_um_s_per_w_mm2": fit.slope_se_um_s_per_w_mm2,
         "max_intensity_w_mm2": fit.max_intensity_w_mm2, "file": str(out),
+        "rests_on": {"levels": sum(lv.usable for lv in levels), "of_levels": len(levels),
+                     "steps": sum(lv.steps for lv in levels if lv.usable),
+                     "at_least": {"levels": MIN_LEVELS, "steps_a_level": MIN_STEPS}},
+        "record_dir": str(recorder.path) if recorder is not None else None,
         "levels": [{"intensity_w_mm2": lv.intensity_w_mm2, "speed_um_s": lv.speed_um_s,
                     "speed_se_um_s": lv.speed_se_um_s, "found": lv.found, "frames": lv.frames,
                     "planned_frames": lv.planned_frames, "usable": lv.usable,
@@ -80,9 +142,11 @@ def propulsion(args: argparse.Namespace) -> int:
     if args.json:
         print_json(summary)
     else:
+        rests = summary["rests_on"]
         print(f"threshold {fit.threshold_w_mm2:.4f} ± {fit.threshold_se_w_mm2:.4f} W/mm², "
               f"slope {fit.slope_um_s_per_w_mm2:.4f} ± {fit.slope_se_um_s_per_w_mm2:.4f} "
-              f"µm/s per W/mm²; written to {out}")
+              f"µm/s per W/mm² (± SE; from {rests['levels']} of {rests['of_levels']} levels, "
+              f"{rests['steps']} steps); written to {out}")
         for lv in levels:
             print(f"  I {lv.intensity_w_mm2:.3f} W/mm²: v {lv.speed_um_s:.4f} ± "
                   f"{lv.speed_se_um_s:.4f} µm/s ({lv.found}/{lv.frames} frames"
@@ -101,16 +165,20 @@ def orientation(args: argparse.Namespace) -> int:
         raise
     except ValueError as exc:  # too few frames, no orientation to calibrate...
         raise InputFileError(f"{path}: {exc}") from None
+    for warning in result["warnings"]:  # what the calibration could not say, and why
+        print(f"navctl: warning: {warning}", file=sys.stderr)
     out = write_orientation(result, Path(args.out), rig="unknown", source=str(path))
     summary: dict[str, Any] = {
         "in_plane_p_px": result["in_plane_p_px"],
         "speed_vs_p": {k: result["speed_vs_p"][k] for k in ("slope_um_s", "intercept_um_s")},
-        "angle_median_abs_deg": result["angle_median_abs_deg"], "file": str(out)}
+        "angle_median_abs_deg": result["angle_median_abs_deg"],
+        "rests_on": result["rests_on"], "warnings": result["warnings"], "file": str(out)}
     if args.json:
         print_json(summary)
     else:
-        print(f"in-plane |p| {result['in_plane_p_px']:.3f} px (loop.in_plane_p_px); written "
-              f"to {out}")
+        rests = result["rests_on"]
+        print(f"in-plane |p| {result['in_plane_p_px']:.3f} px (loop.in_plane_p_px), from "
+              f"{rests['found_frames']} frames with the particle; written to {out}")
         for kind, value in result["angle_median_abs_deg"].items():
             print(f"  {kind}: median |angle between p and the motion| "
                   f"{'-' if value is None else f'{value:.0f}°'}")

@@ -224,6 +224,10 @@ def _add_calibrate(sub: Any) -> None:
     prop.add_argument("--force", action="store_true",
                       help="replace --out even if it is not a navctl calibration file")
     _add_run_flags(prop, for_run=False, steering=False)
+    prop.add_argument("--record", metavar="DIR", help="record the calibration as a run is "
+                      "recorded: a run directory inside DIR (replay re-detects its frames)")
+    prop.add_argument("--view", metavar="[HOST:]PORT", help="serve the live view of the "
+                      "calibration (the level in progress, the particle, the light); real time")
     prop.add_argument("--json", action="store_true", help="print one JSON object")
     prop.set_defaults(command="navctl.controller.commands.calibrate:propulsion")
     orient = kinds.add_parser(

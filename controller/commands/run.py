@@ -29,6 +29,7 @@ from navctl.controller.output import (
     print_json,
 )
 from navctl.controller.policy_files import uses_alpha0
+from navctl.controller.signals import RunAborted
 from navctl.hardware.errors import ConfigError
 
 log = logging.getLogger("navctl")
@@ -184,6 +185,13 @@ class Live:
                   "machine; anyone who can reach it and has the URL's token can stop the run "
                   "or set its target", file=sys.stderr)
         print(f"view: {self.server.url}", file=sys.stderr, flush=True)
+
+    def stop_poll(self) -> None:
+        """A safe point for a procedure that is not the loop: the view's Stop ends it as
+        SIGINT would."""
+        why = self.control.stop_reason
+        if why is not None:
+            raise RunAborted(signal.SIGINT, why)
 
     def close(self) -> None:
         """Stop serving, after a moment in which the page fetches the final state (the run

@@ -19,19 +19,75 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
+from navctl.controller.live.events import Hub, RunInfo
+from navctl.controller.live.steps import ParticleStep, Step
 from navctl.controller.live.ticks import FreshFrames, Schedule
 from navctl.hardware.illumination import Illumination
-from navctl.hardware.protocols import Camera
-from navctl.imaging import Tracker
+from navctl.hardware.protocols import Camera, Frame
+from navctl.imaging import Detection, Tracker
 from navctl.strategies.laws import onoff_law
 
 FloatArray = NDArray[np.float64]
 Wait = Callable[[float, Callable[[], None] | None], None]
+#: ``publish(frame, detection, intensity, note)``: each tick, to whoever records or shows it
+Publish = Callable[[Frame | None, Detection | None, float, str], None]
+#: what the procedure is called in a recording's run.json (replay then redoes no decision)
+PROCEDURE = "calibrate propulsion"
+
+
+class StepPublisher:
+    """Hands the procedure's ticks to a hub as steps, so that a calibration is recorded,
+    shown in the live view and replayed as a run is: one tick count across every level, the
+    level in progress in each step's note and in the run's notes."""
+
+    def __init__(self, hub: Hub, illumination: Illumination, pixel_size_um: float,
+                 clock: Callable[[], float], in_plane_p_px: float,
+                 devices: Sequence[dict[str, object]] = ()) -> None:
+        self.hub, self.illumination, self.clock = hub, illumination, clock
+        self.pixel_size_um, self.in_plane_p_px = pixel_size_um, in_plane_p_px
+        self.devices = tuple(devices)
+        self.tick = 0
+        self.t0 = clock()
+        self.info: RunInfo | None = None
+        self.level = ""
+
+    def __call__(self, frame: Frame | None, d: Detection | None, intensity: float,
+                 note: str) -> None:
+        seen = d is not None and d.found
+        if seen and frame is not None and self.info is None:  # the run's start: where it is
+            assert d is not None
+            rows, cols = frame.image.shape[:2]
+            field = ((cols - 1) * self.pixel_size_um, (rows - 1) * self.pixel_size_um)
+            self.info = RunInfo(strategy=PROCEDURE, pixel_size_um=self.pixel_size_um,
+                                r0_um=(d.x_px * self.pixel_size_um, d.y_px * self.pixel_size_um),
+                                waypoints_um=((field[0] / 2, field[1] / 2),),
+                                field_um=field, frame_shape=(rows, cols),
+                                devices=self.devices)
+        level = note.split(" (")[0]
+        if self.info is not None and level != self.level:
+            self.level = level
+            self.info = replace(self.info, notes={"level": level})
+            self.hub.state("running", self.info)
+        particle = ParticleStep(status=d.status.value if d is not None else "no_frame",
+                                note=note)
+        if seen:
+            assert d is not None
+            particle = ParticleStep(
+                status="found", x_px=d.x_px, y_px=d.y_px, px_px=d.px_px, py_px=d.py_px,
+                note=note, x_um=d.x_px * self.pixel_size_um, y_um=d.y_px * self.pixel_size_um,
+                p_x=d.px_px / self.in_plane_p_px, p_y=d.py_px / self.in_plane_p_px)
+        now = self.clock()
+        self.hub.step(Step(tick=self.tick, t_s=now - self.t0, particles=(particle,),
+                           intensity_w_mm2=intensity, times={"t_grab": now},
+                           frame_index=frame.index if frame is not None else None,
+                           light=self.illumination.light()),
+                      frame.image if frame is not None else None)
+        self.tick += 1
 
 
 @dataclass(frozen=True)
@@ -167,12 +223,15 @@ def measure_levels(
     in_plane_p_px: float, clock: Callable[[], float], wait: Wait,
     settle_s: float = 5.0, progress: Callable[[int, int], None] | None = None,
     return_timeout_s: float = 3600.0, timeout_s: float = 1.0,
+    publish: Publish | None = None, poll: Callable[[], None] | None = None,
 ) -> list[Level]:
     """Hold each intensity for ``settle_s`` + ``dwell_s`` and estimate the speed there, as a
     careful experimenter would: the particle is steered back to the middle of the field
     between levels (OnOff at the highest level's intensity), and a level is cut short when it
     nears the edge, so that no level loses its frames to a particle that left the field.
-    ``wait(s, poll)`` is the rig's (it polls for signals); ``timeout_s`` the camera's."""
+    ``wait(s, poll)`` is the rig's (it polls for signals); ``timeout_s`` the camera's;
+    ``publish`` gets every tick (the recording, the view); ``poll`` may raise to stop (the
+    view's Stop)."""
     levels = []
     field: Field | None = None
     frames = FreshFrames(camera, clock, period_s, timeout_s)
@@ -181,25 +240,32 @@ def measure_levels(
         planned = round((settle_s + dwell_s) / period_s) + 1
         skip = round(settle_s / period_s)
         returned = 0.0
+        label = f"level {n + 1} of {len(intensities)}: {intensity:g} W/mm²"
         if field is not None:
             returned = steer_home(frames, illumination, tracker, field, steer_intensity,
-                                  period_s, in_plane_p_px, clock, wait, return_timeout_s)
+                                  period_s, in_plane_p_px, clock, wait, return_timeout_s,
+                                  publish, poll, f"back to the middle before {label}")
         illumination.set_intensity_w_mm2(intensity)
         r = np.full((planned, 2), np.nan)
         p = np.full((planned, 2), np.nan)
         found = taken = 0
         cut_short = False
-        for k, _ in Schedule(clock, wait, period_s).ticks():
+        for k, _ in Schedule(clock, wait, period_s, poll).ticks():
             if k >= planned:
                 break
             taken = k + 1
             frame = frames.grab()
             if frame is None:
+                if publish is not None:
+                    publish(None, None, illumination.intensity_w_mm2, label)
                 continue
             if field is None:
                 field = Field(frame.image.shape[1], frame.image.shape[0])
             d = tracker.update(frame.image)
             illumination.check()
+            if publish is not None:
+                publish(frame, d, illumination.intensity_w_mm2,
+                        label + (" (settling)" if k < skip else ""))
             if d.found:
                 found += k >= skip
                 r[k] = (d.x_px * pixel_size_um, d.y_px * pixel_size_um)
@@ -219,19 +285,23 @@ def measure_levels(
 
 def steer_home(frames: FreshFrames, illumination: Illumination, tracker: Tracker, field: Field,
                intensity: float, period_s: float, in_plane_p_px: float,
-               clock: Callable[[], float], wait: Wait, timeout_s: float) -> float:
+               clock: Callable[[], float], wait: Wait, timeout_s: float,
+               publish: Publish | None = None, poll: Callable[[], None] | None = None,
+               note: str = "back to the middle") -> float:
     """Steer the particle back to the middle of the field with the OnOff law (63°) when it is
     far from it; returns the time it took (0 when it was close enough). Blanked when done,
     when the particle is not seen, and when the time is up."""
     start = clock()
     ticks = 0
-    for k, _ in Schedule(clock, wait, period_s).ticks():
+    for k, _ in Schedule(clock, wait, period_s, poll).ticks():
         if clock() - start >= timeout_s:
             break
         ticks = k + 1
         frame = frames.grab()
         d = tracker.update(frame.image) if frame is not None else None
         illumination.check()
+        if publish is not None:
+            publish(frame, d, illumination.intensity_w_mm2, note)
         if d is None or not d.found:
             illumination.set_intensity_w_mm2(0.0)
             continue

@@ -171,10 +171,23 @@ def orientation_from_frames(x_um: FloatArray, y_um: FloatArray, px: FloatArray, 
     return _orientation(x_um, y_um, px, py, np.ones(len(x_um)), dt, lag, bins, threshold=0.0)
 
 
+#: What an orientation calibration rests on, at least: frames with the particle found (for
+#: the in-plane |p|: fewer is refused), samples in a |p| bin and bins for the speed-versus-|p|
+#: line, and displacements of each kind for an angle's median (fewer: not given, and said).
+MIN_FOUND_FRAMES = 50
+MIN_BIN_SAMPLES = 10
+MIN_BINS = 3
+MIN_ANGLES = 20
+
+
 def _orientation(x: FloatArray, y: FloatArray, px: FloatArray, py: FloatArray,
                  light: FloatArray, dt: float, lag: int, bins: int,
                  threshold: float) -> dict[str, Any]:
     length = np.hypot(px, py)
+    found = int(np.sum(np.isfinite(length)))
+    if found < MIN_FOUND_FRAMES:
+        raise CalibrationError(f"the particle was found in {found} frames; the in-plane |p| "
+                               f"needs at least {MIN_FOUND_FRAMES}")
     in_plane = in_plane_p_len_px(length[np.isfinite(length)])
     active_step = light[:-1] > threshold
     r = np.column_stack([x, y])
@@ -186,16 +199,22 @@ def _orientation(x: FloatArray, y: FloatArray, px: FloatArray, py: FloatArray,
     along = np.sum(step[ok] * p[:-1][ok] / norm[ok][:, None], axis=1) / dt
     edges = np.linspace(0.0, max(1.0, float(np.nanmax(norm[ok], initial=1.0))), bins + 1)
     which = np.clip(np.digitize(norm[ok], edges) - 1, 0, bins - 1)
-    centres, speeds, errors = [], [], []
+    centres, speeds, errors, counts = [], [], [], []
     for b in range(bins):
         values = along[which == b]
-        if len(values) >= 5:
+        if len(values) >= MIN_BIN_SAMPLES:
             centres.append(float((edges[b] + edges[b + 1]) / 2))
             speeds.append(float(values.mean()))
             errors.append(float(values.std(ddof=1) / math.sqrt(len(values))))
+            counts.append(len(values))
     slope = intercept = math.nan
-    if len(centres) >= 2:
+    warnings: list[str] = []
+    if len(centres) >= MIN_BINS:
         slope, intercept = (float(v) for v in np.polyfit(centres, speeds, 1))
+    else:
+        warnings.append(f"speed along p against |p|: {len(centres)} bins of at least "
+                        f"{MIN_BIN_SAMPLES} lit steps ({int(np.sum(ok))} lit steps in all); the "
+                        f"line needs at least {MIN_BINS}: not fitted")
     # angle between p and the displacement over `lag` steps (Fig. 2c)
     angles: dict[str, list[float]] = {"active": [], "passive": []}
     for k in range(0, len(x) - lag, lag):
@@ -211,13 +230,21 @@ def _orientation(x: FloatArray, y: FloatArray, px: FloatArray, py: FloatArray,
             heading = math.atan2(p[k, 1], p[k, 0])
             angles[kind].append(math.degrees((move - heading + math.pi) % (2 * math.pi)
                                              - math.pi))
+    for kind, values in angles.items():
+        if len(values) < MIN_ANGLES:
+            warnings.append(f"angle between p and the motion, {kind}: {len(values)} "
+                            f"displacements; a median needs at least {MIN_ANGLES}: not given")
     return {
         "in_plane_p_px": in_plane, "lag_s": lag * dt,
-        "speed_vs_p": {"p": centres, "speed_um_s": speeds, "se_um_s": errors,
+        "speed_vs_p": {"p": centres, "speed_um_s": speeds, "se_um_s": errors, "n": counts,
                        "slope_um_s": slope, "intercept_um_s": intercept},
         "angles_deg": angles,
-        "angle_median_abs_deg": {k: (float(np.median(np.abs(v))) if v else None)
+        "angle_median_abs_deg": {k: (float(np.median(np.abs(v)))
+                                     if len(v) >= MIN_ANGLES else None)
                                  for k, v in angles.items()},
+        "rests_on": {"found_frames": found, "lit_steps": int(np.sum(ok)),
+                     "bins": len(centres), "angles": {k: len(v) for k, v in angles.items()}},
+        "warnings": warnings,
     }
 
 

@@ -285,23 +285,41 @@ def propulsion_fit(data: Mapping[str, Any], path: Path) -> Path:
     ax.axhline(0.0, color="0.6", lw=0.8)
     ax.set_xlabel("intensity I (W/mm²)")
     ax.set_ylabel("speed along p, v (µm/s)")
+    steps = sum(int(lv.get("steps", 0) or 0) for lv in used)
+    for lv in levels:  # each level's sample count beside it
+        ax.annotate(f"n={lv.get('steps', '?')}", (_num(lv["intensity_w_mm2"]),
+                                                   _num(lv["speed_um_s"])),
+                    textcoords="offset points", xytext=(4, -10), fontsize=7, color="0.4")
     ax.set_title(f"Propulsion calibration ({data.get('rig', '?')} rig, "
                  f"{data.get('created_utc', '')[:10]}, {data.get('dwell_s', 0) / 60:g} min a "
-                 "level)", fontsize=10)
+                 f"level): {len(used)} of {len(levels)} levels used, {steps} steps",
+                 fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
     return _save(fig, path)
 
 
+def _finite(value: Any) -> bool:
+    return isinstance(value, int | float) and math.isfinite(value)
+
+
 def orientation_figures(data: Mapping[str, Any], speed_path: Path,
                         angle_path: Path) -> list[Path]:
     """Speed along p against |p| (Fig. 2d) and the angle between p and the motion (Fig. 2c)."""
     sv = data["speed_vs_p"]
+    rests = data.get("rests_on") or {}
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     ax.errorbar(sv["p"], [_num(v) for v in sv["speed_um_s"]],
-                yerr=[_num(v) for v in sv["se_um_s"]], fmt="o", ms=4, capsize=2)
-    if sv.get("slope_um_s") is not None and sv["p"]:
+                yerr=[_num(v) for v in sv["se_um_s"]], fmt="o", ms=4, capsize=2,
+                label="mean speed in a |p| bin (error bars: SE)")
+    for x, y, n in zip(sv["p"], sv["speed_um_s"], sv.get("n") or [], strict=False):
+        ax.annotate(f"n={n}", (x, _num(y)), textcoords="offset points", xytext=(4, 4),
+                    fontsize=7, color="0.4")
+    ax.set_title(f"Speed along p against |p|: {len(sv['p'])} bins, "
+                 f"{rests.get('lit_steps', '?')} lit steps, "
+                 f"{rests.get('found_frames', '?')} frames", fontsize=9)
+    if _finite(sv.get("slope_um_s")) and sv["p"]:
         grid = [0.0, max(sv["p"])]
         ax.plot(grid, [sv["intercept_um_s"] + sv["slope_um_s"] * g for g in grid], "-",
                 label="linear fit")
@@ -318,6 +336,10 @@ def orientation_figures(data: Mapping[str, Any], speed_path: Path,
             ax.hist(values, bins, density=True, alpha=0.6, label=f"{kind} ({len(values)})")
     ax.set_xlabel(f"angle between p and the displacement over {data['lag_s']:g} s (°)")
     ax.set_ylabel("probability density")
-    ax.legend(fontsize=8)
+    counts = {k: len(v) for k, v in data["angles_deg"].items()}
+    ax.set_title("Angle between p and the motion: " + ", ".join(
+        f"{n} {k}" for k, n in counts.items()) + " displacements", fontsize=9)
+    if any(counts.values()):
+        ax.legend(fontsize=8)
     fig.tight_layout()
     return [first, _save(fig, angle_path)]

@@ -80,6 +80,7 @@ class ReplayResult:
     start_um: list[float] | None = None
     target_um: list[float] | None = None
     target_diameter_um: float | None = None
+    procedure: str | None = None
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -88,6 +89,8 @@ class ReplayResult:
             "E_J_mm2": self.energy_j_mm2,
             "trajectory": str(self.trajectory) if self.trajectory else None,
         }
+        if self.procedure is not None:
+            out["procedure"] = self.procedure
         if self.compared is not None:
             out["decisions"] = {"compared": self.compared, "mismatched": len(self.mismatches),
                                 "approximate": self.approximate,
@@ -171,10 +174,13 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
                        config.loop.orientation_min_fraction, config.target.diameter_um)
 
     deciders: dict[int, Decider] = {}
+    #: a recording of a procedure (navctl calibrate propulsion): its light was set by the
+    #: procedure, level by level, not decided by a strategy from the detections
+    procedure = header.get("procedure") if isinstance(header.get("procedure"), str) else None
     tracker = Tracker(settings)
     if start.get("tracker_px") is not None:  # where the loop's tracker was when ticks began
         tracker.follow(*start["tracker_px"])
-    result = ReplayResult(compared=0, start_um=list(r0), target_um=list(r_t),
+    result = ReplayResult(compared=0, start_um=list(r0), target_um=list(r_t), procedure=procedure,
                           target_diameter_um=config.target.diameter_um, settings={
         "source": str(run_dir), "imaging": settings.model_dump(mode="json"),
         "imaging_changed": imaging is not None, "pixel_size_um": pixel,
@@ -217,19 +223,23 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
         inside = window is not None and (x0 <= window[0] and y0 <= window[1]
                                          and window[2] <= x0 + crop.shape[1]
                                          and window[3] <= y0 + crop.shape[0])
-        if crop.shape != shape and not inside:
+        if crop.shape != shape and not inside and procedure is None:
             result.approximate += 1  # the loop looked at pixels that were not recorded
         detection = tracker.update(canvas)
-        decision = deciders.setdefault(particle.leg, decider_of(particle.leg)).decide(detection)
         result.frames += 1
+        if detection.found:
+            result.found += 1
+            points.append(np.array([detection.x_px, detection.y_px]) * pixel)
+        if procedure is not None:  # a procedure set the light, not a strategy: nothing to redo
+            rows.append(_row(step.tick, t_s, detection, pixel)
+                        | {"intensity_w_mm2": step.intensity_w_mm2})
+            continue
+        decision = deciders.setdefault(particle.leg, decider_of(particle.leg)).decide(detection)
         result.compared = (result.compared or 0) + 1
         row = _row(step.tick, t_s, detection, pixel) | {
             "v_recorded_um_s": particle.v_um_s, "v_replayed_um_s": decision.speed_um_s,
             "intensity_w_mm2": step.intensity_w_mm2}
         rows.append(row)
-        if detection.found:
-            result.found += 1
-            points.append(np.array([detection.x_px, detection.y_px]) * pixel)
         if decision.speed_um_s != particle.v_um_s:
             result.mismatches.append(Mismatch(
                 step.tick, particle.v_um_s, decision.speed_um_s,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -188,3 +189,52 @@ def test_too_few_usable_levels_exit_1_saying_why(capsys, tmp_path):
                  "--out", str(tmp_path / "c.json")])
     assert code == 1 and not (tmp_path / "c.json").exists()
     assert "levels are usable, at least 3" in capsys.readouterr().err
+
+
+def test_a_calibration_is_recorded_as_a_run_is_and_replays(capsys, tmp_path):
+    code = main(["calibrate", "propulsion", "--intensities", "0.1", "0.4", "0.6", "0.68",
+                 "--dwell", "40", "--record", str(tmp_path / "rec"),
+                 "--out", str(tmp_path / "c.json"), "--json"])
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert code == 0 and summary["rests_on"]["levels"] == 4
+    run_dir = Path(summary["record_dir"])
+    header = json.loads((run_dir / "run.json").read_text())
+    assert header["procedure"] == "calibrate propulsion" and header["start"]["frame_shape"]
+    ended = json.loads((run_dir / "summary.json").read_text())
+    assert ended["outcome"] == "done" and ended["safe_off"]["confirmed"]
+    assert main(["replay", str(run_dir), "--json", "--out", str(tmp_path / "r")]) == 0
+    replayed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    steps = (run_dir / "steps.jsonl").read_text().splitlines()
+    assert replayed["procedure"] == "calibrate propulsion"
+    assert replayed["frames"] == replayed["found"] == len(steps) > 4 * 80
+    assert replayed["decisions"]["compared"] == 0  # the procedure set the light, not a law
+    notes = {json.loads(line)["note"].split(" (")[0] for line in steps}
+    assert {"level 1 of 4: 0.1 W/mm²", "level 4 of 4: 0.68 W/mm²"} <= notes
+
+
+def test_an_orientation_calibration_says_what_it_rests_on_and_what_it_cannot_say(capsys,
+                                                                                tmp_path):
+    data = Path(__file__).resolve().parents[1] / "data" / "run_onoff"
+    assert main(["calibrate", "orientation", str(data), "--out", str(tmp_path / "o.json"),
+                 "--json"]) == 0
+    out, err = capsys.readouterr()
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["rests_on"]["found_frames"] == 81
+    assert summary["speed_vs_p"]["slope_um_s"] is None  # 2 bins: too few for a line
+    assert summary["angle_median_abs_deg"] == {"active": None, "passive": None}
+    warnings = [line for line in err.splitlines() if line.startswith("navctl: warning: ")]
+    assert any("needs at least 3" in w for w in warnings)
+    assert sum("a median needs at least 20" in w for w in warnings) == 2
+
+
+def test_an_orientation_calibration_from_too_few_frames_is_refused_naming_the_minimum(
+        capsys, tmp_path):
+    import shutil
+
+    data = Path(__file__).resolve().parents[1] / "data" / "run_onoff"
+    run = tmp_path / "short"
+    shutil.copytree(data, run)
+    lines = (run / "steps.jsonl").read_text().splitlines()
+    (run / "steps.jsonl").write_text("\n".join(lines[:30]) + "\n")
+    assert main(["calibrate", "orientation", str(run), "--out", str(tmp_path / "o.json")]) == 1
+    assert "needs at least 50" in capsys.readouterr().err
