@@ -123,7 +123,7 @@ def propulsion(args: argparse.Namespace) -> int:
     fit = fit_levels(levels)  # CalibrationError (exit 1) with too few usable levels
     out = write_propulsion(fit, out, rig="simulated" if config.all_simulated_devices else
                            "rig", dwell_s=args.dwell)
-    summary = {
+    summary: dict[str, Any] = {
         "threshold_w_mm2": fit.threshold_w_mm2, "threshold_se_w_mm2": fit.threshold_se_w_mm2,
         "slope_um_s_per_w_mm2": fit.slope_um_s_per_w_mm2,
         "slope_se_um_s_per_w_mm2": fit.slope_se_um_s_per_w_mm2,
