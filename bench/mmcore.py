@@ -24,7 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from navctl.hardware.mmcore import MMCoreCamera  # noqa: E402
+from navctl.hardware.cameras import MMCoreCamera  # noqa: E402
 from navctl.sim_camera import mm_device  # noqa: E402
 from navctl.sim_camera.rig import SimRig  # noqa: E402
 

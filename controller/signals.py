@@ -20,6 +20,8 @@ their own duration when none is installed and they run in the main thread.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import signal
 import threading
 import time
@@ -45,18 +47,36 @@ class RunAborted(BaseException):
 
 class SignalGuard:
     """Records SIGINT and SIGTERM while installed (``received``: the first; ``count``: how
-    many); :meth:`check` turns the record into :class:`RunAborted` at a safe point."""
+    many); :meth:`check` turns the record into :class:`RunAborted` at a safe point.
+
+    "The first" is the first to *arrive*: Python runs its handlers between bytecodes, in the
+    order of the signals' numbers when several arrived during one long call into C (an import,
+    a compilation), so SIGINT (2) would come before a SIGTERM (15) sent earlier. The guard
+    therefore also listens on a wakeup descriptor (``signal.set_wakeup_fd``), to which the
+    interpreter writes each signal's number the moment it arrives, in arrival order."""
 
     def __init__(self) -> None:
         self.received: int | None = None
         self.count = 0
         self._previous: dict[int, Any] = {}
+        self._pipe: tuple[int, int] | None = None
+        self._previous_fd = -1
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         # Nothing here may raise or take a lock: this runs between any two bytecodes.
+        first = signum
+        if self._pipe is not None:  # every signal's byte is there before its handler runs
+            try:
+                arrived = os.read(self._pipe[0], 64)
+            except OSError:  # nothing there (an earlier handler read it), or no pipe
+                arrived = b""
+            ours = [n for n in arrived if n in (signal.SIGINT, signal.SIGTERM)]
+            self.count += len(ours)
+            first = ours[0] if ours else signum
+        else:
+            self.count += 1
         if self.received is None:
-            self.received = signum
-        self.count += 1
+            self.received = first
 
     def check(self) -> None:
         """Raise :class:`RunAborted` if a signal has been recorded (a safe point)."""
@@ -64,6 +84,14 @@ class SignalGuard:
             raise RunAborted(self.received)
 
     def __enter__(self) -> Self:
+        try:  # the arrival order (main thread only; elsewhere the order is Python's)
+            read, write = os.pipe()
+            os.set_blocking(read, False)
+            os.set_blocking(write, False)
+            self._previous_fd = signal.set_wakeup_fd(write, warn_on_full_buffer=False)
+            self._pipe = (read, write)
+        except (ValueError, OSError):
+            self._pipe = None
         for sig in (signal.SIGINT, signal.SIGTERM):
             self._previous[sig] = signal.signal(sig, self._handle)
         _installed.append(self)
@@ -74,6 +102,13 @@ class SignalGuard:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
         self._previous.clear()
+        if self._pipe is not None:
+            with contextlib.suppress(ValueError, OSError):
+                signal.set_wakeup_fd(self._previous_fd)
+            for fd in self._pipe:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+            self._pipe = None
         if self in _installed:
             _installed.remove(self)
 

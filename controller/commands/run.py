@@ -43,8 +43,8 @@ class StatusLine(Subscriber):
     _said_devices = False
 
     def on_state(self, state: str, info: Any) -> None:
-        if self._said_devices or not info.devices:
-            return
+        if self._said_devices or not info.devices or state not in ("waiting", "running"):
+            return  # said once the run goes (a start refused as bad input is one line)
         self._said_devices = True
         devices = list(info.devices)
         print("devices: " + "; ".join(f"{role} {describe_device(devices, role)}" for role in

@@ -327,7 +327,7 @@ def _camera(config: RigConfig, sim: SimRig | None, clock: Callable[[], float],
         assert sim is not None
         return sim.camera(config.camera.timeout_s)
     if source.startswith("mmcore:"):
-        from navctl.hardware.mmcore import MMCoreCamera, require_extra
+        from navctl.hardware.cameras import MMCoreCamera, require_extra
 
         require_extra()
         cfg = source.removeprefix("mmcore:")

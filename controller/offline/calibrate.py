@@ -185,9 +185,9 @@ def _orientation(x: FloatArray, y: FloatArray, px: FloatArray, py: FloatArray,
                  threshold: float) -> dict[str, Any]:
     length = np.hypot(px, py)
     found = int(np.sum(np.isfinite(length)))
-    if found < MIN_FOUND_FRAMES:
-        raise CalibrationError(f"the particle was found in {found} frames; the in-plane |p| "
-                               f"needs at least {MIN_FOUND_FRAMES}")
+    if found < MIN_FOUND_FRAMES:  # too little data in the file: bad input (exit 2)
+        raise ValueError(f"the particle was found in {found} frames; the in-plane |p| needs "
+                         f"at least {MIN_FOUND_FRAMES}")
     in_plane = in_plane_p_len_px(length[np.isfinite(length)])
     active_step = light[:-1] > threshold
     r = np.column_stack([x, y])

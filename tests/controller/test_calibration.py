@@ -236,5 +236,5 @@ def test_an_orientation_calibration_from_too_few_frames_is_refused_naming_the_mi
     shutil.copytree(data, run)
     lines = (run / "steps.jsonl").read_text().splitlines()
     (run / "steps.jsonl").write_text("\n".join(lines[:30]) + "\n")
-    assert main(["calibrate", "orientation", str(run), "--out", str(tmp_path / "o.json")]) == 1
+    assert main(["calibrate", "orientation", str(run), "--out", str(tmp_path / "o.json")]) == 2
     assert "needs at least 50" in capsys.readouterr().err

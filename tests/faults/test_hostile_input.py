@@ -322,7 +322,7 @@ def test_calibrate_orientation_reads_a_recording_of_a_free_particle(capsys, tmp_
 
     renderer = Renderer(CameraModel(96, 96), rng=np.random.default_rng(2))
     frames = [renderer.render([ParticleView(48 + 0.2 * k, 48.0, 0.05 * k, 0.02 * k)])
-              for k in range(40)]
+              for k in range(60)]
     path = tmp_path / "free.tif"
     tifffile.imwrite(path, np.stack(frames), photometric="minisblack")
     out = tmp_path / "orientation.json"
@@ -331,5 +331,5 @@ def test_calibrate_orientation_reads_a_recording_of_a_free_particle(capsys, tmp_
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert 0.5 < summary["in_plane_p_px"] < 3.0 and out.is_file()
     tifffile.imwrite(tmp_path / "short.tif", np.stack(frames[:3]), photometric="minisblack")
-    assert "at least 10 frames" in one_line(capsys, 2, ["calibrate", "orientation",
+    assert "needs at least 50" in one_line(capsys, 2, ["calibrate", "orientation",
                                                         str(tmp_path / "short.tif")])

@@ -1,10 +1,11 @@
 """SIGINT and SIGTERM at any moment of a command, once and twice, as whole processes, while
 other processes keep both cores busy (CI's machine is shared).
 
-From 0.15 s after the process starts (before that, the interpreter is still starting: no
-Python code can handle a signal there, see controller/commands/__main__.py) to the teardown of
-the run: every case ends with exit 130 (SIGINT) or 143 (SIGTERM) within 5 s of the signal, at
-most one line of ``navctl: ...`` on stderr and no traceback, a run that had begun ends as
+From the moment navctl's signal guard is in place (the first thing its console script does;
+before it, the interpreter is still starting and no Python code can handle a signal, see
+controller/commands/__main__.py) to the teardown of the run: every case ends with exit 130
+(SIGINT) or 143 (SIGTERM, or whichever came first) within 5 s of the signal, at most one line
+of ``navctl: ...`` on stderr and no traceback, a run that had begun ends as
 ``aborted`` (never ``reached``: the signal is recorded, never raised, so it cannot be lost in a
 ``__del__``), and each device is either confirmed off by the run or never opened. The moments
 are drawn from a seeded generator; the processes run in real time (with the laser and the AOD
@@ -51,12 +52,32 @@ def both_cores_busy():
             spinner.wait()
 
 
+def guard_installed(pid: int, timeout_s: float = 30.0) -> None:
+    """Wait until the process catches SIGTERM (Linux: its SigCgt mask in /proc): navctl's
+    guard is then in place. Before it, no Python code runs to handle a signal (the
+    interpreter is starting), and on a loaded machine that lasts longer than a fixed delay."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            status = Path(f"/proc/{pid}/status").read_text()
+        except OSError:
+            return  # gone already: the test's assertions say what happened
+        caught = next((int(line.split()[1], 16) for line in status.splitlines()
+                       if line.startswith("SigCgt:")), 0)
+        if caught & (1 << (signal.SIGTERM - 1)):
+            return
+        time.sleep(0.005)
+    raise AssertionError("navctl never installed its signal guard")
+
+
 def signalled(cmd: list[str], first: int, at_s: float, second: int | None, gap_s: float,
               cwd: Path) -> tuple[int, str, str, float]:
-    """Run ``cmd``, send the signal(s), return (exit code, stdout, stderr, teardown s)."""
+    """Run ``cmd``, send the signal(s) ``at_s`` after navctl's guard is in place, return
+    (exit code, stdout, stderr, teardown s)."""
     with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                           cwd=cwd) as proc:
-        time.sleep(at_s)
+        guard_installed(proc.pid)
+        time.sleep(max(at_s - 0.15, 0.0))
         proc.send_signal(first)
         sent = time.monotonic()
         if second is not None:

@@ -77,7 +77,7 @@ def test_the_configurations_pixel_size_is_used_unless_set_in_navctls(capsys, tmp
     """A configuration with a pixel size (defined here through the API: a Python camera's
     preset cannot be declared in a file that UniMMCore matches) gives the run its pixel size,
     unless camera.pixel_size_um is set; run.json records which."""
-    from navctl.hardware import mmcore
+    from navctl.hardware import cameras as mmcore
 
     made = mmcore.unimmcore
 
