@@ -174,6 +174,20 @@ class RecordingConfig(BaseModel):
     roi_size_px: int = Field(64, ge=16, le=4096)
 
 
+class RecordConfig(BaseModel):
+    """Where runs are recorded: ``--record`` alone, and every run with a real device (unless
+    ``--no-record``), records into ``root``."""
+
+    model_config = _STRICT
+    root: str = Field("runs", min_length=1, max_length=4096,
+                      description="the data folder (relative to the working directory)")
+
+
+#: An [experiment] key: a word of letters, digits, "_", "-" or "." (a TOML bare key).
+ExperimentKey = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[\w.-]+$")]
+ExperimentValue = Annotated[str, Field(max_length=2000)]
+
+
 class RigConfig(BaseModel):
     """Everything ``navctl run`` needs (sections of ``rig.toml``)."""
 
@@ -194,7 +208,11 @@ class RigConfig(BaseModel):
     optics: OpticalCalibration = Field(default_factory=OpticalCalibration)
     calibration: PropulsionCalibration = Field(default_factory=PropulsionCalibration)
     recording: RecordingConfig = Field(default_factory=RecordingConfig)
+    record: RecordConfig = Field(default_factory=RecordConfig)
     watchdog: WatchdogConfig = Field(default_factory=WatchdogConfig)
+    experiment: dict[ExperimentKey, ExperimentValue] = Field(
+        default_factory=dict, max_length=50, description="free-form strings kept with the "
+        "run (sample, operator, ...): in run.json, the frames' OME metadata and the summary")
     sim: SimRigSettings = Field(default_factory=SimRigSettings)
 
     @model_validator(mode="after")

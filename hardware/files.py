@@ -72,11 +72,14 @@ def image_files(folder: Path) -> list[Path]:
 class RecordingInfo:
     """What a recording says of itself (OME-TIFF metadata): the pixel size (µm), the time of
     each frame (s, from each plane's DeltaT) or the interval between frames (s, from
-    TimeIncrement), where it has them."""
+    TimeIncrement), and each frame's offset in the full frame (a recording of crops, from the
+    planes' PositionX/PositionY), where it has them."""
 
     pixel_size_um: float | None = None
     times_s: tuple[float, ...] | None = None
     interval_s: float | None = None
+    #: each frame's offset in the full frame (px; a crop's PositionX/Y over the pixel size)
+    origins_px: tuple[tuple[int, int], ...] | None = None
 
 
 _UNITS = {"µm": 1.0, "um": 1.0, "nm": 1e-3, "mm": 1e3, "m": 1e6,
@@ -121,8 +124,14 @@ def recording_info(path: str | Path) -> RecordingInfo:
         times = None
     if times is not None and any(b < a for a, b in itertools.pairwise(times)):
         times = None  # not one time series: not to be trusted as frame times
-    return RecordingInfo(value(pixels, "PhysicalSizeX", "µm", 1e-9), times,
-                         value(pixels, "TimeIncrement", "s", 1e-9))
+    pixel = value(pixels, "PhysicalSizeX", "µm", 1e-9)
+    located = sorted((int(p.get("TheT", 0)), value(p, "PositionX", "µm", -1e12),
+                      value(p, "PositionY", "µm", -1e12)) for p in pixels.findall("{*}Plane"))
+    origins: tuple[tuple[int, int], ...] | None = None
+    if pixel and located and all(x is not None and y is not None for _, x, y in located):
+        origins = tuple((round(x / pixel), round(y / pixel))  # type: ignore[operator]
+                        for _, x, y in located)
+    return RecordingInfo(pixel, times, value(pixels, "TimeIncrement", "s", 1e-9), origins)
 
 
 def check_frame_source(path: str | Path) -> None:

@@ -35,7 +35,8 @@ from navctl.hardware.errors import ConfigError
 
 #: Keyword arguments that are not value flags of the flag table, per command.
 _EXTRA = {
-    "run": {"record": "--record", "view": "--view", "pick_target": "--pick-target"},
+    "run": {"record": "--record", "no_record": "--no-record", "note": "--note",
+            "view": "--view", "pick_target": "--pick-target"},
     "simulate": {"scheduler": "--scheduler"},
     "replay": {"out": "--out"},
     "analyze": {"track": "--track"},
@@ -115,8 +116,8 @@ def run(strategy: str = "mindev", config: str | Path | RigConfig | None = None, 
     **settings
         The flags of ``navctl run`` by name: ``distance_um``, ``alpha0_deg``, ``seed``,
         ``max_duration_s``, ``period_s``, ``laser_port``, ``aod_port``, ``camera``,
-        ``realtime``, ``record`` (True: ``[record] root``, or a folder), ``view``
-        (``"[HOST:]PORT"``), ``pick_target``.
+        ``realtime``, ``record`` (True: ``[record] root``, or a folder), ``no_record``,
+        ``note``, ``view`` (``"[HOST:]PORT"``), ``pick_target``.
 
     Returns
     -------

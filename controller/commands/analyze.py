@@ -6,13 +6,19 @@ import argparse
 import math
 import sys
 from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
+from numpy.typing import NDArray
 from pydantic import ValidationError
 
 from navctl.controller import signals
 from navctl.controller.commands.settings import IMAGING, keyed
 from navctl.controller.config import describe
+from navctl.controller.live.frames import FrameFiles, FrameRef
+from navctl.controller.live.recording import read_steps
+from navctl.controller.offline.replay import is_run_dir
 from navctl.controller.output import EXIT_OK, UsageError, print_json
 from navctl.hardware.files import iter_frames, recording_info
 from navctl.imaging import Detection, ImagingSettings, Tracker, analyze
@@ -58,27 +64,80 @@ def main(args: argparse.Namespace) -> int:
 def detections(args: argparse.Namespace, say: bool = False
                ) -> Iterator[tuple[Detection, dict[str, Any]]]:
     """Each frame's detection and its ``--json`` row (``say``: name on stderr what the file's
-    metadata told)."""
+    metadata told). Positions are in the full frame: a recording of crops (a navctl run
+    directory, its ``frames/`` folder, or an OME-TIFF whose planes give their offsets) has each
+    crop's offset added, and the tracker follows the particle across the crops."""
     settings = settings_from(args)
     tracker = Tracker(settings) if args.track else None
-    info = recording_info(args.path)
+    frames, said = _frames_of(Path(args.path))
+    if said and say:  # say what the file told, once
+        print(f"navctl: {'; '.join(said)}", file=sys.stderr)
+    last: tuple[float, float] | None = None  # the tracked position, in the full frame
+    for index, (frame, (x0, y0), t_s) in enumerate(frames):
+        signals.check()  # a safe point: a long video stops at once on Ctrl-C
+        if tracker is not None:
+            if last is not None:
+                tracker.follow(last[0] - x0, last[1] - y0)
+            detection = tracker.update(frame)
+        else:
+            detection = analyze(frame, settings)
+        if (x0 or y0) and detection.found:
+            detection = replace(detection, x_px=detection.x_px + x0,
+                                y_px=detection.y_px + y0)
+        if detection.found:
+            last = (detection.x_px, detection.y_px)
+        row = {"frame": index} | detection.as_dict()
+        if t_s is not None:
+            row["t_s"] = t_s
+        yield detection, row
+
+
+Frames = Iterator[tuple[NDArray[Any], tuple[int, int], float | None]]
+
+
+def _frames_of(path: Path) -> tuple[Frames, list[str]]:
+    """(image, crop offset, time) of every frame, and what the source said of itself."""
+    run = path if is_run_dir(path) else path.parent if (
+        path.name == "frames" and is_run_dir(path.parent)) else None
+    if run is not None:
+        return _run_frames(run), [f"{run.name}: a navctl run, crops placed by their offsets"]
+    info = recording_info(path)
     said = []
     if info.times_s or info.interval_s:
         said.append("frame times from the OME metadata ("
                     f"{'plane DeltaT' if info.times_s else 'TimeIncrement'})")
     if info.pixel_size_um:
         said.append(f"pixel size {info.pixel_size_um:g} µm in the OME metadata")
-    if said and say:  # say what the file told, once
-        print(f"navctl: {'; '.join(said)}", file=sys.stderr)
-    for index, frame in enumerate(iter_frames(args.path)):
-        signals.check()  # a safe point: a long video stops at once on Ctrl-C
-        detection = tracker.update(frame) if tracker else analyze(frame, settings)
-        row = {"frame": index} | detection.as_dict()
-        if info.times_s is not None and index < len(info.times_s):
-            row["t_s"] = info.times_s[index] - info.times_s[0]
-        elif info.interval_s is not None:
-            row["t_s"] = index * info.interval_s
-        yield detection, row
+    if info.origins_px and any(info.origins_px):
+        said.append("crop offsets from the OME planes' PositionX/Y")
+
+    def frames() -> Frames:
+        for index, frame in enumerate(iter_frames(path)):
+            origin = info.origins_px[index] if info.origins_px and index < len(
+                info.origins_px) else (0, 0)
+            t_s: float | None = None
+            if info.times_s is not None and index < len(info.times_s):
+                t_s = info.times_s[index] - info.times_s[0]
+            elif info.interval_s is not None:
+                t_s = index * info.interval_s
+            yield frame, origin, t_s
+
+    return frames(), said
+
+
+def _run_frames(run_dir: Path) -> Frames:
+    """The recorded frames of a run directory (either format), with their offsets."""
+    files = FrameFiles(run_dir)
+    try:
+        for step in read_steps(run_dir):
+            try:
+                image = files.read(step.tick, FrameRef(*step.frame_ref) if step.frame_ref
+                                   else None)
+            except FileNotFoundError:
+                continue  # not recorded (no fresh frame that tick), or lost
+            yield image, step.frame_origin_px or (0, 0), step.t_s
+    finally:
+        files.close()
 
 
 def _line(index: int, d: Detection) -> str:

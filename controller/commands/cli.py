@@ -143,8 +143,17 @@ def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True,
         if steering or name not in STEERING:
             add(p, name)
     if for_run:
-        p.add_argument("--record", metavar="DIR",
-                       help="record the run in a new run directory inside DIR")
+        record = p.add_mutually_exclusive_group()
+        record.add_argument("--record", metavar="DIR", nargs="?", const="",
+                            help="record the run in a new run directory inside DIR (alone: "
+                            "inside [record] root, default runs/); a run with a real device "
+                            "records there by default")
+        record.add_argument("--no-record", action="store_true",
+                            help="do not record, not even a run with real devices (the "
+                            "summary says so)")
+        p.add_argument("--note", type=_note, metavar="TEXT",
+                       help="a note kept with the run: run.json, the frames' metadata, the "
+                       "summary (besides the [experiment] table)")
         p.add_argument("--view", metavar="[HOST:]PORT",
                        help="serve a live view of the run in the browser (HOST defaults to "
                        "127.0.0.1, PORT 0 picks a free one); the run keeps real time")
@@ -191,6 +200,21 @@ def _add_replay(sub: Any) -> None:
                    "earlier replay)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(command="navctl.controller.commands.replay:main")
+
+
+def _add_export(sub: Any) -> None:
+    p = sub.add_parser(
+        "export", help="a run's frames as OME-TIFF or OME-Zarr (a run of any navctl)",
+        description="Write the frames of a run directory (an earlier navctl's one TIFF a tick, "
+        "or OME-TIFF files) as OME-TIFF (a run directory like today's, steps naming their "
+        "frames) or OME-Zarr (an NGFF image with the pixel size and the period; frame times "
+        "and crop offsets in its attributes), for napari, Fiji and bioio.")
+    p.add_argument("path", metavar="RUN_DIR")
+    p.add_argument("--to", required=True, choices=("ome-tiff", "ome-zarr"),
+                   help="the format to write")
+    p.add_argument("out", metavar="OUT", help="a new folder (ome-tiff) or store (ome-zarr)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(command="navctl.controller.commands.replay:export")
 
 
 def _add_plot(sub: Any) -> None:
@@ -279,6 +303,13 @@ def _add_check(sub: Any) -> None:
     p.set_defaults(command="navctl.controller.commands.check:check")
 
 
+def _note(text: str) -> str:
+    if len(text) > 2000 or not text.isprintable():
+        raise argparse.ArgumentTypeError(f"{text[:40]!r}: must be one line of at most 2000 "
+                                         "printable characters")
+    return text
+
+
 def _seconds(text: str) -> float:
     try:
         value = float(text)
@@ -332,6 +363,7 @@ def build_parser() -> _Parser:
     _add_optimize(sub)
     _add_analyze(sub)
     _add_replay(sub)
+    _add_export(sub)
     _add_plot(sub)
     _add_calibrate(sub)
     _add_config(sub)

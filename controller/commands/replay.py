@@ -1,4 +1,6 @@
-"""``navctl replay PATH``: re-detect a recording, rebuild its trajectory and figures of merit."""
+"""``navctl replay PATH`` (re-detect a recording, rebuild its trajectory and figures of
+merit) and ``navctl export RUN_DIR --to ome-tiff|ome-zarr OUT`` (a run's frames in the lab's
+formats)."""
 
 from __future__ import annotations
 
@@ -79,7 +81,8 @@ def _report(result: ReplayResult) -> str:
     def num(v: float | None, unit: str, digits: int = 2) -> str:
         return "-" if v is None or not math.isfinite(v) else f"{v:.{digits}f} {unit}"
 
-    lines = [f"frames {result.frames}, particle found in {result.found}",
+    lines = ([", ".join(f"{k}: {v}" for k, v in result.notes.items())] if result.notes
+             else []) + [f"frames {result.frames}, particle found in {result.found}",
              f"S {num(result.path_um, 'µm', 1)}, D {num(result.deviation_um, 'µm')}, "
              f"T {num(result.time_to_target_s, 's', 1)}, E {num(result.energy_j_mm2, 'J/mm²', 1)}",
              f"wrote {result.trajectory} and summary.json beside it"]
@@ -99,3 +102,20 @@ def _report(result: ReplayResult) -> str:
         if len(result.mismatches) > 10:
             lines.append(f"  ... and {len(result.mismatches) - 10} more (see --json)")
     return "\n".join(lines)
+
+
+def export(args: argparse.Namespace) -> int:
+    """``navctl export``: see :mod:`navctl.controller.offline.export`."""
+    from navctl.controller.offline.export import export as run_export
+
+    path = Path(args.path)
+    if not is_run_dir(path):
+        raise InputFileError(f"{path}: not a navctl run directory (run.json and steps.jsonl)")
+    done = run_export(path, args.to, Path(args.out))
+    if args.json:
+        print_json(done.summary())
+    else:
+        print(f"wrote {done.frames} frames to {done.path}"
+              + (f" ({done.missing} not recorded, {done.damaged} damaged: left out)"
+                 if done.missing or done.damaged else ""))
+    return EXIT_OK

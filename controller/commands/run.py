@@ -116,7 +116,12 @@ def summary_table(result: RunResult, config: RigConfig) -> str:
          f"NOT CONFIRMED OFF ({'; '.join(safe.errors) if safe else 'safe-off did not run'})"),
         *[(role, describe_device(result.devices, role)) for role in ("laser", "aod", "camera")],
         ("watchdog", describe_device(result.devices, "watchdog")),
-        ("recording", result.record_dir or "-"),
+        *([("experiment", ", ".join(f"{k}: {v}" for k, v in result.experiment.items()))]
+          if result.experiment else []),
+        *([("note", result.note)] if result.note else []),
+        ("recording", result.record_dir or (
+            "none (--no-record)" if config.real_hardware else "none (add --record to keep "
+            "one)")),
     ]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k.ljust(width)}  {v}" for k, v in rows)
@@ -136,6 +141,17 @@ def main(args: argparse.Namespace) -> int:
     return exit_code(result)
 
 
+def record_root(args: argparse.Namespace, config: RigConfig) -> Path | None:
+    """Where the run is recorded: ``--record DIR``; ``--record`` alone, or any real device,
+    ``[record] root``; nowhere with ``--no-record`` (or with no real device and no flag)."""
+    if getattr(args, "no_record", False):
+        return None
+    given = getattr(args, "record", None)
+    if given is not None:
+        return Path(given or config.record.root)
+    return Path(config.record.root) if config.real_hardware else None
+
+
 def execute(args: argparse.Namespace, subscribers: Sequence[Subscriber] = (),
             keep_steps: bool = False, status_line: bool = True,
             config: RigConfig | None = None) -> tuple[RunResult, RigConfig]:
@@ -143,7 +159,7 @@ def execute(args: argparse.Namespace, subscribers: Sequence[Subscriber] = (),
     raises (ConfigError, exit 2); every outcome is a result. ``config``: the configuration
     to start from instead of the defaults (``--config`` and the flags still apply)."""
     config = resolve(args, config)
-    record = Path(args.record) if args.record else None
+    record = record_root(args, config)
     if record is not None:
         prepare_root(record)  # a path that cannot hold a recording: exit 2, nothing opened
     view_at = getattr(args, "view", None)
@@ -156,11 +172,13 @@ def execute(args: argparse.Namespace, subscribers: Sequence[Subscriber] = (),
         listeners: list[Subscriber] = [StatusLine()] if status_line else []
         if live is not None:
             listeners.append(live.server)
+        note = getattr(args, "note", None) or ""
         run = LiveRun(config, guard=getattr(args, "guard", None), record_root=record,
                       subscribers=[*listeners, *subscribers],
                       control=live.control if live else None,
                       pick_target=live.pick_target if live else False,
-                      console=getattr(args, "console", None), keep_steps=keep_steps)
+                      console=getattr(args, "console", None), keep_steps=keep_steps,
+                      header={"experiment": dict(config.experiment), "note": note})
         result = run.execute()
     finally:
         if live is not None:

@@ -168,6 +168,8 @@ class RunResult:
     devices: list[dict[str, Any]] = field(default_factory=list)
     #: the typed steps of the run (kept when asked for: the Python API keeps them)
     steps: list[Step] = field(default_factory=list)
+    experiment: dict[str, str] = field(default_factory=dict)
+    note: str = ""
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -180,7 +182,9 @@ class RunResult:
             "start_um": self.start_um, "target_um": self.target_um,
             "safe_off": self.safe_off.as_dict() if self.safe_off else None,
             "devices": self.devices,
-        } | ({"legs": self.legs} if self.legs is not None else {})
+        } | ({"legs": self.legs} if self.legs is not None else {}) | (
+            {"experiment": self.experiment} if self.experiment else {}) | (
+            {"note": self.note} if self.note else {})
 
 
 class ControlLoop:
@@ -213,6 +217,8 @@ class ControlLoop:
         #: the live view: its requests (stop; the targets while the run waits for them)
         self.control, self.pick_target = control, pick_target
         self.devices = rig.device_list()
+        #: what the run is labelled with (the [experiment] table, the note): shown beside it
+        self.notes: dict[str, str] = {}
         #: the targets of the run, in order (one, or the waypoints of a path)
         self.targets: list[np.ndarray] = []
         self.legs: list[dict[str, Any]] = []  # one per target reached or being steered to
@@ -301,7 +307,7 @@ class ControlLoop:
             frame_shape=self.frame_shape, tracker_start_px=self._tracker_start,
             legs=tuple({k: leg[k] for k in ("r0_um", "target_um", "first_tick")}
                        for leg in self.legs),
-            devices=tuple(self.devices))
+            devices=tuple(self.devices), notes=dict(self.notes))
 
     def _legs_summary(self) -> list[dict[str, Any]]:
         """Per-leg T, D, E, S (T None for a leg not finished)."""

@@ -3,24 +3,29 @@
 ::
 
     <root>/run-YYYYMMDD-HHMMSS-<strategy>[-n]/
-        run.json        resolved config, calibration, versions, start time; written first
-                        (rewritten atomically once the start and the target are known)
+        run.json        resolved config, calibration, versions, devices, the experiment's
+                        metadata, start time; written first (rewritten atomically once the
+                        start and the target are known)
         steps.jsonl     one JSON object per tick, flushed to the OS every tick
-        frames/NNNNNN.tif   the tick's frame (full, or an ROI crop; the crop's origin is in
-                        the step as frame_x0_px, frame_y0_px), each written to a temporary
-                        name and renamed, so every frame file present is complete. Frames
-                        are written by a background thread (a full 1280 x 1024 TIFF takes
-                        about 2 ms, which the tick should not wait for).
+        frames-000.ome.tif ...   the frames (full, or ROI crops around the particle), up to
+                        a thousand a file, as OME-TIFF with the pixel size, each frame's time
+                        and each crop's offset (:mod:`navctl.controller.live.frames`); the
+                        step says which file and plane hold its frame. Written by a
+                        background thread (a full 1280 x 1024 frame takes about 2 ms, which
+                        the tick should not wait for).
+        navctl.log      every log record from INFO up, tracebacks included
         summary.json    the outcome and the figures of merit, at the end (no absolute paths:
                         ``record_dir`` is the run directory's own name)
 
 Files are written to a temporary name and renamed (``os.replace``), so a crash never leaves a
-half-written ``run.json``, frame or summary; ``steps.jsonl`` is appended and flushed every tick,
-so a SIGKILL loses at most the tick in flight (a torn last line is skipped on reading). Frames
-are written behind the steps: a SIGKILL also loses the frames still queued for the writer, at
-most ``FRAME_QUEUE`` (8) and usually none or one, always the last ones; their steps remain and
+half-written ``run.json`` or summary; ``steps.jsonl`` is appended and flushed every tick, so a
+SIGKILL loses at most the tick in flight (a torn last line is skipped on reading); an OME-TIFF
+file counts a frame only once it is written, so every file is whole at every moment. Frames are
+written behind the steps: a SIGKILL also loses the frames still queued for the writer, at most
+``FRAME_QUEUE`` (8) and usually none or one, always the last ones; their steps remain and
 replay counts their frames as missing. Power loss can lose what the OS had not yet written:
-``fsync`` is not called every tick, it costs milliseconds.
+``fsync`` is not called every tick, it costs milliseconds. Runs of earlier navctl kept one TIFF
+a tick in ``frames/``; every reader reads both.
 """
 
 from __future__ import annotations
@@ -40,7 +45,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tifffile
 from numpy.typing import NDArray
 
 from navctl.controller.inputs import (
@@ -49,6 +53,15 @@ from navctl.controller.inputs import (
     parse_json,
 )
 from navctl.controller.live.events import RunInfo, Subscriber
+from navctl.controller.live.frames import (
+    FORMAT,
+    PATTERN,
+    PLANES_PER_FILE,
+    FrameLayout,
+    FrameRef,
+    OmeTiffFile,
+    RunMetadata,
+)
 from navctl.controller.live.steps import Step
 from navctl.controller.output import json_safe
 from navctl.hardware.errors import ConfigError, InputFileError
@@ -112,29 +125,46 @@ FRAME_QUEUE = 8
 
 
 class _FrameWriter(threading.Thread):
-    """Writes queued frames to their files, each to a temporary name then renamed."""
+    """Appends queued frames to the run's OME-TIFF files (:mod:`.frames`), each file whole at
+    every moment."""
 
-    def __init__(self) -> None:
+    def __init__(self, folder: Path, run: RunMetadata) -> None:
         super().__init__(name="frame-writer", daemon=True)
-        self.queue: queue.Queue[tuple[Path, NDArray[Any]] | None] = queue.Queue(
-            maxsize=FRAME_QUEUE)
+        self.folder, self.metadata = folder, run
+        self.queue: queue.Queue[tuple[FrameRef, NDArray[Any], float, tuple[int, int]] | None] = \
+            queue.Queue(maxsize=FRAME_QUEUE)
         self.write_s: list[float] = []
         self.failed: str | None = None
+        self._file: OmeTiffFile | None = None
+        self._name: str | None = None
         self.start()
 
     def run(self) -> None:
         while (item := self.queue.get()) is not None:
-            final, data = item
+            ref, data, delta_t_s, origin = item
             start = time.perf_counter()
-            tmp = final.with_name(f".{final.name}.tmp")
             try:
-                tifffile.imwrite(tmp, data, photometric="minisblack")
-                os.replace(tmp, final)
-            except OSError as exc:  # a full disk must not stop the run; it is reported
+                if ref.file != self._name:
+                    self._close_file()
+                    self._file = OmeTiffFile(self.folder / ref.file, data.shape, data.dtype,
+                                             self.metadata)
+                    self._name = ref.file
+                assert self._file is not None
+                self._file.append(data, delta_t_s, origin)
+            except (OSError, ValueError) as exc:  # a full disk must not stop the run
                 if self.failed is None:
                     log.error("recording frames failed: %s", exc)
                 self.failed = str(exc)
             self.write_s.append(time.perf_counter() - start)
+        self._close_file()
+
+    def _close_file(self) -> None:
+        if self._file is not None:
+            try:
+                self._file.close()
+            except (OSError, ValueError) as exc:
+                log.error("recording: closing %s failed: %s", self._name, exc)
+            self._file, self._name = None, None
 
     def stop(self, timeout_s: float = 2.0) -> None:
         """Let the queued frames be written, waiting at most ``timeout_s`` (a disk that hangs
@@ -171,15 +201,23 @@ class Recorder(Subscriber):
         self.path = path
         self.frames_mode = frames
         self.roi_size_px = roi_size_px
-        self.header = {"format": "navctl-run/1", "started_utc": datetime.now(UTC).isoformat(),
+        started = datetime.now(UTC).isoformat()
+        self.header = {"format": "navctl-run/1", "started_utc": started,
                        "versions": versions()} | header
-        write_atomic(path / "run.json", json.dumps(json_safe(self.header), indent=2))
         if frames != "none":
-            (path / "frames").mkdir()
+            self.header["frames"] = {"format": FORMAT, "files": PATTERN,
+                                     "planes_per_file": PLANES_PER_FILE, "mode": frames}
+        write_atomic(path / "run.json", json.dumps(json_safe(self.header), indent=2))
         self._steps = open(path / "steps.jsonl", "a", buffering=1)  # noqa: SIM115
-        self.writer = _FrameWriter() if frames != "none" else None
+        experiment = self.header.get("experiment") or {}
+        self.writer = _FrameWriter(path, RunMetadata(
+            path.name, started, float(self.header.get("pixel_size_um", 1.0)),
+            {str(k): str(v) for k, v in experiment.items()},
+            str(self.header.get("note") or ""))) if frames != "none" else None
+        self.layout = FrameLayout()
         self._state = "idle"
         self._centre: tuple[float, float] | None = None
+        self._t0_grab: float | None = None
 
     def update_header(self, **fields: Any) -> None:
         """Add fields to run.json (atomically)."""
@@ -208,13 +246,22 @@ class Recorder(Subscriber):
         while the run waits for a target (light off) are not recorded."""
         if self._state == "waiting":
             return
-        origin = None
+        origin = ref = None
+        crop: NDArray[Any] | None = None
         if image is not None:
             origin = self.frame_origin(image.shape, self._centre_of(step))
-        self.write_step(step.with_origin(origin))
         if image is not None and origin is not None:
+            crop = self.crop(image, origin)
+            placed = self.layout.place(crop.shape, crop.dtype)
+            ref = (placed.file, placed.plane)
+        self.write_step(step.with_origin(origin, ref))
+        if crop is not None and origin is not None and ref is not None:
             # last, so the writer thread works while the loop waits for the next deadline
-            self.write_frame(step.tick, image, origin)
+            t_grab = step.times.get("t_grab", step.t_s)
+            if self._t0_grab is None:
+                self._t0_grab = t_grab
+            assert self.writer is not None
+            self.writer.queue.put((FrameRef(*ref), crop, t_grab - self._t0_grab, origin))
 
     def on_end(self, summary: dict[str, Any]) -> None:
         self.close(summary)
@@ -247,14 +294,13 @@ class Recorder(Subscriber):
         y0 = int(min(max(round(centre_px[1]) - half, 0), max(height - self.roi_size_px, 0)))
         return x0, y0
 
-    def write_frame(self, tick: int, image: NDArray[Any], origin: tuple[int, int]) -> None:
-        """Queue the tick's frame (or its crop starting at ``origin``) for the writer thread."""
-        if self.writer is None:
-            return
+    def crop(self, image: NDArray[Any], origin: tuple[int, int]) -> NDArray[Any]:
+        """What is recorded of a frame: the whole frame, or the crop starting at ``origin``
+        (a copy: the camera may reuse its buffer)."""
         x0, y0 = origin
-        data = image if origin == (0, 0) and self.frames_mode == "full" else image[
-            y0:y0 + self.roi_size_px, x0:x0 + self.roi_size_px]
-        self.writer.queue.put((self.path / "frames" / f"{tick:06d}.tif", np.array(data)))
+        if self.frames_mode == "full":
+            return np.array(image)
+        return np.array(image[y0:y0 + self.roi_size_px, x0:x0 + self.roi_size_px])
 
     def write_step(self, step: Step) -> None:
         self._steps.write(dumps(step.to_json()) + "\n")

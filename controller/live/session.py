@@ -103,6 +103,8 @@ class LiveRun:
                         hub.add(subscriber)
             result.safe_off = self.rig.safe_off
             result.devices = self.rig.device_list()
+            result.experiment = dict(self.extra_header.get("experiment") or {})
+            result.note = str(self.extra_header.get("note") or "")
             result.record_dir = str(self.recorder.path) if self.recorder is not None else None
             result.steps = self.steps
             info = self.loop.info() if self.loop is not None else RunInfo(
@@ -124,9 +126,13 @@ class LiveRun:
         params = StrategyParams(config.strategy.v_max_um_s,
                                 math.radians(config.strategy.alpha0_deg),
                                 config.target.diameter_um)
-        return ControlLoop(rig, strategy, params, config.calibration, config.imaging_settings(),
+        loop = ControlLoop(rig, strategy, params, config.calibration, config.imaging_settings(),
                            config.loop, config.target, hub=hub, control=self.control,
                            pick_target=self.pick_target)
+        note = str(self.extra_header.get("note") or "")
+        loop.notes = dict(self.extra_header.get("experiment") or {}) | (
+            {"note": note} if note else {})
+        return loop
 
     def _recorder(self, rig: Rig) -> Recorder | None:
         if self.record_root is None:

@@ -11,9 +11,11 @@ navctl has always written, one key per field::
      "t_actuation", "frame_index", "status", "x_px", "y_px", "px_px", "py_px", "window",
      "v_um_s", "intensity_w_mm2", "note", "compute_ms", "stage_ms", "overruns", "leg",
      ["target_um", "x_um", "y_um", "p_x", "p_y", "distance_um", "deviation_um"],
-     ["frame_x0_px", "frame_y0_px"], ["light"]}
+     ["frame_x0_px", "frame_y0_px", "frame_file", "frame_plane"], ["light"]}
 
-(the bracketed keys only when the particle was found, when a frame was recorded, and when
+(the bracketed keys only when the particle was found, when a frame was recorded (its crop's
+offset, and the OME-TIFF file and plane that hold it; runs of earlier navctl kept one TIFF a
+tick, ``frames/NNNNNN.tif``, and have no file or plane), and when
 the devices' state was read back: ``light`` is ``{"laser": "on", "aod": "off"}``, what the
 laser and the AOD confirmed after the tick; older recordings have none of it). A step
 of several particles keeps the tick's keys at the top and puts the particles' in a list,
@@ -117,6 +119,8 @@ class Step:
     stage_ms: Mapping[str, float] = field(default_factory=dict)
     overruns: int = 0
     frame_origin_px: tuple[int, int] | None = None
+    #: where the recorded frame is: (file in the run directory, plane), when recorded as OME
+    frame_ref: tuple[str, int] | None = None
     #: what the devices confirmed after the tick: ``{"laser": on|off|unknown, "aod": ...}``
     light: Mapping[str, str] = field(default_factory=dict)
 
@@ -125,8 +129,9 @@ class Step:
         """The first (in a single-particle run, the only) particle."""
         return self.particles[0]
 
-    def with_origin(self, origin: tuple[int, int] | None) -> Step:
-        return replace(self, frame_origin_px=origin)
+    def with_origin(self, origin: tuple[int, int] | None,
+                    ref: tuple[str, int] | None = None) -> Step:
+        return replace(self, frame_origin_px=origin, frame_ref=ref)
 
     def to_json(self) -> dict[str, Any]:
         """The steps.jsonl object (the module docstring's form)."""
@@ -149,6 +154,8 @@ class Step:
             out["particles"] = [{"id": p.id} | p.to_json() for p in self.particles]
         if self.frame_origin_px is not None:
             out["frame_x0_px"], out["frame_y0_px"] = self.frame_origin_px
+        if self.frame_ref is not None:
+            out["frame_file"], out["frame_plane"] = self.frame_ref
         if self.light:
             out["light"] = dict(self.light)
         return out
@@ -174,6 +181,7 @@ class Step:
         x0, y0 = data.get("frame_x0_px"), data.get("frame_y0_px")
         frame_index = data.get("frame_index")
         light = data.get("light")
+        file, plane = data.get("frame_file"), data.get("frame_plane")
         return cls(
             tick=tick, t_s=_num(data.get("t_s"), "t_s"), particles=particles,
             intensity_w_mm2=_num(data.get("intensity_w_mm2"), "intensity_w_mm2"),
@@ -186,6 +194,8 @@ class Step:
             frame_origin_px=(x0, y0) if type(x0) is int and type(y0) is int else None,
             light={str(k): str(v) for k, v in light.items() if v in ("on", "off", "unknown")}
             if isinstance(light, Mapping) else {},
+            frame_ref=(file, plane) if isinstance(file, str) and type(plane) is int
+            and plane >= 0 else None,
         )
 
 

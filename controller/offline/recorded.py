@@ -16,8 +16,9 @@ from typing import Any
 from numpy.typing import NDArray
 
 from navctl.controller.inputs import read_json_object
+from navctl.controller.live.frames import FrameFiles, FrameRef
 from navctl.controller.live.recording import read_steps
-from navctl.controller.offline.replay import canvas_of, frame_shape, is_run_dir, read_crop
+from navctl.controller.offline.replay import canvas_of, frame_shape, is_run_dir
 from navctl.hardware.errors import InputFileError
 
 
@@ -29,6 +30,7 @@ class RecordedRun:
             raise InputFileError(f"{run_dir}: not a navctl run directory (run.json and "
                                  "steps.jsonl)")
         self.path = run_dir
+        self.frames = FrameFiles(run_dir)  # kept open while the view serves the run
         where = run_dir / "run.json"
         self.header = read_json_object(where)
         self.steps = read_steps(run_dir)
@@ -49,6 +51,10 @@ class RecordedRun:
                                      "pixel_size_um", positive=True)
         self.diameter_um = _number(target.get("diameter_um", 4.2), where,
                                    "config.target.diameter_um", positive=True)
+        experiment = _mapping(self.header.get("experiment"), where, "experiment")
+        note = self.header.get("note")
+        self.notes = {str(k): str(v) for k, v in experiment.items()} | (
+            {"note": note} if isinstance(note, str) and note else {})
         devices = self.header.get("devices")
         self.devices: list[dict[str, Any]] = [d for d in devices if isinstance(d, dict)] \
             if isinstance(devices, list) else []
@@ -61,7 +67,8 @@ class RecordedRun:
         damaged)."""
         step = self.steps[k]
         try:
-            crop = read_crop(self.path, step)
+            crop = self.frames.read(step.tick, FrameRef(*step.frame_ref) if step.frame_ref
+                                    else None)
             if self.shape is None:
                 return crop
             x0, y0 = step.frame_origin_px or (0, 0)
@@ -81,7 +88,7 @@ class RecordedRun:
                 else None, "r0_um": self.start.get("r0_um"),
                 "waypoints_um": waypoints, "field_um": field,
                 "target_diameter_um": self.diameter_um, "recorded": str(self.path.name),
-                "ticks": len(self.steps)}
+                "ticks": len(self.steps), "notes": self.notes}
 
     def trajectory_px(self, upto: int) -> list[tuple[float, float]]:
         return [(s.particle.x_px, s.particle.y_px)  # type: ignore[misc]

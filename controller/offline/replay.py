@@ -30,20 +30,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tifffile
 from numpy.typing import NDArray
 
 from navctl.controller import signals
 from navctl.controller.config import RigConfig
 from navctl.controller.inputs import read_json_object
+from navctl.controller.live.frames import FrameFiles, FrameRef
 from navctl.controller.live.loop import Decider
 from navctl.controller.live.recording import read_steps
-from navctl.controller.live.steps import Step
 from navctl.controller.merit import from_trajectory
 from navctl.controller.output import json_safe
 from navctl.controller.policy_files import resolve_strategy
 from navctl.hardware.errors import InputFileError
-from navctl.hardware.files import iter_frames, recording_info, to_grey, video_fps
+from navctl.hardware.files import iter_frames, recording_info, video_fps
 from navctl.imaging import Detection, ImagingSettings, Tracker
 from navctl.strategies import StrategyParams
 
@@ -81,6 +80,8 @@ class ReplayResult:
     target_um: list[float] | None = None
     target_diameter_um: float | None = None
     procedure: str | None = None
+    #: the run's labels: its [experiment] table and note
+    notes: dict[str, str] = field(default_factory=dict)
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -91,6 +92,8 @@ class ReplayResult:
         }
         if self.procedure is not None:
             out["procedure"] = self.procedure
+        if self.notes:
+            out["notes"] = dict(self.notes)
         if self.compared is not None:
             out["decisions"] = {"compared": self.compared, "mismatched": len(self.mismatches),
                                 "approximate": self.approximate,
@@ -180,7 +183,12 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
     tracker = Tracker(settings)
     if start.get("tracker_px") is not None:  # where the loop's tracker was when ticks began
         tracker.follow(*start["tracker_px"])
+    experiment = header.get("experiment")
+    notes: dict[str, Any] = dict(experiment) if isinstance(experiment, dict) else {}
+    if isinstance(header.get("note"), str) and header["note"]:
+        notes = notes | {"note": header["note"]}
     result = ReplayResult(compared=0, start_um=list(r0), target_um=list(r_t), procedure=procedure,
+                          notes={str(k): str(v) for k, v in notes.items()},
                           target_diameter_um=config.target.diameter_um, settings={
         "source": str(run_dir), "imaging": settings.model_dump(mode="json"),
         "imaging_changed": imaging is not None, "pixel_size_um": pixel,
@@ -193,6 +201,7 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
                              f"({len(result.bad_step_lines)} damaged line(s) in steps.jsonl)")
     prev_t: float | None = None
     prev_intensity = energy = 0.0
+    frames = FrameFiles(run_dir)
     for step in steps:
         signals.check()  # a safe point: a long replay stops at once on Ctrl-C
         t_s = step.t_s
@@ -202,7 +211,7 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
         if step.frame_index is None:
             continue  # no fresh frame that tick: nothing to redo
         try:
-            crop = read_crop(run_dir, step)
+            crop = frames.read(step.tick, FrameRef(*step.frame_ref) if step.frame_ref else None)
         except FileNotFoundError:
             result.missing_frames += 1
             tracker.skip()  # the particle moved on meanwhile
@@ -247,6 +256,7 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
                           _phi(particle.px_px, particle.py_px), particle.note),
                 _describe(detection.status.value, detection.x_px, detection.y_px,
                           _phi(detection.px_px, detection.py_px), decision.note)))
+    frames.close()
     result.path_um, result.deviation_um = _figures(points, r0, r_t, config.loop.period_s)
     result.energy_j_mm2 = energy
     summary_file = run_dir / "summary.json"
@@ -268,20 +278,6 @@ def _write_summary(out_dir: Path, result: ReplayResult) -> None:
     path: the folder may be moved or shared)."""
     summary = result.summary() | {"trajectory": "trajectory.csv"}
     (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
-
-
-def read_crop(run_dir: Path, step: Step) -> NDArray[Any]:
-    """The recorded frame (or crop) of ``step``: FileNotFoundError when it was not recorded
-    (or is lost), InputFileError when its file is damaged."""
-    path = run_dir / "frames" / f"{step.tick:06d}.tif"
-    if not path.is_file():
-        raise FileNotFoundError(path)
-    try:
-        return to_grey(tifffile.imread(path), str(path))
-    except InputFileError:
-        raise
-    except (OSError, ValueError, KeyError, tifffile.TiffFileError) as exc:
-        raise InputFileError(f"{path}: a damaged frame ({exc})") from None
 
 
 #: The largest frame a recording may say it had (pixels per side): a canvas is made of it.

@@ -108,3 +108,36 @@ def test_signals_end_the_run_safely(tmp_path, sig, code):
     assert json.loads((run_dir / "summary.json").read_text())["outcome"] == "aborted"
     log = (run_dir / "navctl.log").read_text()
     assert "safe-off: AOD RF off True, laser off True" in log
+
+
+def test_a_run_with_real_devices_records_in_the_data_folder_unless_told_not_to(
+        capsys, small_rig, tmp_path, monkeypatch):
+    """A pty laser and AOD (real drivers, real serial ports) and no --record: the run is kept
+    under runs/ in the working directory; --no-record keeps nothing and the summary says so;
+    --record alone uses [record] root; with every device simulated nothing is kept unasked."""
+    from navctl.sim_camera.devices import PtyServer, SimCobolt, SimMPDS
+
+    monkeypatch.chdir(tmp_path)
+    laser, aod = PtyServer(SimCobolt()), PtyServer(SimMPDS())
+    ports = ["--laser-port", laser.path, "--aod-port", aod.path]
+    base = ["--strategy", "off", "--config", str(small_rig), "--period", "0.1",
+            "--max-duration", "0.5", "--json"]
+    try:
+        code, summary, err = run(capsys, *base, *ports)
+        assert code == 0 and summary["record_dir"] is not None
+        (kept,) = (tmp_path / "runs").iterdir()
+        assert Path(summary["record_dir"]).resolve() == kept.resolve()
+        assert (kept / "summary.json").is_file() and list(kept.glob("frames-*.ome.tif"))
+        code, summary, err = run(capsys, *base, *ports, "--no-record")
+        assert code == 0 and summary["record_dir"] is None
+        assert "none (--no-record)" in err
+        assert len(list((tmp_path / "runs").iterdir())) == 1
+    finally:
+        laser.stop()
+        aod.stop()
+    code, summary, err = run(capsys, *base)
+    assert summary["record_dir"] is None and "add --record" in err
+    small_rig.write_text(small_rig.read_text() + '[record]\nroot = "data"\n')
+    code, summary, err = run(capsys, *base, "--record")
+    assert Path(summary["record_dir"]).parent.resolve() == (tmp_path / "data").resolve()
+    assert len(list((tmp_path / "runs").iterdir())) == 1

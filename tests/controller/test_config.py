@@ -36,6 +36,7 @@ def test_the_example_documents_every_key_and_loads_to_the_defaults():
         raw = line.strip()
         if raw.startswith("["):
             section = raw.split("]")[0].strip("[") + "."
+            documented.add(section.rstrip("."))  # a free-form table (experiment) is its key
             continue
         candidate = raw.lstrip("#").strip() if raw.startswith("#") else raw
         key = candidate.split("=")[0].strip() if "=" in candidate else ""

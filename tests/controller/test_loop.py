@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import tifffile
 
 from navctl.controller.live.loop import RunState
 from navctl.controller.live.recording import read_steps
@@ -229,8 +230,10 @@ def test_the_recording_holds_every_step_and_frame(tmp_path):
         assert key in first
     assert all(s.times["t_grab"] <= s.times["t_analysis"] <= s.times["t_decision"]
                <= s.times["t_actuation"] for s in steps)
-    frames = sorted((run_dir / "frames").glob("*.tif"))
-    assert len(frames) == 41
+    (frames,) = run_dir.glob("frames-*.ome.tif")
+    with tifffile.TiffFile(frames) as tif:
+        assert tif.is_ome and len(tif.pages) == 41
+    assert [s.frame_ref for s in steps] == [(frames.name, k) for k in range(41)]
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["outcome"] == "timeout" and summary["safe_off"]["confirmed"]
 

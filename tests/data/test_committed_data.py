@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import tifffile
 
+from navctl.controller.live.frames import FrameFiles, FrameRef, written_files
 from navctl.controller.live.recording import read_steps
 from tests.data import make_recordings
 
@@ -45,11 +46,17 @@ def test_the_committed_run_is_what_the_generator_makes(tmp_path):
                 assert a[key] == pytest.approx(b[key], abs=1e-3), key
             else:
                 assert a[key] == b[key], key
-    frames = sorted(p.name for p in (committed / "frames").iterdir())
-    assert frames == sorted(p.name for p in (made / "frames").iterdir())
-    for name in frames:
-        close_frames(tifffile.imread(made / "frames" / name),
-                     tifffile.imread(committed / "frames" / name))
+    assert [p.name for p in written_files(made)] == [p.name for p in written_files(committed)]
+    ours_files, theirs_files = FrameFiles(made), FrameFiles(committed)
+    try:
+        for a, b in zip(read_steps(made), read_steps(committed), strict=True):
+            assert a.frame_ref == b.frame_ref
+            if a.frame_ref is not None:
+                close_frames(ours_files.read(a.tick, FrameRef(*a.frame_ref)),
+                             theirs_files.read(b.tick, FrameRef(*b.frame_ref)))
+    finally:
+        ours_files.close()
+        theirs_files.close()
     ours, theirs = (json.loads((d / "summary.json").read_text()) for d in (made, committed))
     assert set(ours) == set(theirs)
     for key in ("outcome", "steps", "record_dir", "start_um", "target_um"):

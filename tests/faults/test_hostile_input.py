@@ -286,19 +286,34 @@ def test_steps_that_are_all_garbage_are_one_and_the_same_line_for_replay_and_plo
 
 
 @pytest.mark.parametrize("how", ["junk", "truncated"])
-def test_a_junk_or_truncated_frame_counts_as_damaged(capsys, run_dir, how):
-    frame = run_dir / "frames" / "000020.tif"
+def test_a_junk_or_truncated_frame_of_an_old_run_counts_as_damaged(capsys, tmp_path, how):
+    run = tmp_path / "run"
+    shutil.copytree(DATA / "run_onoff_v1", run)  # one TIFF a tick, as earlier navctl wrote
+    frame = run / "frames" / "000020.tif"
     frame.write_bytes(b"junk" if how == "junk" else frame.read_bytes()[:200])
-    summary = replay_of(capsys, run_dir)
+    summary = replay_of(capsys, run)
     assert summary["decisions"]["damaged_frames"] == 1 and summary["frames"] == 80
+
+
+def test_a_cut_frame_file_keeps_its_good_planes_and_counts_the_rest(capsys, run_dir):
+    (file,) = run_dir.glob("frames-*.ome.tif")
+    data = file.read_bytes()
+    file.write_bytes(data[:len(data) - 30 * 56 * 56])  # the last 30 or so planes cut off
+    summary = replay_of(capsys, run_dir)
+    decisions = summary["decisions"]
+    lost = decisions["damaged_frames"] + decisions["missing_frames"]
+    assert 25 <= lost <= 35 and summary["frames"] == 81 - lost == summary["found"]
+    assert decisions["mismatched"] == 0  # every plane before the cut decides as recorded
 
 
 def test_after_a_gap_of_deleted_frames_replay_finds_the_particle_again(capsys, tmp_path):
     result, _ = run_small(record=tmp_path / "rec", loop={"max_duration_s": 35.0},
                           strategy={"name": "always-on"}, seed=3)
     run = Path(result.record_dir)
-    for tick in range(10, 50):  # 20 s without frames: it moved ~20 px meanwhile
-        (run / "frames" / f"{tick:06d}.tif").unlink()
+    lines = [json.loads(line) for line in (run / "steps.jsonl").read_text().splitlines()]
+    for line in lines[10:50]:  # 20 s of frames lost: it moved ~20 px meanwhile
+        line["frame_plane"] += 10_000  # a plane the file does not have
+    (run / "steps.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
     summary = replay_of(capsys, run)
     assert summary["decisions"]["missing_frames"] == 40
     assert summary["found"] == summary["frames"] == result.step_count - 40

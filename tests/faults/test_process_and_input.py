@@ -16,6 +16,12 @@ import time
 from pathlib import Path
 
 import pytest
+import tifffile
+
+try:
+    import bioio
+except ImportError:  # the dev extra has it; without it the tifffile checks stand alone
+    bioio = None
 
 from navctl.controller.commands.cli import main
 from navctl.controller.live.loop import RunState
@@ -50,8 +56,16 @@ def test_sigkill_leaves_a_recording_readable_up_to_the_last_full_tick(tmp_path, 
     assert header["config"]["strategy"]["name"] == "onoff"
     steps = read_steps(run_dir)  # a torn last line, if any, is skipped
     assert len(steps) >= 40 and [s.tick for s in steps] == list(range(len(steps)))
-    frames = {p.name for p in (run_dir / "frames").glob("*.tif")}
-    missing = [s.tick for s in steps if f"{s.tick:06d}.tif" not in frames]
+    planes = {}
+    for file in run_dir.glob("frames-*.ome.tif"):  # every file an OME-TIFF, killed or not
+        with tifffile.TiffFile(file) as tif:
+            assert tif.is_ome
+            planes[file.name] = len(tif.pages)
+            assert len(tif.series[0].pages) == len(tif.pages)  # the XML counts what is there
+        if bioio is not None:  # and napari's reader opens it with every plane on disk
+            assert planes[file.name] == bioio.BioImage(file).dims.T
+    missing = [s.tick for s in steps
+               if s.frame_ref is None or s.frame_ref[1] >= planes.get(s.frame_ref[0], 0)]
     # at most the frames still queued for the writer (FRAME_QUEUE) and the one in flight,
     # all at the end: every frame before them is on disk, whole
     assert missing == [s.tick for s in steps[len(steps) - len(missing):]]
