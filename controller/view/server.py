@@ -421,8 +421,9 @@ class ViewServer(Subscriber):
                     yield ": keep-alive\n\n"
                     continue
             sent = self._version
-            yield "data: " + json.dumps(json_safe(self.snapshot())) + "\n\n"
-            if self._final is not None:
+            snapshot = self.snapshot()
+            yield "data: " + json.dumps(json_safe(snapshot)) + "\n\n"
+            if snapshot["summary"] is not None:  # the end was sent (not only published since)
                 return
 
     # -- what the page is sent -----------------------------------------------------------------
@@ -465,7 +466,8 @@ class ViewServer(Subscriber):
             run.devices, run.summary if last else None)
         frame = jpeg_base64(image, quality=85) if image is not None else None
         return {"state": state, "step": {k_: v for k_, v in data.items() if k_ != "stage_ms"},
-                "info": info | {"leg": step.particle.leg}, "frame": frame,
+                "info": info | {"leg": step.particle.leg, "devices": run.devices},
+                "frame": frame,
                 "shape": list(image.shape) if image is not None else list(run.shape or ()),
                 "trajectory_px": run.trajectory_px(k), "series": run.series(k),
                 "summary": run.summary if last else None}

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import http.client
 import json
+import math
 import os
 import re
 import shutil
@@ -29,6 +30,8 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 #: by rotational diffusion: legs take seconds
 FAST_RIG = ("[sim]\nwidth_px = 320\nheight_px = 256\nstart_px = [100.0, 128.0]\n"
             "slope_um_s_per_w_mm2 = 10.0\nd_r_1_s = 0.17\n")
+#: the same field with the rig's own (slow) particle: always-on keeps it in view for minutes
+SLOW_RIG = "[sim]\nwidth_px = 320\nheight_px = 256\nstart_px = [100.0, 128.0]\n"
 
 
 @dataclass
@@ -80,46 +83,64 @@ class Run:
         return self.proc.returncode, json.loads(out.strip().splitlines()[-1])
 
 
+def launch(cwd: Path, *extra: str, rig: str = FAST_RIG) -> tuple[Run, threading.Thread]:
+    """``navctl --view`` on the simulated rig in ``cwd``, once its view URL is printed."""
+    (cwd / "rig.toml").write_text(rig)
+    proc = subprocess.Popen(
+        [NAVCTL, "--strategy", "onoff", "--view", "127.0.0.1:0", "--period", "0.1",
+         "--config", "rig.toml", "--json", "--record", "rec", *extra],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd)
+    lines: list[str] = []
+    found = threading.Event()
+
+    def read() -> None:
+        for line in proc.stderr:  # type: ignore[union-attr]
+            lines.append(line)
+            if line.startswith("view: "):
+                found.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    assert found.wait(30), "".join(lines)
+    match = re.search(r"view: (http://\S+)/#token=(\S+)", "".join(lines))
+    assert match is not None
+    return Run(proc, match.group(1), match.group(2), lines), reader
+
+
+def finish(run: Run, reader: threading.Thread) -> None:
+    if run.proc.poll() is None:
+        run.proc.send_signal(signal.SIGCONT)  # in case a test left it stopped
+        run.proc.send_signal(signal.SIGTERM)
+        run.proc.wait(timeout=30)
+    reader.join(timeout=5)
+    run.proc.stdout.close()  # type: ignore[union-attr]
+    run.proc.stderr.close()  # type: ignore[union-attr]
+
+
 @pytest.fixture
 def start_run(tmp_path) -> Iterator:
-    runs: list[Run] = []
-    readers: list[threading.Thread] = []
+    started: list[tuple[Run, threading.Thread]] = []
 
     def start(*extra: str, rig: str = FAST_RIG) -> Run:
-        (tmp_path / "rig.toml").write_text(rig)
-        proc = subprocess.Popen(
-            [NAVCTL, "--strategy", "onoff", "--view", "127.0.0.1:0", "--period", "0.1",
-             "--config", "rig.toml", "--json", "--record", "rec", *extra],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
-        lines: list[str] = []
-        found = threading.Event()
-
-        def read() -> None:
-            for line in proc.stderr:  # type: ignore[union-attr]
-                lines.append(line)
-                if line.startswith("view: "):
-                    found.set()
-
-        reader = threading.Thread(target=read, daemon=True)
-        reader.start()
-        readers.append(reader)
-        assert found.wait(30), "".join(lines)
-        match = re.search(r"view: (http://\S+)/#token=(\S+)", "".join(lines))
-        assert match is not None
-        run = Run(proc, match.group(1), match.group(2), lines)
-        runs.append(run)
-        return run
+        started.append(launch(tmp_path, *extra, rig=rig))
+        return started[-1][0]
 
     yield start
-    for run in runs:
-        if run.proc.poll() is None:
-            run.proc.send_signal(signal.SIGTERM)
-            run.proc.wait(timeout=30)
-    for reader in readers:
-        reader.join(timeout=5)
-    for run in runs:
-        run.proc.stdout.close()  # type: ignore[union-attr]
-        run.proc.stderr.close()  # type: ignore[union-attr]
+    for run, reader in started:
+        finish(run, reader)
+
+
+@pytest.fixture(scope="module")
+def steering(tmp_path_factory) -> Iterator[Run]:
+    """One run for the tests that only watch: always-on (the light on, steadily) on a slow
+    rig (the particle stays in the field for minutes), running when handed over."""
+    run, reader = launch(tmp_path_factory.mktemp("steering"), "--strategy", "always-on",
+                         "--max-duration", "300", rig=SLOW_RIG)
+    try:
+        run.wait_state("running")
+        yield run
+    finally:
+        finish(run, reader)
 
 
 @pytest.fixture(scope="module")
@@ -154,8 +175,8 @@ DRAWN = """() => {
 }"""
 
 
-def test_the_frame_appears_with_the_detection_drawn_to_scale(browser, start_run):
-    run = start_run("--max-duration", "60")
+def test_the_frame_appears_with_the_detection_drawn_to_scale(browser, steering):
+    run = steering
     for width, height in ((1200, 800), (700, 500)):  # scaled to the window
         page = open_page(browser, run, width, height)
         page.wait_for_function("window.navctlView.last.step.status === 'found'")
@@ -174,16 +195,77 @@ def test_the_panel_names_a_policy(browser, start_run):
     page.close()
 
 
+def screen_of_um(page, x_um: float, y_um: float) -> tuple[float, float]:
+    """Where the point (image µm) is drawn on the screen: x = column, y = row, µm = px x
+    pixel size, px from the centre of pixel (0, 0) (the image's corner is at -0.5 px)."""
+    box = page.evaluate("""() => {
+      const v = window.navctlView, r = document.getElementById('frame').getBoundingClientRect();
+      return {left: r.left, top: r.top, sx: r.width / v.shape[1], sy: r.height / v.shape[0],
+              pixel: v.last.info.pixel_size_um};
+    }""")
+    return (box["left"] + (x_um / box["pixel"] + 0.5) * box["sx"],
+            box["top"] + (y_um / box["pixel"] + 0.5) * box["sy"])
+
+
+def click_at_um(page, x_um: float, y_um: float) -> None:
+    """Click where the point (µm) is drawn on the image."""
+    page.mouse.click(*screen_of_um(page, x_um, y_um))
+
+
+def light_shown(page) -> dict:
+    """The page's light indicators and device rows, as shown."""
+    return page.evaluate("""() => {
+      const on = document.getElementById('light-on'), off = document.getElementById('light-off');
+      const row = (role) =>
+        (document.querySelector(`#devices [data-role=${role}]`) || {}).innerText;
+      return {on: on.offsetParent !== null, on_class: on.className, on_text: on.innerText,
+              off: off.offsetParent !== null, off_text: off.innerText,
+              laser: row('laser'), aod: row('aod')};
+    }""")
+
+
+def assert_the_end_is_shown(page, outcome: str) -> None:
+    """After the run: the outcome, the light off as the teardown read it back, no LIGHT ON, no
+    "emitting" anywhere, and a Stop button that is disabled and looks it."""
+    page.wait_for_function("window.navctlView.last.summary !== null", timeout=20000)
+    summary = page.evaluate("window.navctlView.last.summary")
+    assert summary["outcome"] == outcome and summary["safe_off"]["confirmed"]
+    shown = light_shown(page)
+    assert not shown["on"] and shown["off"], shown
+    assert shown["off_text"] == "light off, read back at the teardown"
+    assert shown["laser"].endswith("emission off (read back at the teardown)"), shown
+    assert shown["aod"].endswith("RF off (read back at the teardown)"), shown
+    text = page.locator("body").inner_text()
+    assert "emitting" not in text.lower() and "LIGHT ON" not in text
+    final = page.locator("[data-testid=final]").inner_text()
+    assert f"run ended: {outcome}" in final and "light off, read back" in final
+    stop = page.locator("#stop")
+    assert stop.is_disabled()
+    looks = page.evaluate("""() => {
+      const s = getComputedStyle(document.getElementById('stop'));
+      return {background: s.backgroundColor, cursor: s.cursor, line: s.textDecorationLine};
+    }""")
+    assert looks == {"background": "rgb(58, 61, 66)", "cursor": "not-allowed",
+                     "line": "line-through"}, looks  # grey, struck through: not the red one
+    page.keyboard.press("Escape")  # after the end: nothing to stop, nothing breaks
+    assert page.evaluate("window.navctlView.last.summary.outcome") == outcome
+
+
 def test_stop_ends_the_run_within_a_period_with_both_devices_off(browser, start_run):
-    run = start_run("--max-duration", "60")
+    run = start_run("--max-duration", "60", "--strategy", "always-on", rig=SLOW_RIG)
     page = open_page(browser, run)
     run.wait_state("running")
+    page.wait_for_function("window.navctlView.last.state.devices.aod.rf === 'on'")
+    shown = light_shown(page)  # steering with the light on: LIGHT ON, as read back
+    assert shown["on"] and shown["on_class"] == "on" and "LIGHT ON" in shown["on_text"], shown
+    assert not shown["off"]
     before = run.state()["steps"]
     page.click("#stop")
     code, summary = run.result()
     assert code == 130 and summary["outcome"] == "aborted"
     assert "live view" in summary["reason"] and summary["safe_off"]["confirmed"]
     assert summary["steps"] - before <= 3  # the next tick or the one after (0.1 s each)
+    assert_the_end_is_shown(page, "aborted")
 
 
 def test_escape_stops_too(browser, start_run):
@@ -193,28 +275,205 @@ def test_escape_stops_too(browser, start_run):
     page.keyboard.press("Escape")
     code, summary = run.result()
     assert code == 130 and summary["outcome"] == "aborted"
+    assert_the_end_is_shown(page, "aborted")
 
 
-def click_at_um(page, x_um: float, y_um: float) -> None:
-    """Click where the point (µm) is drawn on the image."""
-    box = page.evaluate("""() => {
-      const v = window.navctlView, r = document.getElementById('frame').getBoundingClientRect();
-      return {left: r.left, top: r.top, sx: r.width / v.shape[1], sy: r.height / v.shape[0],
-              pixel: v.pixel};
+def test_while_the_light_is_on_the_page_says_so_per_device_as_read_back(browser, steering):
+    page = open_page(browser, steering)
+    page.wait_for_function("window.navctlView.last.state.devices.aod.rf === 'on'")
+    shown = light_shown(page)
+    assert shown["on"] and shown["on_class"] == "on" and not shown["off"], shown
+    assert shown["on_text"].startswith("LIGHT ON") and "UNCONFIRMED" not in shown["on_text"]
+    assert shown["laser"] == "laser (simulated, SN SIM-COBOLT-0001): emission on (read back)"
+    assert shown["aod"] == "AOD (simulated, MPDS2C-SIM): RF on (read back)"
+    assert steering.state()["devices"] == {"laser": {"real": False, "emission": "on"},
+                                           "aod": {"real": False, "rf": "on"}}
+    page.close()
+
+
+SCALE_BAR = """() => {
+  const v = window.navctlView, frame = document.getElementById('frame').getBoundingClientRect();
+  const bar = document.querySelector('[data-testid=scale-bar]');
+  const um = parseFloat(bar.innerText), perPx = frame.width / v.shape[1];
+  const expected = um / v.last.info.pixel_size_um * perPx;
+  return {label: bar.innerText, um: um, width: bar.getBoundingClientRect().width,
+          expected: expected, error: bar.getBoundingClientRect().width / expected - 1,
+          per_px: perPx};
+}"""
+
+
+def test_the_scale_bar_is_a_round_length_to_scale_at_every_zoom(browser, steering):
+    page = open_page(browser, steering)
+    seen = []
+    for zoom in ("fit", "+", "+", "+", "wheel", "-", "0"):
+        if zoom == "wheel":
+            box = page.locator("#viewport").bounding_box()
+            page.mouse.move(box["x"] + box["width"] / 3, box["y"] + box["height"] / 3)
+            page.mouse.wheel(0, -300)
+        elif zoom in "+-0":
+            page.keyboard.press(zoom)
+        bar = page.evaluate(SCALE_BAR)
+        seen.append(bar)
+        print(f"scale bar at {zoom}: {bar['label']}, {bar['width']:.2f} px on screen, "
+              f"expected {bar['expected']:.2f} px ({100 * bar['error']:+.3f} %), "
+              f"{bar['per_px']:.2f} screen px per image px")
+        assert abs(bar["error"]) <= 0.02, bar
+        mantissa = bar["um"] / 10 ** math.floor(math.log10(bar["um"]))
+        assert round(mantissa, 6) in (1, 2, 5) and bar["label"].endswith(" µm"), bar
+        assert 60 <= bar["width"] <= 161, bar  # a bar one can read, whatever the zoom
+    assert len({b["label"] for b in seen}) >= 3  # chosen anew for the zoom
+    assert seen[-1]["per_px"] == pytest.approx(seen[0]["per_px"])  # "0": back to the fit
+    page.close()
+
+
+INSET = """() => {
+  const inset = document.querySelector('[data-testid=inset]').getBoundingClientRect();
+  const c = document.querySelector('[data-testid=inset-particle]').getBoundingClientRect();
+  return {inset: inset.width, diameter: c.width, fraction: c.width / inset.width,
+          off_x: (c.left + c.width / 2 - inset.left - inset.width / 2) / inset.width,
+          off_y: (c.top + c.height / 2 - inset.top - inset.height / 2) / inset.height,
+          r_px: c.width / 2, cx: c.left + c.width / 2 - inset.left,
+          cy: c.top + c.height / 2 - inset.top};
+}"""
+
+
+def test_the_inset_follows_the_particle_at_a_quarter_of_its_width_or_more(browser, steering):
+    import cv2
+    import numpy as np
+
+    page = open_page(browser, steering)
+    page.wait_for_function("window.navctlView.last.step.status === 'found' && "
+                           "document.getElementById('inset-particle').getAttribute('r')")
+    got = page.evaluate(INSET)
+    print(f"inset: particle circle {got['diameter']:.1f} px across in a {got['inset']:.1f} px "
+          f"inset: {got['fraction']:.3f} of its width")
+    assert got["fraction"] >= 0.25, got
+    assert abs(got["off_x"]) < 0.01 and abs(got["off_y"]) < 0.01, got  # centred on it
+    # and what is drawn there is the particle: dark inside the circle, bright around it (as
+    # soon as the inset's image is decoded: polled)
+    deadline = time.monotonic() + 10
+    while True:
+        got = page.evaluate(INSET)
+        png = page.locator("[data-testid=inset]").screenshot()
+        image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_GRAYSCALE).astype(float)
+        yy, xx = np.indices(image.shape)
+        r = np.hypot(xx - got["cx"], yy - got["cy"]) / got["r_px"]
+        inside, around = np.median(image[r < 0.5]), np.median(image[(r > 1.2) & (r < 1.45)])
+        if inside < around - 60 or time.monotonic() > deadline:
+            break
+    print(f"inset grey levels: {inside:.0f} inside the circle, {around:.0f} around it")
+    assert inside < around - 60, (inside, around)
+    page.close()
+
+
+def test_the_cursor_reads_image_um_at_any_zoom(browser, steering):
+    page = open_page(browser, steering)
+    page.wait_for_function("window.navctlView.last.state.position_um !== null")
+    for zoom in (None, "+", "+"):
+        if zoom:
+            page.keyboard.press(zoom)
+        x, y = steering.state()["position_um"]
+        x, y = x + 3.0, y - 2.0
+        page.mouse.move(*screen_of_um(page, x, y))
+        text = page.locator("#cursor").inner_text()
+        match = re.match(r"x (-?[\d.]+), y (-?[\d.]+) µm", text)
+        assert match is not None, text
+        per_px = page.evaluate("document.getElementById('frame').getBoundingClientRect().width"
+                               " / window.navctlView.shape[1]")
+        tolerance = 0.305 / per_px + 0.01  # a screen pixel (events land on whole pixels)
+        errors = abs(float(match.group(1)) - x), abs(float(match.group(2)) - y)
+        print(f"cursor at zoom {zoom or 'fit'}: {text!r} for ({x:.2f}, {y:.2f}) µm, "
+              f"errors {errors[0]:.3f}, {errors[1]:.3f} µm (tolerance {tolerance:.3f})")
+        assert max(errors) <= tolerance, (text, x, y)
+    page.close()
+
+
+def test_the_plots_have_a_time_axis_and_each_quantity_its_own_scale(browser, steering):
+    page = open_page(browser, steering)
+    page.wait_for_function("window.navctlView.last.series.length > 20 && "
+                           "window.navctlView.plots['plot-v']")
+    got = page.evaluate("""() => {
+      const v = window.navctlView;
+      return {plots: v.plots, series: v.last.series};
     }""")
-    page.mouse.click(box["left"] + (x_um / box["pixel"] + 0.5) * box["sx"],
-                     box["top"] + (y_um / box["pixel"] + 0.5) * box["sy"])
+    series = got["series"]
+    d_plot, v_plot = got["plots"]["plot-d"], got["plots"]["plot-v"]
+    for plot in (d_plot, v_plot):
+        assert len(plot["time_ticks"]) >= 3
+        lo, hi = plot["t"]
+        assert lo <= series[0][0] and hi >= series[-1][0]
+    for plot, side, col, label in ((d_plot, "left", 1, "d (µm)"), (v_plot, "left", 2, "v (µm/s)"),
+                                   (v_plot, "right", 3, "I (W/mm²)")):
+        values = [s[col] for s in series if s[col] is not None]
+        axis = plot[side]
+        assert axis["label"] == label and len(axis["ticks"]) >= 3
+        lo, hi = axis["range"]
+        print(f"{label}: axis {lo:g}..{hi:g}, data up to {max(values):.3g}")
+        assert lo <= min(values) and max(values) <= hi
+        assert max(values) >= 0.4 * hi, (label, axis)  # the line fills its own axis
+    assert v_plot["left"]["range"] != v_plot["right"]["range"]  # two scales, not one
+    page.close()
 
 
-def test_a_picked_target_starts_the_run_towards_it(browser, start_run):
+def test_a_silent_or_lost_run_is_never_shown_as_light_off(browser, start_run):
+    """What was confirmed off stops counting when no read-back comes (the process stopped)
+    and when the page loses the run (the process is gone): possibly on, not off."""
+    run = start_run("--pick-target", "--max-duration", "60")
+    page = open_page(browser, run)
+    run.wait_state("waiting")
+    page.wait_for_function("window.navctlView.last.state.devices.laser.emission === 'off'")
+    shown = light_shown(page)
+    assert shown["off"] and shown["off_text"] == "light off (read back)" and not shown["on"]
+    run.proc.send_signal(signal.SIGSTOP)  # silent: no step, no read-back
+    try:
+        page.wait_for_function("document.getElementById('light-on').offsetParent !== null",
+                               timeout=15000)
+        shown = light_shown(page)
+        assert shown["on_class"] == "unknown" and "UNCONFIRMED" in shown["on_text"], shown
+        assert "no read-back for" in shown["on_text"] and not shown["off"]
+        assert "emission unknown" in shown["laser"] and "RF unknown" in shown["aod"]
+    finally:
+        run.proc.send_signal(signal.SIGCONT)
+    page.wait_for_function("document.getElementById('light-off').offsetParent !== null",
+                           timeout=15000)  # read back again
+    run.proc.kill()  # gone, without a summary
+    run.proc.wait(timeout=30)
+    page.wait_for_function("document.getElementById('light-on').offsetParent !== null",
+                           timeout=15000)
+    shown = light_shown(page)
+    assert shown["on_class"] == "unknown" and "lost its connection" in shown["on_text"], shown
+    assert "connection to the run was lost" in page.locator("#banner").inner_text()
+    assert not page.locator("#stop").is_disabled()  # no end was seen: nothing says it ended
+
+
+def test_zoomed_in_a_picked_target_starts_the_run_towards_it(browser, start_run):
     run = start_run("--pick-target", "--max-duration", "3")
     page = open_page(browser, run)
     state = run.wait_state("waiting")
     assert state["intensity_w_mm2"] == 0.0
     time.sleep(0.3)  # three ticks
     assert run.state()["state"] == "waiting"  # nothing happens until the pick
-    x, y = state["position_um"][0] + 12.0, state["position_um"][1] - 5.0
-    click_at_um(page, x, y)
+    x0, y0 = state["position_um"]
+    x, y = x0 + 12.0, y0 - 5.0
+    fit = page.evaluate(SCALE_BAR)["per_px"]
+    page.mouse.move(*screen_of_um(page, (x0 + x) / 2, (y0 + y) / 2))
+    page.mouse.wheel(0, -400)  # zoom in about the pointer
+    page.click("#zoom-in")  # and once more with the button
+    zoomed = page.evaluate(SCALE_BAR)["per_px"]
+    assert zoomed >= 2.5 * fit, (fit, zoomed)
+    sx, sy = screen_of_um(page, x, y)
+    box = page.locator("#viewport").bounding_box()
+    assert box["x"] < sx < box["x"] + box["width"] and box["y"] < sy < box["y"] + box["height"]
+    page.mouse.move(sx, sy)  # a drag pans and picks nothing
+    page.mouse.down()
+    page.mouse.move(sx - 30, sy - 20, steps=4)
+    page.mouse.up()
+    assert page.evaluate("window.navctlView.picked.length") == 0
+    click_at_um(page, x, y)  # where the point is drawn now, panned and zoomed
+    picked = page.evaluate("window.navctlView.picked")
+    assert len(picked) == 1
+    print(f"zoomed {zoomed / fit:.2f}x: picked ({picked[0][0]:.3f}, {picked[0][1]:.3f}) µm for "
+          f"({x:.3f}, {y:.3f}) µm")
     page.click("#confirm")
     code, summary = run.result()
     assert code == 0 and summary["outcome"] in ("timeout", "reached")
@@ -308,9 +567,19 @@ def test_a_recorded_run_in_the_view_with_its_time_slider(browser, tmp_path):
         page.wait_for_function("window.navctlView.last.step.tick === 60")
         drawn = page.evaluate(DRAWN)
         assert first == 0 and abs(drawn["dx"]) <= 2 and abs(drawn["dy"]) <= 2
+        shown = light_shown(page)  # a recording from before read-backs were recorded
+        assert shown["on"] and shown["on_class"] == "unknown" and not shown["off"], shown
+        assert "UNCONFIRMED" in shown["on_text"] and "not in the recording" in shown["on_text"]
+        assert shown["laser"] == "laser (simulated, SN SIM-COBOLT-0001): emission unknown " \
+                                 "(not in the recording: may have been on)", shown
         page.locator("#tick").fill("80")
         page.wait_for_function("window.navctlView.last.summary !== null")
         assert "timeout" in page.locator("#summary").inner_text()
+        shown = light_shown(page)  # the last tick: the teardown's read-back, from the summary
+        assert shown["off"] and not shown["on"] and "timeout" in page.locator("#final").inner_text()
+        page.locator("#tick").fill("40")  # back: no end shown
+        page.wait_for_function("window.navctlView.last.step.tick === 40")
+        assert not page.locator("#final").is_visible() and light_shown(page)["on"]
     finally:
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=30) == 130
@@ -341,3 +610,28 @@ def test_after_stop_with_stalled_clients_the_process_exits_within_2_s(start_run)
     assert code == 130 and summary["outcome"] == "aborted"
     assert summary["safe_off"]["confirmed"]
     assert took_s < 2.0, f"{took_s:.1f} s from Stop to the exit"
+
+
+def test_the_end_is_sent_even_when_it_is_published_while_a_snapshot_is_on_its_way():
+    """The summary published between a snapshot's making and its sending is sent after it
+    (it once ended the stream unsent: the page never saw the end)."""
+    import asyncio
+
+    from navctl.controller.view.server import ViewServer
+
+    async def two() -> list[dict]:
+        server = ViewServer("127.0.0.1", 0, None)  # never started: only its stream is read
+        stream = server._stream()
+        first = json.loads((await stream.__anext__())[6:])
+        server.on_end({"outcome": "aborted", "reason": "stopped by the live view",
+                       "safe_off": {"laser_off": True, "aod_rf_off": True, "confirmed": True}})
+        second = json.loads((await asyncio.wait_for(stream.__anext__(), 5))[6:])
+        return [first, second]
+
+    got: list[list[dict]] = []  # in a thread of its own (Playwright's loop may run in this one)
+    reader = threading.Thread(target=lambda: got.append(asyncio.run(two())))
+    reader.start()
+    reader.join(timeout=30)
+    first, second = got[0]
+    assert first["summary"] is None and second["summary"]["outcome"] == "aborted"
+    assert second["state"]["devices"]["laser"]["emission"] == "off"  # the teardown's read-back
