@@ -157,8 +157,12 @@ def browser() -> Iterator:
         chromium.close()
 
 
-def open_page(browser, run: Run, width: int = 1200, height: int = 800):
+def open_page(browser, run: Run, width: int = 1200, height: int = 800,
+              requests: list[str] | None = None):
+    """The run's page, once it shows a frame (``requests``: every URL the page asks for)."""
     page = browser.new_page(viewport={"width": width, "height": height})
+    if requests is not None:
+        page.on("request", lambda request: requests.append(request.url))
     page.goto(f"{run.url}/#token={run.token}")
     page.wait_for_function("window.navctlView && window.navctlView.last && "
                            "document.getElementById('frame').naturalWidth > 0", timeout=20000)
@@ -279,7 +283,8 @@ def test_escape_stops_too(browser, start_run):
 
 
 def test_while_the_light_is_on_the_page_says_so_per_device_as_read_back(browser, steering):
-    page = open_page(browser, steering)
+    requests: list[str] = []
+    page = open_page(browser, steering, requests=requests)
     page.wait_for_function("window.navctlView.last.state.devices.aod.rf === 'on'")
     shown = light_shown(page)
     assert shown["on"] and shown["on_class"] == "on" and not shown["off"], shown
@@ -288,6 +293,10 @@ def test_while_the_light_is_on_the_page_says_so_per_device_as_read_back(browser,
     assert shown["aod"] == "AOD (simulated, MPDS2C-SIM): RF on (read back)"
     assert steering.state()["devices"] == {"laser": {"real": False, "emission": "on"},
                                            "aod": {"real": False, "rf": "on"}}
+    # one self-contained page: nothing fetched from elsewhere (it works offline), and the
+    # token never in a URL (it stays in the fragment and goes in a header)
+    assert requests and all(url.startswith(steering.url + "/") for url in requests), requests
+    assert not any(steering.token in url.split("#")[0] for url in requests)
     page.close()
 
 
