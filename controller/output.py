@@ -10,6 +10,7 @@ checks start at once.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import math
@@ -99,3 +100,43 @@ def write_result(path: Path, text: str, what: str) -> Path:
         return where
     raise OSError(f"the {what} could not be written anywhere")
 
+
+
+# -- figures: the file formats and resolution every command that draws takes ---------------
+
+#: The figure formats navctl writes (``--format``); the first is the default.
+FIGURE_FORMATS = ("png", "pdf", "svg")
+#: The default resolution of a figure (``--dpi``), in dots per inch.
+DEFAULT_DPI = 150
+#: The resolutions ``--dpi`` accepts, in dots per inch.
+DPI_RANGE = (20, 1200)
+
+
+def figure_format(text: str) -> str:
+    """``--format``'s value, lower case; ``argparse.ArgumentTypeError`` for any other than
+    :data:`FIGURE_FORMATS`.
+
+    Examples
+    --------
+    >>> figure_format("SVG")
+    'svg'
+    """
+    value = text.strip().lower()
+    if value not in FIGURE_FORMATS:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be one of "
+                                         f"{', '.join(FIGURE_FORMATS)}")
+    return value
+
+
+def figure_dpi(text: str) -> int:
+    """``--dpi``'s value: a whole number of dots per inch in :data:`DPI_RANGE`;
+    ``argparse.ArgumentTypeError`` otherwise."""
+    low, high = DPI_RANGE
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a whole number of dots per inch "
+                                         f"from {low} to {high}")
+    return value

@@ -149,7 +149,7 @@ def propulsion(args: argparse.Namespace) -> int:
               f"{rests['steps']} steps); written to {out}")
         for lv in levels:
             print(f"  I {lv.intensity_w_mm2:.3f} W/mm²: v {lv.speed_um_s:.4f} ± "
-                  f"{lv.speed_se_um_s:.4f} µm/s ({lv.found}/{lv.frames} frames"
+                  f"{lv.speed_se_um_s:.4f} µm/s (± SE; {lv.found}/{lv.frames} frames"
                   f"{', ' + lv.note() if lv.note() else ''}"
                   f"{', NOT USED' if not lv.usable else ''})")
     return EXIT_OK

@@ -194,14 +194,23 @@ def _add_replay(sub: Any) -> None:
 
 
 def _add_plot(sub: Any) -> None:
+    from navctl.controller.output import DEFAULT_DPI, DPI_RANGE, figure_dpi, figure_format
+
     p = sub.add_parser(
-        "plot", help="draw PNG figures of a run, a replay, or a simulate sweep",
+        "plot", help="draw figures (PNG, PDF or SVG) of a run, a replay, or a simulate sweep",
         description="PATH is a run directory (the trajectory coloured by time, with the start, "
         "the direct path and the target to scale; the distance, the angle to the target and "
         "the duty cycle over time), a replay's trajectory.csv, a calibration file, or a file "
         "of navctl simulate --json lines (figure-of-merit curves, fingerprints).")
     p.add_argument("path", metavar="PATH")
-    p.add_argument("--out", metavar="DIR", help="where to write the PNGs")
+    p.add_argument("--out", metavar="DIR", help="where to write the figures (default: beside "
+                   "PATH, or PATH/plots for a run directory)")
+    p.add_argument("--format", type=figure_format, default="png", metavar="png|pdf|svg",
+                   help="the figures' file format (default png); PDF and SVG keep the text "
+                   "as text")
+    p.add_argument("--dpi", type=figure_dpi, default=DEFAULT_DPI, metavar="N",
+                   help=f"dots per inch, {DPI_RANGE[0]} to {DPI_RANGE[1]} (default "
+                   f"{DEFAULT_DPI}); in a PDF or SVG it sets only the raster parts")
     p.set_defaults(command="navctl.controller.commands.plot:main")
 
 

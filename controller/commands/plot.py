@@ -1,5 +1,6 @@
-"""``navctl plot PATH``: figures of a run, a replay's trajectory, a calibration file, or a
-``navctl simulate --json`` sweep."""
+"""``navctl plot PATH [--out DIR] [--format png|pdf|svg] [--dpi N]``: figures of a run, a
+replay's trajectory, a calibration file, or a ``navctl simulate --json`` sweep, in the chosen
+format (default PNG at :data:`navctl.controller.output.DEFAULT_DPI` dots per inch)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import csv
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -16,17 +18,30 @@ from navctl.controller.live.recording import prepare_root, read_steps
 from navctl.controller.live.steps import ParticleStep
 from navctl.controller.offline import plots
 from navctl.controller.offline.replay import is_run_dir
-from navctl.controller.output import EXIT_OK
+from navctl.controller.output import DEFAULT_DPI, EXIT_OK
 from navctl.controller.policy_files import uses_alpha0
 from navctl.hardware.errors import InputFileError
 from navctl.strategies.laws import angle
+
+
+@dataclass(frozen=True)
+class Output:
+    """Where the figures go, in which format and at which resolution."""
+
+    folder: Path
+    fmt: str = "png"
+    dpi: int = DEFAULT_DPI
+
+    def path(self, name: str) -> Path:
+        """The file of the figure ``name`` (no suffix): ``folder/name.fmt``."""
+        return self.folder / f"{name}.{self.fmt}"
 
 
 def main(args: argparse.Namespace) -> int:
     path = Path(args.path)
     if not path.exists():
         raise InputFileError(f"{path}: no such file or folder")
-    draw: Callable[[Path, Path], list[Path]]
+    draw: Callable[[Path, Output], list[Path]]
     if is_run_dir(path):
         draw, default = _plot_run, path / "plots"
     elif path.is_file() and path.suffix == ".csv":
@@ -41,7 +56,7 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else default
     prepare_root(out, "--out")
     try:
-        written = draw(path, out)
+        written = draw(path, Output(out, args.format, args.dpi))
     except InputFileError:
         raise
     except (KeyError, TypeError, ValueError) as exc:  # a file of the right kind, wrong inside
@@ -52,7 +67,7 @@ def main(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _plot_run(run_dir: Path, out: Path) -> list[Path]:
+def _plot_run(run_dir: Path, out: Output) -> list[Path]:
     header = read_json_object(run_dir / "run.json")
     bad: list[int] = []
     steps = read_steps(run_dir, bad)
@@ -77,17 +92,17 @@ def _plot_run(run_dir: Path, out: Path) -> list[Path]:
                + _figures_text(summary))
     return [
         plots.trajectory([p.x_um for p in seen], [p.y_um for p in seen],  # type: ignore[misc]
-                         out / "trajectory.png", t_s=seen_t,
+                         out.path("trajectory"), t_s=seen_t,
                          start_um=start.get("r0_um"), target_um=target,
                          target_diameter_um=diameter, title=f"{strategy}: {run_dir.name}",
-                         caption=caption),
+                         caption=caption, dpi=out.dpi),
         plots.decisions([s.t_s for s in steps],
                         [s.particle.distance_um if s.particle.distance_um is not None
                          else math.nan for s in steps],
                         [_angle_to_target(s.particle, target) for s in steps],
-                        [s.intensity_w_mm2 > 0 for s in steps], out / "decisions.png",
+                        [s.intensity_w_mm2 > 0 for s in steps], out.path("decisions"),
                         alpha0_deg=alpha0 if uses_alpha0(name) else None,
-                        title=f"{strategy}: {run_dir.name}"),
+                        title=f"{strategy}: {run_dir.name}", dpi=out.dpi),
     ]
 
 
@@ -116,7 +131,7 @@ def _angle_to_target(particle: ParticleStep, target: Sequence[float] | None) -> 
     return math.degrees(float(angle(px, py, target[0] - x, target[1] - y)))  # the laws' own
 
 
-def _plot_trajectory_csv(path: Path, out: Path) -> list[Path]:
+def _plot_trajectory_csv(path: Path, out: Output) -> list[Path]:
     try:
         with open(path, encoding="utf-8") as fh:
             rows = [r for r in csv.DictReader(fh) if r.get("x_um") and r.get("y_um")]
@@ -128,12 +143,12 @@ def _plot_trajectory_csv(path: Path, out: Path) -> list[Path]:
     t = [float(r["t_s"]) if r.get("t_s") else math.nan for r in rows]
     summary = _summary_of(path.with_name("summary.json"))  # the replay's, beside it
     start, target = summary.get("start_um"), summary.get("target_um")
-    return [plots.trajectory(x, y, out / "trajectory.png", t_s=t,
+    return [plots.trajectory(x, y, out.path("trajectory"), t_s=t,
                              start_um=start if start is not None else (x[0], y[0]),
                              target_um=target,
                              target_diameter_um=float(summary.get("target_diameter_um", 4.2)),
                              title=f"replay: {path.parent.name}",
-                             caption="replay: " + _figures_text(summary))]
+                             caption="replay: " + _figures_text(summary), dpi=out.dpi)]
 
 
 def _calibration_kind(path: Path) -> str | None:
@@ -145,15 +160,15 @@ def _calibration_kind(path: Path) -> str | None:
         data.get("format", "")).startswith("navctl-calibration") else None
 
 
-def _plot_calibration(path: Path, out: Path) -> list[Path]:
+def _plot_calibration(path: Path, out: Output) -> list[Path]:
     data = read_json_object(path)
     if data["kind"] == "propulsion":  # the paper's Fig. 1b
-        return [plots.propulsion_fit(data, out / f"{path.stem}.png")]
-    return plots.orientation_figures(data, out / f"{path.stem}-speed_vs_p.png",
-                                     out / f"{path.stem}-angles.png")
+        return [plots.propulsion_fit(data, out.path(path.stem), dpi=out.dpi)]
+    return plots.orientation_figures(data, out.path(f"{path.stem}-speed_vs_p"),
+                                     out.path(f"{path.stem}-angles"), dpi=out.dpi)
 
 
-def _plot_rows(path: Path, out: Path) -> list[Path]:
+def _plot_rows(path: Path, out: Output) -> list[Path]:
     """The JSON lines of ``navctl simulate``: figure-of-merit curves, fingerprint bars."""
     expected = ("navctl plot reads a run directory, a replay's trajectory.csv, a calibration "
                 "file, or the JSON lines that navctl simulate --json prints")
@@ -175,7 +190,7 @@ def _plot_rows(path: Path, out: Path) -> list[Path]:
                            for r in rows):
         raise InputFileError(f"{path}: not the output of navctl simulate --json; {expected}")
     written = []
-    for key, label in (("alpha0_deg", "alpha0 (°)"), ("distance_um", "l (µm)")):
+    for key, label in (("alpha0_deg", "alpha0 (°)"), ("distance_um", plots.DISTANCE_LABEL)):
         if len({r[key] for r in rows}) > 1:
             series: dict[str, list[dict[str, Any]]] = {}
             other = "distance_um" if key == "alpha0_deg" else "alpha0_deg"
@@ -184,12 +199,13 @@ def _plot_rows(path: Path, out: Path) -> list[Path]:
                          else f"alpha0 = {r[other]:g}°")
                 series.setdefault(f"{r['strategy']}, {fixed}", []).append(r)
             written.append(plots.merit_curves(series, key, list(plots.FIGURES),
-                                              out / f"merit_vs_{key.split('_')[0]}.png",
-                                              x_label=label, arrived=True))
+                                              out.path(f"merit_vs_{key.split('_')[0]}"),
+                                              x_label=label, arrived=True, dpi=out.dpi))
     if len(rows) > 1:
         labels = [f"{r['strategy']} {r['alpha0_deg']:g}°" for r in rows]
-        written.append(plots.fingerprint(rows, labels, out / "fingerprint.png",
-                                         "Figures of merit / their mean over the conditions"))
+        written.append(plots.fingerprint(rows, labels, out.path("fingerprint"),
+                                         "Figures of merit / their mean over the conditions",
+                                         dpi=out.dpi))
     if not written:
         raise InputFileError(f"{path}: one condition only; nothing to compare")
     return written

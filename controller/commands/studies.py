@@ -74,7 +74,13 @@ def study(args: argparse.Namespace, progress: bool = True) -> tuple[list[Conditi
     return results, config.seed
 
 
+#: What the ± of :func:`format_table` is (the line above the table says it).
+TABLE_SPREAD = ("T, D, E, S: mean ± SD (standard deviation, the JSON's std) over the runs "
+                "that arrived; SE = SD/√(runs arrived)")
+
+
 def _cell(stat: dict[str, float | None], digits: int) -> str:
+    """``mean ± std`` (the caller says that the ± is the standard deviation)."""
     mean, std = stat["mean"], stat["std"]
     if mean is None:
         return "-"
@@ -82,8 +88,10 @@ def _cell(stat: dict[str, float | None], digits: int) -> str:
 
 
 def format_table(results: list[ConditionResult]) -> str:
-    """A plain-text table of the conditions' figures of merit (mean ± std over arrived runs)."""
-    header = ("strategy", "alpha0", "l µm", "runs", "arrived", "T s", "D µm", "E J/mm²", "S µm")
+    """A plain-text table of the conditions' figures of merit: mean ± SD (the standard
+    deviation, as the JSON's ``std``) over the runs that arrived, said in its first line."""
+    header = ("strategy", "alpha0 (°)", "distance l (µm)", "runs", "arrived", "T (s)",
+              "D (µm)", "E (J/mm²)", "S (µm)")
     rows = [header]
     for r in results:
         s = r.summary()
@@ -99,7 +107,7 @@ def format_table(results: list[ConditionResult]) -> str:
         for row in rows
     ]
     lines.insert(1, "-" * len(lines[0]))
-    return "\n".join(lines)
+    return "\n".join([TABLE_SPREAD, *lines])
 
 
 
@@ -211,7 +219,8 @@ def _summary(row: dict[str, Any]) -> str:
         f"  objective on the validation seed: {row['objective_validation']:.1f} (the "
         f"{row['chosen']}), start {row['objective_start_validation']:.1f}",
         f"  fresh seed, {row['per_distance'][0]['runs']} runs per distance: objective "
-        f"{row['objective']:.1f}; T {cell(row['T_s'], 0)} s, D {cell(row['D_um'], 2)} µm, "
-        f"E {cell(row['E_J_mm2'], 1)} J/mm², arrived {100 * row['arrived_fraction']:.1f} %",
+        f"{row['objective']:.1f}; mean ± SD: T {cell(row['T_s'], 0)} s, "
+        f"D {cell(row['D_um'], 2)} µm, E {cell(row['E_J_mm2'], 1)} J/mm², "
+        f"arrived {100 * row['arrived_fraction']:.1f} %",
         f"  use it: navctl --strategy policy:{row['policy']}",
     ])

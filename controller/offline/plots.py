@@ -1,8 +1,16 @@
-"""Figures (matplotlib, PNG) drawn from navctl's own outputs.
+"""Figures (matplotlib) drawn from navctl's own outputs.
 
 The ensemble plots take the rows that ``navctl simulate --json`` prints (dicts with
 ``alpha0_deg``, ``distance_um``, ``T_s`` {mean, std}, ...), so a saved sweep can be re-plotted
-without re-running it. Every function writes one PNG and returns its path.
+without re-running it. Every function writes its figure in the format its path names (``.png``,
+``.pdf`` or ``.svg``: :data:`navctl.controller.output.FIGURE_FORMATS`) at ``dpi`` dots per
+inch (default :data:`navctl.controller.output.DEFAULT_DPI`; in a PDF or SVG only the raster
+parts, if any, depend on it) and returns its path. PDF and SVG keep their text as text (fonts
+embedded as TrueType in a PDF, ``<text>`` in an SVG), and carry no creation date, so the same
+data give the same file.
+
+Every ± a figure shows says what it is: ± SE (the standard error of the mean over the runs
+that arrived, or a fit's standard error) or ± SD (the standard deviation over the runs).
 """
 
 from __future__ import annotations
@@ -19,10 +27,14 @@ import matplotlib.pyplot as plt
 from matplotlib.collections import LineCollection
 from matplotlib.patches import Circle
 
+from navctl.controller.output import DEFAULT_DPI, FIGURE_FORMATS
+
 Row = Mapping[str, Any]
 
 #: Figure-of-merit keys of a simulate row, with axis labels.
 FIGURES = {"T_s": "T (s)", "D_um": "D (µm)", "E_J_mm2": "E (J/mm²)", "S_um": "S (µm)"}
+#: The axis label of the distance from the start to the target (the paper's l).
+DISTANCE_LABEL = "distance l (µm)"
 
 
 def _stat(row: Row, key: str) -> tuple[float, float]:
@@ -50,20 +62,21 @@ def merit_curves(
     log_x: bool = False,
     title: str | None = None,
     arrived: bool = False,
+    dpi: float = DEFAULT_DPI,
 ) -> Path:
     """One panel per figure of merit (two columns), one line per series, against ``x_key``;
     with ``arrived`` a last panel gives the fraction of runs that arrived.
 
-    ``error`` is "sem" (error bars: the standard error of the mean over the arrived runs) or
-    "std" (a shaded band of one standard deviation); the axis label says which. ``marks``
-    draws dashed vertical lines, e.g. {"paper": [63, 76]}.
+    ``error`` is "sem" (error bars: ± SE, the standard error of the mean over the arrived
+    runs) or "std" (a shaded band: ± SD, one standard deviation); the axis label says which.
+    ``marks`` draws dashed vertical lines, e.g. {"paper": [63, 76]}.
     """
     keys = [*y_keys, "arrived_fraction"] if arrived else list(y_keys)
     cols = 1 if len(keys) == 1 else 2
     rows = -(-len(keys) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5.6 * cols, 3.4 * rows + 0.4),
                              squeeze=False)
-    spread = "± SE" if error == "sem" else "(band: ± std)"
+    spread = "± SE" if error == "sem" else "± SD (band)"
     for ax, key in zip(axes.flat, keys, strict=False):
         for label, rows_ in series.items():
             ordered = sorted(rows_, key=lambda r: r[x_key])
@@ -103,10 +116,11 @@ def merit_curves(
     fig.suptitle((title + "\n" if title else "") + f"N = {', '.join(map(str, n_runs))} runs "
                  "per point; figures over the runs that arrived", fontsize=10)
     fig.tight_layout(rect=(0, 0.06 + 0.02 * (len(labels) > 4), 1, 1))
-    return _save(fig, path)
+    return _save(fig, path, dpi)
 
 
-def fingerprint(rows: Sequence[Row], labels: Sequence[str], path: Path, title: str) -> Path:
+def fingerprint(rows: Sequence[Row], labels: Sequence[str], path: Path, title: str, *,
+                dpi: float = DEFAULT_DPI) -> Path:
     """Grouped bars of T, D, E, S, each divided by its mean over the strategies of the same
     distance (the paper's fingerprint figures): one panel per distance."""
     keys = list(FIGURES)
@@ -132,11 +146,13 @@ def fingerprint(rows: Sequence[Row], labels: Sequence[str], path: Path, title: s
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle(f"{title} (below 1 is better)", fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, dpi)
 
 
-def arrival(series: Mapping[str, Sequence[Row]], path: Path, *, title: str) -> Path:
-    """The fraction of runs that arrived against l, with binomial standard errors and N."""
+def arrival(series: Mapping[str, Sequence[Row]], path: Path, *, title: str,
+            dpi: float = DEFAULT_DPI) -> Path:
+    """The fraction of runs that arrived against the distance l, ± its binomial standard
+    error, and N."""
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for label, rows_ in series.items():
         ordered = sorted(rows_, key=lambda r: r["distance_um"])
@@ -147,13 +163,13 @@ def arrival(series: Mapping[str, Sequence[Row]], path: Path, *, title: str) -> P
         ax.errorbar(x, [100 * f for f in frac], yerr=se, fmt="-o", ms=3, capsize=2,
                     label=label)
     n_runs = sorted({r["runs"] for rows_ in series.values() for r in rows_})
-    ax.set_xlabel("distance to the target l (µm)")
+    ax.set_xlabel(DISTANCE_LABEL)
     ax.set_ylabel("arrived within the time limit (%, ± binomial SE)")
     ax.set_title(f"{title}\nN = {', '.join(map(str, n_runs))} runs per point", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, dpi)
 
 
 def _num(value: Any) -> float:
@@ -161,10 +177,22 @@ def _num(value: Any) -> float:
     return math.nan if value is None else float(value)
 
 
-def _save(fig: Any, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+def _save(fig: Any, path: Path, dpi: float) -> Path:
+    """Write ``fig`` in the format of ``path``'s suffix (see the module docstring); close it."""
+    fmt = path.suffix.lstrip(".").lower()
+    try:
+        if fmt not in FIGURE_FORMATS:
+            raise ValueError(f"{path}: a figure is written as "
+                             f"{', '.join('.' + f for f in FIGURE_FORMATS)}, not {path.suffix!r}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # text stays text (editable, searchable); no date: the same figure, the same file
+        with matplotlib.rc_context({"svg.fonttype": "none", "pdf.fonttype": 42,
+                                    "svg.hashsalt": "navctl"}):
+            fig.savefig(path, format=fmt, dpi=dpi,
+                        metadata={"png": None, "pdf": {"CreationDate": None},
+                                  "svg": {"Date": None}}[fmt])
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -173,6 +201,7 @@ def trajectory(
     t_s: Sequence[float] | None = None,
     start_um: Sequence[float] | None = None, target_um: Sequence[float] | None = None,
     target_diameter_um: float = 4.2, title: str | None = None, caption: str | None = None,
+    dpi: float = DEFAULT_DPI,
 ) -> Path:
     """The particle's path, coloured by time, with its start and end, and (when known) the
     direct path and the target circle to scale. Image axes: y grows downwards, as on the
@@ -209,12 +238,13 @@ def trajectory(
     ax.legend(fontsize=8, loc="best")
     ax.grid(alpha=0.3)
     fig.tight_layout(rect=(0, 0.05 if caption else 0, 1, 1))
-    return _save(fig, path)
+    return _save(fig, path, dpi)
 
 
 def decisions(t_s: Sequence[float], distance_um: Sequence[float], angle_deg: Sequence[float],
               light_on: Sequence[bool], path: Path, *, alpha0_deg: float | None,
-              window_s: float = 60.0, title: str | None = None) -> Path:
+              window_s: float = 60.0, title: str | None = None,
+              dpi: float = DEFAULT_DPI) -> Path:
     """What explains a run's decisions: the distance to the target, the angle between p and
     the direction to the target (with alpha0), and the duty cycle of the light over a sliding
     window. NaN where the particle was not seen."""
@@ -237,7 +267,7 @@ def decisions(t_s: Sequence[float], distance_um: Sequence[float], angle_deg: Seq
     if title:
         a.set_title(title, fontsize=10)
     fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, dpi)
 
 
 def _sliding_mean(t_s: Sequence[float], values: Sequence[float], window_s: float
@@ -254,7 +284,8 @@ def _sliding_mean(t_s: Sequence[float], values: Sequence[float], window_s: float
     return out
 
 
-def propulsion_fit(data: Mapping[str, Any], path: Path) -> Path:
+def propulsion_fit(data: Mapping[str, Any], path: Path, *,
+                   dpi: float = DEFAULT_DPI) -> Path:
     """Speed against intensity with the fitted v = k (I - I_th) (the paper's Fig. 1b): the
     fit drawn over the usable levels only, levels not used marked, the fit's values with their
     standard errors in the legend."""
@@ -262,7 +293,7 @@ def propulsion_fit(data: Mapping[str, Any], path: Path) -> Path:
     used = [lv for lv in levels if lv.get("usable", True)]
     unused = [lv for lv in levels if not lv.get("usable", True)]
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    for group, style, label in ((used, "o", "speed at a level (error bars: SE)"),
+    for group, style, label in ((used, "o", "speed at a level (error bars: ± SE)"),
                                 (unused, "x", "not used: particle lost or too few steps")):
         if group:
             ax.errorbar([_num(lv["intensity_w_mm2"]) for lv in group],
@@ -279,8 +310,9 @@ def propulsion_fit(data: Mapping[str, Any], path: Path) -> Path:
     xs = [_num(lv["intensity_w_mm2"]) for lv in used] or [threshold]
     grid = sorted({min(xs), threshold, max(xs)} if min(xs) < threshold else {threshold, max(xs)})
     ax.plot(grid, [max(g - threshold, 0.0) * slope for g in grid], "-", color="0.2",
-            label=f"fit: k = {slope:.3f} ± {data.get('slope_se_um_s_per_w_mm2', math.nan):.3f} "
-            f"µm/s per W/mm²,\nI_th = {threshold:.3f} ± "
+            label=f"fit (± SE): k = {slope:.3f} ± "
+            f"{data.get('slope_se_um_s_per_w_mm2', math.nan):.3f} µm/s per W/mm²,\n"
+            f"I_th = {threshold:.3f} ± "
             f"{data.get('threshold_se_w_mm2', math.nan):.3f} W/mm²")
     ax.axhline(0.0, color="0.6", lw=0.8)
     ax.set_xlabel("intensity I (W/mm²)")
@@ -297,22 +329,22 @@ def propulsion_fit(data: Mapping[str, Any], path: Path) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, dpi)
 
 
 def _finite(value: Any) -> bool:
     return isinstance(value, int | float) and math.isfinite(value)
 
 
-def orientation_figures(data: Mapping[str, Any], speed_path: Path,
-                        angle_path: Path) -> list[Path]:
+def orientation_figures(data: Mapping[str, Any], speed_path: Path, angle_path: Path, *,
+                        dpi: float = DEFAULT_DPI) -> list[Path]:
     """Speed along p against |p| (Fig. 2d) and the angle between p and the motion (Fig. 2c)."""
     sv = data["speed_vs_p"]
     rests = data.get("rests_on") or {}
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     ax.errorbar(sv["p"], [_num(v) for v in sv["speed_um_s"]],
                 yerr=[_num(v) for v in sv["se_um_s"]], fmt="o", ms=4, capsize=2,
-                label="mean speed in a |p| bin (error bars: SE)")
+                label="mean speed in a |p| bin (error bars: ± SE)")
     for x, y, n in zip(sv["p"], sv["speed_um_s"], sv.get("n") or [], strict=False):
         ax.annotate(f"n={n}", (x, _num(y)), textcoords="offset points", xytext=(4, 4),
                     fontsize=7, color="0.4")
@@ -328,7 +360,7 @@ def orientation_figures(data: Mapping[str, Any], speed_path: Path,
     ax.set_ylabel("speed along p (µm/s)")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    first = _save(fig, speed_path)
+    first = _save(fig, speed_path, dpi)
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     bins = list(range(-180, 181, 15))
     for kind, values in data["angles_deg"].items():
@@ -342,4 +374,4 @@ def orientation_figures(data: Mapping[str, Any], speed_path: Path,
     if any(counts.values()):
         ax.legend(fontsize=8)
     fig.tight_layout()
-    return [first, _save(fig, angle_path)]
+    return [first, _save(fig, angle_path, dpi)]

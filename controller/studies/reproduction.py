@@ -1,11 +1,15 @@
 """The reproduction report: the paper's simulation claims beside navctl's numbers.
 
-    python -m navctl.controller.studies.reproduction --out docs [--runs 600] [--seed 1]
+    python -m navctl.controller.studies.reproduction --out DIR [--runs 600] [--seed 1]
+        [--format png|pdf|svg] [--dpi N]
 
-Runs six ensemble studies with the paper's parameters, writes ``docs/reproduction.md`` (claims,
-numbers, verdicts), the figures under ``docs/figures/`` and every row under
-``docs/reproduction.json`` (the same rows ``navctl simulate --json`` prints). Verdicts follow
-the explicit rules printed beside them; nothing is tuned to the paper.
+Runs six ensemble studies with the paper's parameters, writes ``DIR/reproduction.md`` (claims,
+numbers, verdicts, and the command that made it), the figures under ``DIR/figures/`` (PNG at
+150 dots per inch unless ``--format``/``--dpi`` say otherwise) and every row under
+``DIR/reproduction.json`` (the same rows ``navctl simulate --json`` prints). ``--out docs``
+rewrites the shipped report. Verdicts follow the explicit rules printed beside them; nothing is
+tuned to the paper. Every ± says what it is: SD (standard deviation over the runs that arrived)
+or SE (standard error).
 """
 
 from __future__ import annotations
@@ -13,16 +17,26 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
+import shlex
 import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
 from navctl.controller.offline import plots
+from navctl.controller.output import (
+    DEFAULT_DPI,
+    DPI_RANGE,
+    EXIT_USAGE,
+    FIGURE_FORMATS,
+    figure_dpi,
+    figure_format,
+)
 from navctl.controller.progress import Progress
 from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
 from navctl.sim_camera.physics import DiffusionParams
@@ -36,6 +50,23 @@ DT_SWEEP = [0.1, 0.25, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 40.0]
 D_VS_L_DISTANCES = [10, 20, 30, 50, 75, 100, 150]
 D_OPTIMAL_CANDIDATES = [20, 27, 35, 45]
 EPSILONS = [1, 2, 5, 10, 20, 50, 100, 150, 200, 500, 1000]
+
+
+@dataclass(frozen=True)
+class Figures:
+    """Where the report's figures go (``out/figures``), in which format and resolution."""
+
+    out: Path
+    fmt: str = "png"
+    dpi: int = DEFAULT_DPI
+
+    def path(self, name: str) -> Path:
+        """The file of the figure ``name`` (no suffix)."""
+        return self.out / "figures" / f"{name}.{self.fmt}"
+
+    def link(self, name: str) -> str:
+        """The figure's path as the report links it (relative to the report)."""
+        return f"figures/{name}.{self.fmt}"
 
 
 @dataclass(frozen=True)
@@ -131,7 +162,7 @@ def run_all(runs: int, seed: int, log: Callable[[str], None]) -> dict[str, list[
 
 # -- the six sections --------------------------------------------------------------------------
 
-def section_alpha0(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Claim], str]:
+def section_alpha0(rows: dict[str, list[Row]], figures: Figures) -> tuple[list[Claim], str]:
     claims = []
     text = []
     for l_um, paper_t, paper_d in ((30, 63, 32), (100, 76, 35)):
@@ -147,16 +178,17 @@ def section_alpha0(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Clai
             ))
     sweeps = {f"l = {d} µm": rows[f"alpha0_{d}"] for d in (30, 100)}
     for key, name, paper_optima in (("T_s", "T", [63, 76]), ("D_um", "D", [32, 35])):
-        plots.merit_curves(sweeps, "alpha0_deg", [key], figures / f"alpha0_{name}.png",
-                           x_label="alpha0 (°)",
+        plots.merit_curves(sweeps, "alpha0_deg", [key], figures.path(f"alpha0_{name}"),
+                           x_label="alpha0 (°)", dpi=figures.dpi,
                            marks={"paper: optima at 30, 100 µm": paper_optima},
-                           title=f"OnOff: {name} versus alpha0 (error bars: SE)")
-        text.append(f"![OnOff {name} versus alpha0](figures/alpha0_{name}.png)")
+                           title=f"OnOff: {name} versus alpha0 (error bars: ± SE)")
+        text.append(f"![OnOff {name} versus alpha0]({figures.link(f'alpha0_{name}')})")
     return claims, "\n".join(text)
 
 
 def _table(rows: Sequence[Row], labels: Sequence[str]) -> str:
-    lines = ["| strategy | T (s) | D (µm) | E (J/mm²) | S (µm) |", "|---|---|---|---|---|"]
+    lines = ["| strategy | T (s), mean ± SD | D (µm), mean ± SD | E (J/mm²), mean ± SD | "
+             "S (µm), mean ± SD |", "|---|---|---|---|---|"]
     for label, row in zip(labels, rows, strict=True):
         cells = [f"{_mean(row, k):.{d}f} ± {row[k]['std']:.{d}f}"
                  for k, d in (("T_s", 0), ("D_um", 2), ("E_J_mm2", 0), ("S_um", 0))]
@@ -178,7 +210,7 @@ def _normalised(rows: Sequence[Row]) -> dict[str, list[float]]:
     return out
 
 
-def section_tables(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Claim], str]:
+def section_tables(rows: dict[str, list[Row]], figures: Figures) -> tuple[list[Claim], str]:
     s30, s100, extra = rows["alpha0_30"], rows["alpha0_100"], rows["table_extra"]
     t30 = [_find(s30, alpha0_deg=13), _find(s30, alpha0_deg=32), _find(s30, alpha0_deg=63),
            _find(extra, strategy="linscl", distance_um=30),
@@ -222,13 +254,14 @@ def section_tables(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Clai
               and all(n30[k][4] > 1 for k in ("T_s", "E_J_mm2", "S_um")),
               "D smallest of the five; T, E, S above 1"),
         Claim("l = 100 µm: D is significantly smaller for MinDev, with a small spread",
-              f"D = {_mean(t100[2], 'D_um'):.2f} ± {t100[2]['D_um']['std']:.2f} (MinDev) vs "
+              f"D (mean ± SD) = {_mean(t100[2], 'D_um'):.2f} ± {t100[2]['D_um']['std']:.2f} "
+              "(MinDev) vs "
               f"{_mean(t100[1], 'D_um'):.2f} ± {t100[1]['D_um']['std']:.2f} (OnOff 35°), "
               f"{_mean(t100[0], 'D_um'):.2f} ± {t100[0]['D_um']['std']:.2f} (OnOff 76°)",
               _mean(t100[2], "D_um") + 4 * _sem(t100[2], "D_um")
               < _mean(t100[1], "D_um") - 4 * _sem(t100[1], "D_um")
               and t100[2]["D_um"]["std"] < min(t100[0]["D_um"]["std"], t100[1]["D_um"]["std"]),
-              "MinDev's D 4 SE below OnOff 35°'s, and the smallest std"),
+              "MinDev's D 4 SE below OnOff 35°'s, and the smallest SD"),
         Claim("l = 100 µm: OnOff 76° is very good in T and S but bad in D",
               "OnOff 76°: " + ", ".join(f"{k[0]} {n100[k][0]:.2f}" for k in plots.FIGURES),
               n100["T_s"][0] < 1 and n100["S_um"][0] < 1
@@ -243,20 +276,22 @@ def section_tables(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Clai
               and all(n100[k][2] > 1 for k in ("T_s", "E_J_mm2", "S_um")),
               "D smallest; T, E, S above 1"),
     ]
-    plots.fingerprint(t30, labels30, figures / "fingerprint_30um.png",
-                      "Figures of merit / their mean over the strategies")
-    plots.fingerprint(t100, labels100, figures / "fingerprint_100um.png",
-                      "Figures of merit / their mean over the strategies")
+    plots.fingerprint(t30, labels30, figures.path("fingerprint_30um"),
+                      "Figures of merit / their mean over the strategies", dpi=figures.dpi)
+    plots.fingerprint(t100, labels100, figures.path("fingerprint_100um"),
+                      "Figures of merit / their mean over the strategies", dpi=figures.dpi)
+    runs = t30[0]["runs"]
     text = "\n".join([
-        "**l = 30 µm** (mean ± std over 600 runs)", "", _table(t30, labels30), "",
-        "![fingerprint, l = 30 µm](figures/fingerprint_30um.png)", "",
-        "**l = 100 µm**", "", _table(t100, labels100), "",
-        "![fingerprint, l = 100 µm](figures/fingerprint_100um.png)",
+        f"**l = 30 µm** (mean ± SD, the standard deviation over the runs that arrived; {runs} "
+        "runs per strategy)", "", _table(t30, labels30), "",
+        f"![fingerprint, l = 30 µm]({figures.link('fingerprint_30um')})", "",
+        "**l = 100 µm** (mean ± SD, as above)", "", _table(t100, labels100), "",
+        f"![fingerprint, l = 100 µm]({figures.link('fingerprint_100um')})",
     ])
     return claims, text
 
 
-def section_arrival(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Claim], str]:
+def section_arrival(rows: dict[str, list[Row]], figures: Figures) -> tuple[list[Claim], str]:
     arrival = rows["arrival"]
 
     def frac(name: str, d: float) -> tuple[float, float]:
@@ -270,7 +305,7 @@ def section_arrival(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Cla
                                   ("always-on", 100, "about 10 %", 0.10)):
         f, se = frac(name, d)
         claims.append(Claim(f"{name} at l = {d} µm arrives within 6 h in {paper}",
-                            f"{100 * f:.1f} % ± {100 * se:.1f} %", abs(f - value) <= 0.05,
+                            f"{100 * f:.1f} % ± {100 * se:.1f} % (± SE)", abs(f - value) <= 0.05,
                             "within 5 percentage points"))
     f, _ = frac("off", 100)
     runs = _find(arrival, strategy="off", distance_um=100)["runs"]
@@ -283,11 +318,12 @@ def section_arrival(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Cla
                         min(onoff) == 1.0, "100 % at every l"))
     series = {name: [_find(arrival, strategy=name, distance_um=d) for d in ARRIVAL_DISTANCES]
               for name in ("off", "always-on", "onoff")}
-    plots.arrival(series, figures / "arrival_vs_l.png", title="Arrival within 6 h versus l")
-    return claims, "![arrival probability versus l](figures/arrival_vs_l.png)"
+    plots.arrival(series, figures.path("arrival_vs_l"),
+                  title="Arrival within 6 h versus the distance l", dpi=figures.dpi)
+    return claims, f"![arrival probability versus l]({figures.link('arrival_vs_l')})"
 
 
-def section_dt(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Claim], str]:
+def section_dt(rows: dict[str, list[Row]], figures: Figures) -> tuple[list[Claim], str]:
     dt_rows = rows["dt"]
     base = _find(dt_rows, dt_s=0.1)
     flat = [r for r in dt_rows if r["dt_s"] <= 3.0]
@@ -304,13 +340,13 @@ def section_dt(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Claim], 
               _mean(big, "T_s") > 1.5 * _mean(base, "T_s"), "more than 1.5 x"),
     ]
     plots.merit_curves({"OnOff 63°, l = 30 µm": dt_rows}, "dt_s", ["T_s"],
-                       figures / "T_vs_dt.png", x_label="dt (s)", log_x=True,
+                       figures.path("T_vs_dt"), x_label="dt (s)", log_x=True, dpi=figures.dpi,
                        marks={"dt = 0.5 s": [0.5], "1/D_R = 120 s": [120.0]},
                        title="OnOff 63°: T versus the sampling period")
-    return claims, "![T versus dt](figures/T_vs_dt.png)"
+    return claims, f"![T versus dt]({figures.link('T_vs_dt')})"
 
 
-def section_d_vs_l(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Claim], str]:
+def section_d_vs_l(rows: dict[str, list[Row]], figures: Figures) -> tuple[list[Claim], str]:
     d_rows = rows["d_vs_l"]
     mindev = [_find(d_rows, strategy="mindev", distance_um=d) for d in D_VS_L_DISTANCES]
     best_onoff = [min((_find(d_rows, strategy="onoff", distance_um=d, alpha0_deg=a)
@@ -334,13 +370,14 @@ def section_d_vs_l(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Clai
     chosen = ", ".join(f"{d}: {r['alpha0_deg']:g}°"
                        for d, r in zip(D_VS_L_DISTANCES, best_onoff, strict=True))
     plots.merit_curves({"MinDev": mindev, "OnOff, D-optimal alpha0": best_onoff},
-                       "distance_um", ["D_um"], figures / "D_vs_l.png", x_label="l (µm)",
-                       error="std", title="D versus l (band: std)")
+                       "distance_um", ["D_um"], figures.path("D_vs_l"),
+                       x_label=plots.DISTANCE_LABEL, error="std", dpi=figures.dpi,
+                       title="D versus the distance l (band: mean ± SD)")
     return claims, (f"D-optimal OnOff alpha0 per l (from {D_OPTIMAL_CANDIDATES}°): {chosen}.\n\n"
-                    "![D versus l](figures/D_vs_l.png)")
+                    f"![D versus l]({figures.link('D_vs_l')})")
 
 
-def section_epsilon(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Claim], str]:
+def section_epsilon(rows: dict[str, list[Row]], figures: Figures) -> tuple[list[Claim], str]:
     eps_rows = rows["epsilon"]
     t = {r["epsilon"]: _mean(r, "T_s") for r in eps_rows}
     best = min(t.values())
@@ -356,12 +393,14 @@ def section_epsilon(rows: dict[str, list[Row]], figures: Path) -> tuple[list[Cla
               spread <= 3.0, "every eps >= 150 within 3 SE of T(150)"),
     ]
     plots.merit_curves({"OnOff 63°, l = 30 µm": eps_rows}, "epsilon", ["T_s"],
-                       figures / "T_vs_epsilon.png", x_label="epsilon", log_x=True,
+                       figures.path("T_vs_epsilon"), x_label="epsilon", log_x=True,
+                       dpi=figures.dpi,
                        marks={"eps = 150": [150]}, title="OnOff 63°: T versus epsilon")
-    return claims, "![T versus epsilon](figures/T_vs_epsilon.png)"
+    return claims, f"![T versus epsilon]({figures.link('T_vs_epsilon')})"
 
 
-SECTIONS: list[tuple[str, Callable[[dict[str, list[Row]], Path], tuple[list[Claim], str]]]] = [
+SECTIONS: list[tuple[str, Callable[[dict[str, list[Row]], Figures],
+                                    tuple[list[Claim], str]]]] = [
     ("1. OnOff: T and D versus alpha0", section_alpha0),
     ("2. Strategy tables and normalised fingerprints", section_tables),
     ("3. Arrival probability within six hours, without and with control", section_arrival),
@@ -371,9 +410,11 @@ SECTIONS: list[tuple[str, Callable[[dict[str, list[Row]], Path], tuple[list[Clai
 ]
 
 
-def write_report(rows: dict[str, list[Row]], out: Path, runs: int, seed: int,
-                 elapsed_s: float, notes: str) -> tuple[int, int]:
-    figures = out / "figures"
+def write_report(rows: dict[str, list[Row]], figures: Figures, runs: int, seed: int,
+                 elapsed_s: float, notes: str, command: str) -> tuple[int, int]:
+    """Write ``reproduction.md`` (its "Generated by" line quotes ``command``), the figures and
+    ``reproduction.json`` into ``figures.out``; returns (claims that agree, claims)."""
+    out = figures.out
     body, agree, total = [], 0, 0
     for title, section in SECTIONS:
         claims, text = section(rows, figures)
@@ -387,12 +428,12 @@ def write_report(rows: dict[str, list[Row]], out: Path, runs: int, seed: int,
     header = [
         "# Reproduction of the paper's simulation results",
         "",
-        "Generated by `python -m navctl.controller.studies.reproduction --out docs "
-        f"--runs {runs} --seed {seed}` in {elapsed_s:.0f} s; do not edit by hand. Parameters: "
+        f"Generated by `{command}` in {elapsed_s:.0f} s; do not edit by hand. Parameters: "
         "D_T = 0.027 µm²/s, D_R = 1/120 s⁻¹, v_max = 0.2 µm/s, dt = 0.5 s, sigma_T = 4.2 µm, "
         f"6 h limit, {runs} runs per condition, p pointing at the target at the start, "
         "E from the default calibration (I_th = 0.28 W/mm², 0.5 µm/s per W/mm²). "
-        "Statistics are over the runs that arrived. SE = standard error of the mean.",
+        "Statistics are over the runs that arrived: ± SD is their standard deviation, ± SE "
+        "the standard error of the mean (of a fraction of runs: the binomial standard error).",
         "",
         f"**{agree} of {total} claims agree.** Where a claim does not, see the notes at the end.",
         "",
@@ -433,13 +474,38 @@ NOTES = """\
 """
 
 
+PROG = "python -m navctl.controller.studies.reproduction"
+
+
+class _Parser(argparse.ArgumentParser):
+    """Bad usage is one line on stderr (``PROG: --dpi '0': must be ...``) and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        flag = re.match(r"argument (-[\w-]+)(?:/-[\w-]+)*: ('.*)", message)
+        line = f"{flag.group(1)} {flag.group(2)}" if flag is not None else message
+        print(f"{self.prog}: error: {line}", file=sys.stderr)
+        raise SystemExit(EXIT_USAGE)
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """The command that makes this report again: every argument explicit, --out as given."""
+    return shlex.join([*PROG.split(), "--out", str(args.out), "--runs", str(args.runs),
+                       "--seed", str(args.seed), "--format", args.format,
+                       "--dpi", str(args.dpi)])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m navctl.controller.studies.reproduction",
-                                     description=__doc__.split("\n\n")[0].replace("\n", " "))
+    parser = _Parser(prog=PROG, description=__doc__.split("\n\n")[0].replace("\n", " "))
     parser.add_argument("--out", type=Path, required=True,
                         help="the folder to write the report into (docs: the shipped one)")
     parser.add_argument("--runs", type=int, default=600)
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--format", type=figure_format, default=FIGURE_FORMATS[0],
+                        metavar="|".join(FIGURE_FORMATS),
+                        help="the figures' file format (default png)")
+    parser.add_argument("--dpi", type=figure_dpi, default=DEFAULT_DPI, metavar="N",
+                        help=f"the figures' dots per inch, {DPI_RANGE[0]} to {DPI_RANGE[1]} "
+                        f"(default {DEFAULT_DPI}; in a PDF or SVG only the raster parts)")
     args = parser.parse_args(argv)
     start = time.perf_counter()
 
@@ -448,7 +514,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     rows = run_all(args.runs, args.seed, log)
     elapsed = time.perf_counter() - start
-    agree, total = write_report(rows, args.out, args.runs, args.seed, elapsed, NOTES)
+    agree, total = write_report(rows, Figures(args.out, args.format, args.dpi), args.runs,
+                                args.seed, elapsed, NOTES, command_line(args))
     log(f"wrote {args.out / 'reproduction.md'}: {agree} of {total} claims agree "
         f"({time.perf_counter() - start:.0f} s in all)")
     return 0
