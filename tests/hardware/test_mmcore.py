@@ -1,6 +1,6 @@
 """Micro-Manager cameras through pymmcore-plus's UniMMCore: navctl's simulated rig as a Python
-device adapter (the shipped configuration), and the camera faults, through the real MMCore
-acquisition path, in real time."""
+device adapter (the shipped configuration, in navctl and in pymmcore-plus's own MDA), and the
+camera faults, through the real MMCore acquisition path, in real time."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from navctl.controller.commands.cli import main
+from navctl.hardware.mmcore import _release
 
 SHIPPED = Path(__file__).resolve().parents[2] / "sim_camera" / "navctl-sim.cfg"
 FAST = ("[sim]\nwidth_px = 320\nheight_px = 256\nstart_px = [100.0, 128.0]\n"
@@ -34,7 +35,41 @@ def test_a_run_through_micromanager_reaches_a_near_target(capsys, tmp_path):
     assert code == 0 and summary["outcome"] == "reached", summary["reason"]
     assert summary["safe_off"]["confirmed"]
     header = json.loads(next((tmp_path / "rec").glob("*/run.json")).read_text())
-    assert header["pixel_size_from"] == "camera.pixel_size_um"  # the shipped one sets none
+    assert header["pixel_size_from"] == "the Micro-Manager configuration"
+    assert header["pixel_size_um"] == pytest.approx(0.305)  # the shipped one, the sim's
+
+
+@pytest.mark.parametrize("hardware_sequencing", [True, False])
+def test_an_mda_of_pymmcore_plus_acquires_from_the_shipped_configuration(hardware_sequencing):
+    """What a Micro-Manager user tries first: the shipped file, as shipped, in UniMMCore, and
+    pymmcore-plus's MDA: three frames with the configured pixel size. Without hardware
+    sequencing every frame is a snap, after which the MDA closes the shutter when AutoShutter
+    is on: the path that failed with 'No device with label ""' before AutoShutter was off."""
+    import useq
+    from pymmcore_plus.experimental.unicore import UniMMCore
+
+    core = UniMMCore()
+    try:
+        core.loadSystemConfiguration(str(SHIPPED))
+        assert core.getCameraDevice() == "SimCam"
+        assert core.getPixelSizeUm() == pytest.approx(0.305)
+        core.mda.engine.use_hardware_sequencing = hardware_sequencing
+        frames: list[tuple[tuple[int, ...], float]] = []
+        core.mda.events.frameReady.connect(
+            lambda image, event, meta: frames.append((image.shape, meta["pixel_size_um"])))
+        core.mda.run(useq.MDASequence(time_plan={"interval": 0, "loops": 3}))
+        assert len(frames) == 3
+        for shape, pixel_size_um in frames:
+            assert shape == (core.getImageHeight(), core.getImageWidth())
+            assert pixel_size_um == pytest.approx(0.305)
+        assert core.getPixelSizeUm() == pytest.approx(0.305)
+    finally:
+        _release(core)
+
+
+def test_the_shipped_configuration_says_that_loading_it_runs_code():
+    header = [line for line in SHIPPED.read_text().splitlines() if line.startswith("# ")]
+    assert any("LOADING THIS FILE RUNS CODE" in line for line in header)
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
@@ -73,29 +108,14 @@ def test_without_the_extra_mmcore_is_one_line_saying_how_to_install(tmp_path):
 
 @pytest.mark.parametrize("explicit", [False, True])
 def test_the_configurations_pixel_size_is_used_unless_set_in_navctls(capsys, tmp_path,
-                                                                    monkeypatch, explicit):
-    """A configuration with a pixel size (defined here through the API: a Python camera's
-    preset cannot be declared in a file that UniMMCore matches) gives the run its pixel size,
-    unless camera.pixel_size_um is set; run.json records which."""
-    from navctl.hardware import mmcore
-
-    made = mmcore.unimmcore
-
-    def with_a_pixel_size():
-        core = made()
-        load = core.loadSystemConfiguration
-
-        def load_and_define(path: str) -> None:
-            load(path)
-            core.definePixelSizeConfig("Res0")
-            core.setPixelSizeUm("Res0", 0.25)
-
-        core.loadSystemConfiguration = load_and_define
-        return core
-
-    monkeypatch.setattr(mmcore, "unimmcore", with_a_pixel_size)
+                                                                    explicit):
+    """A configuration with a pixel size (the shipped one with another size in its file) gives
+    the run its pixel size, unless camera.pixel_size_um is set; run.json records which."""
+    cfg = tmp_path / "sim-0.25.cfg"
+    cfg.write_text(SHIPPED.read_text().replace("PixelSize_um,Res1x,0.305",
+                                               "PixelSize_um,Res1x,0.25"))
     (tmp_path / "rig.toml").write_text(FAST + ("pixel_size_um = 0.305\n" if explicit else ""))
-    code, _, _ = run_json(capsys, "--strategy", "onoff", "--camera", f"mmcore:{SHIPPED}",
+    code, _, _ = run_json(capsys, "--strategy", "onoff", "--camera", f"mmcore:{cfg}",
                           "--config", "rig.toml", "--distance", "6", "--period", "0.2",
                           "--max-duration", "2", "--record", "rec", "--json")
     header = json.loads(next((tmp_path / "rec").glob("*/run.json")).read_text())
