@@ -5,8 +5,9 @@
 It renders the simulated particle at every frame of a sequence acquisition, one frame per
 exposure. Inside ``navctl run --camera mmcore:...`` the particle is the run's simulated rig
 (:func:`attach`), driven by the light of the simulated laser and AOD, as SimCamera's is;
-loaded anywhere else (Micro-Manager, napari-micromanager) it renders a particle of its own,
-diffusing freely, with no light on it.
+loaded anywhere else (pymmcore-plus's MDA, napari-micromanager on a UniMMCore) it renders a
+particle of its own, diffusing freely, with no light on it, at the rig's default pixel size
+(0.305 µm, the one the shipped configuration declares).
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ class SimMMCamera(CameraDevice):
         self._exposure_ms = 100.0
 
     def get_binning(self) -> int:
-        return 1  # a property that the configuration's pixel size preset can match
+        return 1  # UniMMCore scales the configuration's pixel size (0.305 µm) by it
 
     def get_exposure(self) -> float:
         return self._exposure_ms
