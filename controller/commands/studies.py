@@ -92,6 +92,8 @@ def format_table(results: list[ConditionResult]) -> str:
 
 
 def optimize(args: argparse.Namespace) -> int:
+    if getattr(args, "method", "cem") == "dp":
+        return _optimize_dp(args)
     config = resolve_study(args)
     out = Path(args.out)
     if out.is_dir() or not out.parent.is_dir():
@@ -196,3 +198,48 @@ def _summary(row: dict[str, Any]) -> str:
         f"E {cell(row['E_J_mm2'], 1)} J/mm², arrived {100 * row['arrived_fraction']:.1f} %",
         f"  use it: navctl --strategy policy:{row['policy']}",
     ])
+
+
+def _optimize_dp(args: argparse.Namespace) -> int:
+    """``--method dp``: :mod:`navctl.controller.studies.dp.solve`, then the same output."""
+    from navctl.controller.studies.dp import solve as dp
+
+    config = resolve_study(args)
+    out = Path(args.out)
+    if out.is_dir() or not out.parent.is_dir():
+        raise UsageError(f"--out {args.out!r}: must be a file in an existing folder")
+    name = args.name or out.stem
+    try:
+        objective = Objective(tuple(args.distance), args.weight_d, args.weight_e)
+        settings = EnsembleSettings.from_config(config, args.runs)
+        dp.check_supported(objective, settings)
+        with where(args) as run:
+            result = dp.run(objective, settings, config.seed, name, _description(objective),
+                            executor=run,
+                            log=lambda line: print(line, file=sys.stderr, flush=True))
+    except ValueError as exc:
+        raise UsageError(f"navctl optimize: {exc}") from None
+    write_policy(out, result.table)
+    levels = [level.row() for level in result.levels]
+    row = {"objective": result.fresh_objective, **result.figures(), "policy": str(out),
+           "evaluations": 1, "elapsed_s": result.elapsed_s, "method": "dp",
+           "bellman_value_s": result.bellman_value_s,
+           "refinement_error_s": result.refinement_error_s,
+           "objective_se": result.fresh_objective_se, "grid": levels[-1]["grid"],
+           "converged": result.converged, "levels": levels, "seed": config.seed,
+           "per_distance": [r.summary() for r in result.fresh]}
+    if args.json:
+        print_json(row)
+    else:
+        print("\n".join([
+            f"optimize: wrote {out} (dp on {row['grid']}, {row['elapsed_s']:.0f} s)",
+            f"  Bellman value at the start: {row['bellman_value_s']:.1f} s (grid refinement "
+            f"changed it by {row['refinement_error_s'] or 0:.1f} s; converged: "
+            f"{'yes' if row['converged'] else 'NO'})",
+            f"  the table measured on a fresh seed, {settings.runs} runs per distance: "
+            f"{row['objective']:.1f} ± {row['objective_se']:.1f} (SE); T "
+            f"{_cell(row['T_s'], 0)} s, D {_cell(row['D_um'], 2)} µm, arrived "
+            f"{100 * row['arrived_fraction']:.1f} %",
+            f"  use it: navctl --strategy policy:{out}"]))
+    return EXIT_OK
+

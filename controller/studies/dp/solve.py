@@ -1,0 +1,166 @@
+"""``navctl optimize --method dp``: the Bellman-optimal table, its convergence and its check.
+
+The polar solver (:mod:`navctl.controller.studies.dp.polar`) is solved on a sequence of grids,
+each finer than the one before (:data:`LEVELS`); the table of the finest is the result, and the
+change of the start value from the level before it is the grid-refinement error that is
+reported beside it. The optimal policy of T (and of T + W_e E) is a function of the state
+alone, whatever the start, so one solution with r_max beyond the farthest distance serves every
+``--distance``. The table is then measured by the ensemble on a fresh seed, like a ``cem``
+result: the Bellman value at the start and that measurement must agree within their standard
+error and the refinement error (they are the same model, one as a lattice chain, one sampled).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from navctl.controller.studies.dp.polar import PolarGrid, PolarProblem, PolarSolution, table
+from navctl.controller.studies.ensemble import (
+    Condition,
+    ConditionResult,
+    EnsembleSettings,
+    Executor,
+    mean_std,
+    run_here,
+    simulate,
+)
+from navctl.controller.studies.optimize import Objective, derived_seed
+from navctl.strategies.policy import PolicyTable
+
+#: The grids of a dp solve, coarse to fine (the last gives the table).
+LEVELS = (PolarGrid(0.25, 7.5, 7.5), PolarGrid(0.2, 6.0, 6.0))
+#: The finest grid, for the report's limit (T*).
+FINE = PolarGrid(0.15, 4.5, 4.5)
+#: Convergence tolerance of the value iteration at the start (s).
+TOL_S = 0.05
+
+
+@dataclass
+class Level:
+    grid: PolarGrid
+    shape: tuple[int, int, int]
+    start_values_s: list[float]  # one per distance
+    sweeps: int
+    error_bound_s: float
+    converged: bool
+    build_s: float
+    solve_s: float
+
+    def row(self) -> dict[str, Any]:
+        return {"grid": self.grid.label(), "nodes": list(self.shape),
+                "bellman_value_s": float(np.mean(self.start_values_s)),
+                "per_distance_s": self.start_values_s, "sweeps": self.sweeps,
+                "error_bound_s": self.error_bound_s, "converged": self.converged,
+                "build_s": self.build_s, "solve_s": self.solve_s}
+
+
+@dataclass
+class DpResult:
+    table: PolicyTable
+    levels: list[Level]
+    fresh: list[ConditionResult]
+    fresh_objective: float
+    fresh_objective_se: float
+    elapsed_s: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def bellman_value_s(self) -> float:
+        return float(np.mean(self.levels[-1].start_values_s))
+
+    @property
+    def refinement_error_s(self) -> float | None:
+        if len(self.levels) < 2:
+            return None
+        return abs(self.bellman_value_s - float(np.mean(self.levels[-2].start_values_s)))
+
+    @property
+    def converged(self) -> bool:
+        return all(level.converged for level in self.levels)
+
+    def figures(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        arrived = np.concatenate([r.arrived for r in self.fresh])
+        for key, name in (("T_s", "time_s"), ("D_um", "deviation_um"),
+                          ("E_J_mm2", "energy_j_mm2"), ("S_um", "path_um")):
+            values = np.concatenate([getattr(r.merit, name)[r.arrived] for r in self.fresh])
+            out[key] = mean_std(values)
+        out["arrived_fraction"] = float(np.mean(arrived))
+        return out
+
+
+def check_supported(objective: Objective, settings: EnsembleSettings) -> None:
+    """ValueError (one line) for what the dp method does not solve."""
+    if objective.weight_d > 0:
+        raise ValueError(f"--method dp solves T and W_e E only: --weight-d "
+                         f"{objective.weight_d:g} needs the lateral state (not built); use "
+                         "--method cem")
+
+
+def start_values(problem: PolarProblem, solution: PolarSolution,
+                 distances_um: Sequence[float]) -> list[float]:
+    """The Bellman value at the start of each distance (the table's action there)."""
+    return [problem.start_value(solution.values_s, problem.start_action(solution.action, d), d)
+            for d in distances_um]
+
+
+def solve_levels(objective: Objective, settings: EnsembleSettings,
+                 grids: Sequence[PolarGrid] = LEVELS,
+                 log: Callable[[str], None] | None = None
+                 ) -> tuple[list[Level], PolarProblem, PolarSolution]:
+    """Solve on every grid; the finest problem and solution are returned with the levels."""
+    check_supported(objective, settings)
+    farthest = max(objective.distances_um)
+    levels: list[Level] = []
+    problem: PolarProblem | None = None
+    solution: PolarSolution | None = None
+    for grid in grids:
+        problem = PolarProblem(farthest, grid, settings, weight_e=objective.weight_e)
+        solution = problem.solve(tol_s=TOL_S)
+        values = start_values(problem, solution, objective.distances_um)
+        levels.append(Level(grid, problem.shape, values, solution.sweeps,
+                            solution.error_bound_s, solution.converged, problem.build_s,
+                            solution.solve_s))
+        if log is not None:
+            log(f"optimize: dp on {grid.label()} ({math.prod(problem.shape)} nodes): Bellman "
+                f"value {np.mean(values):.2f} s after {solution.sweeps} sweeps "
+                f"({problem.build_s + solution.solve_s:.0f} s)")
+    assert problem is not None and solution is not None
+    return levels, problem, solution
+
+
+def provenance(levels: Sequence[Level], objective: Objective,
+               settings: EnsembleSettings) -> dict[str, Any]:
+    from navctl.controller.live.recording import versions
+
+    return {"method": "dp (value iteration on distance, alpha, tilt)",
+            "physics": settings.physics(), "distances_um": list(objective.distances_um),
+            "weights": {"d_s_per_um": objective.weight_d, "e_s_per_j_mm2": objective.weight_e},
+            "levels": [level.row() for level in levels], "navctl": versions()["navctl"]}
+
+
+def run(objective: Objective, settings: EnsembleSettings, seed: int, name: str,
+        description: str, executor: Executor = run_here,
+        grids: Sequence[PolarGrid] = LEVELS,
+        log: Callable[[str], None] | None = None) -> DpResult:
+    """Solve, write the table in memory and measure it on the fresh seed (``settings.runs``
+    runs per distance)."""
+    began = time.monotonic()
+    levels, _, solution = solve_levels(objective, settings, grids, log)
+    result_table = table(solution, name, description, provenance(levels, objective, settings))
+    conditions = [Condition(f"policy:{name}", 63.0, d, policy=result_table)
+                  for d in objective.distances_um]
+    fresh = simulate(conditions, settings, derived_seed(seed, 2), executor=executor)
+    per_run = [r.every_run.time_s + objective.weight_e * r.every_run.energy_j_mm2
+               for r in fresh if r.every_run is not None]
+    means = [float(np.mean(v)) for v in per_run]
+    ses = [float(np.std(v, ddof=1) / math.sqrt(len(v))) for v in per_run]
+    se = math.sqrt(sum(s * s for s in ses)) / len(ses)
+    return DpResult(result_table, levels, fresh, float(np.mean(means)), se,
+                    time.monotonic() - began)
