@@ -1,6 +1,12 @@
 """The policy report: optimised policies on the (T, D) front against the paper's strategies.
 
-    python -m navctl.controller.studies.policy_report --out docs [--optimize] [--runs 1200]
+    python -m navctl.controller.studies.policy_report --out docs [--dp] [--optimize] [--runs 1200]
+
+With ``--dp`` it first solves the Bellman equation of T at each distance on three refined grids
+(:mod:`navctl.controller.studies.dp`): T*, the limit of every policy, with its refinement error,
+and the T-optimal tables ``strategies/policies/optimal-<l>um.json``; without it the limit of the
+last ``--dp`` run is read back from ``policies.json``. The tables are then measured against the
+paper's OnOff 63° and the best fixed cone with :data:`LIMIT_RUNS` runs on one seed (paired).
 
 With ``--optimize`` it first regenerates the shipped front (``strategies/policies/``): one
 ``navctl optimize`` search per distance and weight w_D, each started from the previous one's
@@ -20,7 +26,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,6 +35,9 @@ from navctl.controller.policy_files import read_policy, shipped_folder, shipped_
 from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
 from navctl.controller.studies.family import ConeFamily
 from navctl.controller.studies.optimize import Objective, search
+
+if TYPE_CHECKING:
+    from navctl.controller.studies.dp.solve import Level
 
 Row = dict[str, Any]
 
@@ -52,6 +61,155 @@ MIDDLE = {30.0: 32.0, 100.0: 35.0}
 #: The fixed cones searched for the best fixed alpha0 (T).
 ALPHA0_SWEEP = [float(a) for a in range(40, 101, 3)]
 TRAINING_SEED = 1
+#: Runs of the limit's paired comparison (an SE of about 0.35 % of T).
+LIMIT_RUNS = 40_000
+
+
+def optimal_name(distance_um: float) -> str:
+    return f"optimal-{distance_um:g}um"
+
+
+def solve_limit(folder: Path, log: Callable[[str], None]) -> dict[str, Any]:
+    """T* at each distance on the dp grids and the finest, and the optimal tables written."""
+    from navctl.controller.studies.dp.polar import table
+    from navctl.controller.studies.dp.solve import FINE, LEVELS, provenance, solve_levels
+
+    out: dict[str, Any] = {}
+    for distance in FRONT:
+        objective = Objective((distance,))
+        settings = EnsembleSettings()
+        began = time.perf_counter()
+        levels, _, solution = solve_levels(objective, settings, (*LEVELS, FINE), log)
+        name = optimal_name(distance)
+        description = (f"the T-optimal policy at l = {distance:g} µm (and any shorter "
+                       "distance): the Bellman equation solved by value iteration")
+        write_policy(folder / f"{name}.json",
+                     table(solution, name, description, provenance(levels, objective,
+                                                                   settings)))
+        out[f"{distance:g}"] = {"levels": [level.row() for level in levels],
+                                "T_star_s": _value(levels[-1]),
+                                "refinement_error_s": abs(_value(levels[-1])
+                                                          - _value(levels[-2])),
+                                "elapsed_s": time.perf_counter() - began}
+        log(f"{name}: T* = {_value(levels[-1]):.1f} s ({time.perf_counter() - began:.0f} s)")
+    return out
+
+
+def _value(level: Level) -> float:
+    return float(np.mean(level.start_values_s))
+
+
+def measure_limit(distance: float, points: Sequence[Point], limit: dict[str, Any], seed: int,
+                  runs: int = LIMIT_RUNS) -> dict[str, Any]:
+    """The optimal table, OnOff 63° and the best fixed cone of the sweep, on one seed with
+    ``runs`` runs: mean T over every run (the time limit where one did not arrive), its SE,
+    the ratio to T* and the paired difference from the optimal table."""
+    sweep = [p for p in points if p.kind == "sweep"]
+    best = min(sweep, key=lambda p: p.mean("T_s"))
+    best_deg = float(best.row["alpha0_deg"])
+    name = optimal_name(distance)
+    conditions = [Condition(f"policy:{name}", 63.0, distance, policy=read_policy(name)),
+                  Condition("onoff", 63.0, distance),
+                  Condition("onoff", best_deg, distance)]
+    if FAST[distance] != 63.0:
+        conditions.append(Condition("onoff", FAST[distance], distance))
+    results = simulate(conditions, EnsembleSettings(runs=runs), seed)
+    t_star = float(limit["T_star_s"])
+    base = results[0].every_run
+    assert base is not None
+    rows = []
+    for cond, result in zip(conditions, results, strict=True):
+        every = result.every_run
+        assert every is not None
+        t = every.time_s
+        diff = t - base.time_s
+        label = name if cond.policy is not None else f"onoff {cond.alpha0_deg:g}°"
+        rows.append({"label": label, "T_s": float(np.mean(t)),
+                     "T_se_s": float(np.std(t, ddof=1) / math.sqrt(len(t))),
+                     "ratio": float(np.mean(t)) / t_star,
+                     "ratio_se": float(np.std(t, ddof=1) / math.sqrt(len(t))) / t_star,
+                     "minus_optimal_s": float(np.mean(diff)),
+                     "minus_optimal_se_s": float(np.std(diff, ddof=1) / math.sqrt(len(t))),
+                     "arrived_fraction": result.arrived_fraction,
+                     "D_um": float(np.nanmean(result.merit.deviation_um))})
+    return {"runs": runs, "seed": seed, "T_star_s": t_star,
+            "refinement_error_s": float(limit["refinement_error_s"]),
+            "levels": limit["levels"], "best_fixed": f"onoff {best_deg:g}°", "rows": rows}
+
+
+def limit_figure(measured: dict[float, dict[str, Any]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.2), constrained_layout=True)
+    labels: dict[str, list[tuple[float, float, float]]] = {}
+    for distance, m in measured.items():
+        for row in m["rows"]:
+            key = "the optimal table" if row["label"].startswith("optimal") else (
+                "the best fixed cone" if row["label"] == m["best_fixed"] else row["label"])
+            labels.setdefault(key, []).append((distance, row["ratio"], row["ratio_se"]))
+    for i, (key, pts) in enumerate(labels.items()):
+        xs = [p[0] * (1 + 0.02 * (i - 1)) for p in pts]
+        ax.errorbar(xs, [p[1] for p in pts], yerr=[p[2] for p in pts], fmt="o", capsize=3,
+                    label=key)
+    ax.axhline(1.0, color="k", lw=1, label="T* (Bellman value)")
+    for distance, m in measured.items():
+        err = m["refinement_error_s"] / m["T_star_s"]
+        ax.fill_between([distance * 0.93, distance * 1.07], 1 - err, 1 + err, color="0.85")
+    ax.set(xscale="log", xlabel="distance l (µm)", ylabel="mean T / T* (± SE)",
+           title="Arrival time against the limit T* (grey: T*'s refinement error)")
+    ax.set_xticks(list(measured), [f"{d:g}" for d in measured])
+    ax.legend(fontsize=8)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def limit_lines(measured: dict[float, dict[str, Any]]) -> list[str]:
+    lines = ["## The limit: the Bellman-optimal T", "",
+             "T* is the smallest mean arrival time of any feedback policy for this model and "
+             "noise: the value at the start of the Bellman equation, solved by `navctl optimize "
+             "--method dp` on the state (distance, alpha, tilt), which is exact for the "
+             "objective T (the policy sees only the in-plane p, and the model is symmetric). It "
+             "replaces the straight swim at v_max, (l - sigma_T/2)/v_max (139 s at 30 µm), "
+             "which no policy comes near and so says nothing about how good one is. The value "
+             "is computed on three grids, each finer; the change from the second to the "
+             "finest is the refinement error stated. The tables below are measured with "
+             f"{next(iter(measured.values()))['runs']} runs each on one seed (every policy "
+             "sees the same noise); T is the mean over every run, ± its SE; the last column "
+             "is the paired difference from the optimal table, ± its SE.", "",
+             "![T against T*](figures/policies_limit.png)", ""]
+    for distance, m in measured.items():
+        grids = "; ".join(f"{lv['grid']}: {lv['bellman_value_s']:.1f} s"
+                          for lv in m["levels"])
+        lines += [f"**l = {distance:g} µm**: T* = {m['T_star_s']:.1f} s ± "
+                  f"{m['refinement_error_s']:.1f} s (grid refinement; {grids}).", "",
+                  "| strategy | T (s, ± SE) | T / T* | minus the optimal table (s, paired SE) "
+                  "| arrived |", "|---|---|---|---|---|"]
+        for row in m["rows"]:
+            label = row["label"] + (" (the best fixed cone of the sweep)"
+                                    if row["label"] == m["best_fixed"] else "")
+            lines.append(f"| {label} | {row['T_s']:.1f} ± {row['T_se_s']:.1f} | "
+                         f"{row['ratio']:.4f} ± {row['ratio_se']:.4f} | "
+                         f"{row['minus_optimal_s']:+.1f} ± {row['minus_optimal_se_s']:.1f} | "
+                         f"{100 * row['arrived_fraction']:.2f} % |")
+        lines.append("")
+    return lines
+
+
+def limit_goals(measured: dict[float, dict[str, Any]]) -> list[dict[str, Any]]:
+    out = []
+    for distance, m in measured.items():
+        opt = m["rows"][0]
+        gap = opt["ratio"] - 1
+        out.append({"distance_um": distance,
+                    "goal": "the T-optimal table's measured T within 0.5 % of T*",
+                    "met": abs(gap) <= 0.005, "policy": opt["label"],
+                    "by": (f"T {opt['T_s']:.1f} ± {opt['T_se_s']:.1f} s (SE) against T* "
+                           f"{m['T_star_s']:.1f} ± {m['refinement_error_s']:.1f} s: "
+                           f"{100 * gap:+.2f} ± {100 * opt['ratio_se']:.2f} %")})
+    return out
 
 
 def policy_name(distance_um: float, weight_d: float) -> str:
@@ -122,7 +280,8 @@ class Point:
 def evaluate(distance: float, runs: int, seed: int) -> list[Point]:
     """The shipped policies of ``distance``, the paper's strategies and the OnOff sweep, on
     one seed."""
-    names = [n for n in shipped_names() if n.startswith(f"front-{distance:g}um-")]
+    names = [n for n in shipped_names() if n.startswith(f"front-{distance:g}um-")
+             or n == optimal_name(distance)]
     conditions = [Condition(f"policy:{n}", 63.0, distance, policy=read_policy(n))
                   for n in names]
     conditions += [Condition(s, a, distance) for s, a in PAPER[distance]]
@@ -184,7 +343,7 @@ def goals(distance: float, points: Sequence[Point]) -> list[dict[str, Any]]:
 
 
 def t_optimal(distance: float, points: Sequence[Point]) -> dict[str, Any]:
-    policies = [p for p in points if p.kind == "policy"]
+    policies = [p for p in points if p.kind == "policy" and p.label.startswith("front-")]
     sweep = [p for p in points if p.kind == "sweep"]
     best_policy = min(policies, key=lambda p: p.mean("T_s"))
     best_cone = min(sweep, key=lambda p: p.mean("T_s"))
@@ -239,29 +398,41 @@ def _cell(p: Point, key: str, digits: int) -> str:
 
 
 def write_report(out: Path, evaluated: dict[float, list[Point]], runs: int, seed: int,
-                 timings: dict[str, float] | None, elapsed_s: float) -> list[dict[str, Any]]:
+                 timings: dict[str, float] | None, elapsed_s: float,
+                 measured: dict[float, dict[str, Any]] | None = None,
+                 command: str = "python -m navctl.controller.studies.policy_report --out docs",
+                 limit: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     (out / "figures").mkdir(parents=True, exist_ok=True)
     lines = [
-        "# Optimised policies against the paper's strategies",
+        "# Optimised policies against the paper's strategies and the limit",
         "",
-        "Generated by `python -m navctl.controller.studies.policy_report --out docs` "
-        "(add `--optimize` to regenerate the shipped policies first). Every strategy below is "
-        f"evaluated on the same fresh seed ({seed}, not the training seed {TRAINING_SEED}) with "
-        f"{runs} runs per distance and the paper's physics; ± is the standard error of the mean "
-        "over the arrived runs. The policies are `navctl-policy/1` tables in "
+        f"Generated by `{command}` (`--dp` solves the limit and writes the optimal tables "
+        "first; `--optimize` regenerates the cem front first). Every strategy in the per-distance "
+        f"tables is evaluated on the same fresh seed ({seed}, not the training seed "
+        f"{TRAINING_SEED}) with "
+        f"{runs} runs per distance and the paper's physics; ± is the standard error (SE) of the "
+        "mean over the arrived runs. The policies are `navctl-policy/1` tables in "
         "`strategies/policies/` (`--strategy policy:NAME`), found by `navctl optimize` with "
         "the weight w_D in the name: each minimises mean(T + w_D D). Their family "
         "(`controller/studies/family.py`) is OnOff with a cone that depends on the distance to "
         "the target (< 8 µm or not), the distance from the line (< 0.5, < 1.5 µm or more) and "
-        "whether p points back to the line or away from it.",
+        "whether p points back to the line or away from it. `optimal-<l>um` is the "
+        "T-optimal table of the Bellman equation (`navctl optimize --method dp`; see the "
+        "limit below). The D-weighted dp front is not built (`--method dp` refuses "
+        "`--weight-d`): the cem front below is compared with T* only, and no cem table is "
+        "shown to be dominated by a dp table.",
         "",
     ]
+    all_goals: list[dict[str, Any]] = []
+    if measured:
+        limit_figure(measured, out / "figures" / "policies_limit.png")
+        lines += limit_lines(measured)
+        all_goals += limit_goals(measured)
     if timings is not None:
         lines += [f"Regenerating the whole front (`--optimize`, {len(timings)} searches) took "
                   f"{sum(timings.values()) / 60:.1f} min on the 2-core development machine "
                   "(goal: at most 20 min), measured when it was last regenerated; "
                   f"evaluating it for this report {elapsed_s:.0f} s.", ""]
-    all_goals = []
     for distance, points in evaluated.items():
         figure(distance, points, out / "figures" / f"policies_{distance:g}um.png")
         lines += [f"## l = {distance:g} µm", "",
@@ -279,13 +450,20 @@ def write_report(out: Path, evaluated: dict[float, list[Point]], runs: int, seed
                          f"{g['policy'] or '-'} | {g['by']} |")
         t = t_optimal(distance, points)
         change = 100 * (t["T_s"] / t["T_fixed_s"] - 1)
-        lines += ["", f"The T-optimal policy, {t['policy']}: T = {t['T_s']:.0f} ± "
-                  f"{t['T_se_s']:.0f} s; the best fixed cone (OnOff, alpha0 "
+        lines += ["", f"The fastest cem table, {t['policy']}: T = {t['T_s']:.0f} ± "
+                  f"{t['T_se_s']:.0f} s (SE); the best fixed cone (OnOff, alpha0 "
                   f"{ALPHA0_SWEEP[0]:g}–{ALPHA0_SWEEP[-1]:g}° in steps of 3°), "
                   f"{t['best_fixed_alpha0']}: {t['T_fixed_s']:.0f} ± {t['T_fixed_se_s']:.0f} s "
-                  f"(the policy {abs(change):.1f} % {'slower' if change > 0 else 'faster'}); "
-                  f"the physical limit (l - sigma_T/2)/v_max = {t['limit_s']:.0f} s (the "
-                  f"policy's T is {t['T_s'] / t['limit_s']:.1f} times that).", ""]
+                  f"(the table {abs(change):.1f} % {'slower' if change > 0 else 'faster'})"]
+        if measured and distance in measured:
+            t_star = measured[distance]["T_star_s"]
+            t["T_star_s"] = t_star
+            lines[-1] += (f"; the limit T* = {t_star:.0f} s (the table's T is "
+                          f"{t['T_s'] / t_star:.3f} times that, the cone's "
+                          f"{t['T_fixed_s'] / t_star:.3f}). No policy has a mean T below "
+                          "T*: a point of the front left of it is impossible.")
+        lines[-1] += "."
+        lines.append("")
         all_goals.append({"distance_um": distance, "goal": "T-optimal"} | t)
     missed = [g for g in all_goals if g.get("met") is False]
     lines += ["## Goals missed", ""]
@@ -296,6 +474,7 @@ def write_report(out: Path, evaluated: dict[float, list[Point]], runs: int, seed
     (out / "policies.md").write_text("\n".join(lines))
     (out / "policies.json").write_text(json.dumps({
         "runs": runs, "seed": seed, "timings_s": timings, "goals": all_goals,
+        "limit": limit, "limit_measured": {f"{d:g}": m for d, m in (measured or {}).items()},
         "rows": {f"{d:g}": [{"label": p.label, "kind": p.kind} | p.row for p in pts]
                  for d, pts in evaluated.items()}}, indent=1, default=float) + "\n")
     return all_goals
@@ -317,8 +496,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="the folder to write the report into (docs: the shipped one)")
     parser.add_argument("--optimize", action="store_true",
                         help="regenerate the shipped policies first")
+    parser.add_argument("--dp", action="store_true",
+                        help="solve the limit T* (dp) and write the optimal tables first")
     parser.add_argument("--runs", type=int, default=1200)
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--limit-runs", type=int, default=LIMIT_RUNS)
     args = parser.parse_args(argv)
     start = time.perf_counter()
 
@@ -326,14 +508,43 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"[{time.perf_counter() - start:6.1f} s] {message}", file=sys.stderr, flush=True)
 
     timings = regenerate(shipped_folder(), log) if args.optimize else last_timings(args.out)
+    limit = solve_limit(shipped_folder(), log) if args.dp else last_limit(args.out)
+    if args.dp:  # kept at once: a report that fails later still has the limit to read back
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "policies.json").write_text(json.dumps(
+            _previous(args.out) | {"limit": limit}, indent=1, default=float) + "\n")
     evaluated = {d: evaluate(d, args.runs, args.seed) for d in FRONT}
+    measured = None
+    if limit is not None:
+        measured = {d: measure_limit(d, evaluated[d], limit[f"{d:g}"], args.seed,
+                                     args.limit_runs) for d in FRONT if f"{d:g}" in limit}
+    command = " ".join(["python -m navctl.controller.studies.policy_report",
+                        *(argv if argv is not None else sys.argv[1:])])
     all_goals = write_report(args.out, evaluated, args.runs, args.seed, timings,
                              time.perf_counter() - start - sum((timings or {}).values())
-                             if args.optimize else time.perf_counter() - start)
+                             if args.optimize else time.perf_counter() - start, measured,
+                             command, limit)
     met = sum(1 for g in all_goals if g.get("met"))
     scored = sum(1 for g in all_goals if "met" in g)
     log(f"wrote {args.out / 'policies.md'}: {met} of {scored} goals met")
     return 0
+
+
+def _previous(out: Path) -> dict[str, Any]:
+    try:
+        data = json.loads((out / "policies.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def last_limit(out: Path) -> dict[str, Any] | None:
+    """The limit of the last ``--dp`` run, from the report it wrote (None if none)."""
+    try:
+        limit = json.loads((out / "policies.json").read_text()).get("limit")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return limit if isinstance(limit, dict) else None
 
 
 if __name__ == "__main__":

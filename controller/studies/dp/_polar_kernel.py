@@ -67,7 +67,7 @@ def sampled_gaussian(center, var, h, offset, taps, out):  # type: ignore[no-unty
     """Weights of N(center, var) sampled on the lattice offset + (n + 1/2) h, over ``taps``
     nodes from the returned first index n0, normalised to sum 1."""
     u = (center - offset) / h - 0.5
-    n0 = int(math.floor(u + 0.5)) - (taps - 1) // 2
+    n0 = math.floor(u + 0.5) - (taps - 1) // 2
     total = 0.0
     for t in range(taps):
         z = (n0 + t - u) * h

@@ -22,7 +22,6 @@ reach it are a fraction of a per mille, which the ensemble measurement shows.
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections.abc import Callable
@@ -32,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from navctl.controller.studies.dp import _polar_kernel as K
+from navctl.controller.studies.dp import _polar_kernel as kernel
 from navctl.controller.studies.ensemble import EnsembleSettings
 from navctl.strategies.policy import PolicyTable
 
@@ -130,9 +129,9 @@ class PolarProblem:
         shape = (n_r, n_a, n_p, len(self.speeds))
         self.r_lo = np.zeros(shape, np.int64)
         self.a_lo = np.zeros(shape, np.int64)
-        self.r_w = np.zeros(shape + (t_r,))
-        self.a_w = np.zeros(shape + (t_a,))
-        K.build(self.r_nodes, self.a_nodes, self.p_nodes, v, d_r_star, dt,
+        self.r_w = np.zeros((*shape, t_r))
+        self.a_w = np.zeros((*shape, t_a))
+        kernel.build(self.r_nodes, self.a_nodes, self.p_nodes, v, d_r_star, dt,
                 d.translational_um2_s, self.radius, self.h_r, self.h_a, self.r_lo, self.r_w,
                 self.a_lo, self.a_w)
         n_cls = 2 if eps != 1.0 else 1
@@ -166,26 +165,27 @@ class PolarProblem:
         until the error bound is below ``tol_s``; see :func:`anderson`."""
         fixed_arr = np.full(self.shape, -1, np.int64) if fixed is None else fixed
         n_cls = int(self.classes.max()) + 1
-        w_arr = np.zeros((n_cls,) + self.shape)
+        w_arr = np.zeros((n_cls, *self.shape))
         act = np.zeros(self.shape, np.int64)
         out = np.empty(self.shape)
 
         def gauss_seidel(x: FloatArray) -> FloatArray:
             v = x.copy()
-            K.contract_all(v, self.p_w, w_arr)
-            K.sweep(v, w_arr, costs, self.classes, fixed_arr, self.p_w, self.r_lo, self.r_w,
+            kernel.contract_all(v, self.p_w, w_arr)
+            kernel.sweep(v, w_arr, costs, self.classes, fixed_arr, self.p_w, self.r_lo, self.r_w,
                     self.a_lo, self.a_w, act)
             return v
 
         def residual(x: FloatArray) -> float:
-            K.contract_all(x, self.p_w, w_arr)
-            K.bellman(x, w_arr, costs, self.classes, fixed_arr, self.r_lo, self.r_w,
+            kernel.contract_all(x, self.p_w, w_arr)
+            kernel.bellman(x, w_arr, costs, self.classes, fixed_arr, self.r_lo, self.r_w,
                       self.a_lo, self.a_w, out, act)
             return float(np.max(np.abs(out - x)))
 
         steps = float(np.max(values)) / float(np.min(costs))  # a bound on E[steps] to go
-        return anderson(gauss_seidel, residual, np.ascontiguousarray(values, np.float64),
-                        tol_s, steps, max_sweeps) + (act,)
+        solved = anderson(gauss_seidel, residual, np.ascontiguousarray(values, np.float64),
+                          tol_s, steps, max_sweeps)
+        return (*solved, act)
 
     def start_value(self, values: FloatArray, action: int, distance_um: float | None = None
                     ) -> float:
@@ -193,17 +193,17 @@ class PolarProblem:
         problem's distance unless ``distance_um`` is given."""
         start_r = self.distance_um if distance_um is None else distance_um
         n_cls = int(self.classes.max()) + 1
-        w_arr = np.zeros((n_cls,) + self.shape)
-        K.contract_all(np.ascontiguousarray(values), self.p_w, w_arr)
+        w_arr = np.zeros((n_cls, *self.shape))
+        kernel.contract_all(np.ascontiguousarray(values), self.p_w, w_arr)
         d = self.settings.diffusion
         v = float(self.speeds[action] * self.settings.v_max_um_s)
         d_r_star = d.rotational_1_s * (d.epsilon if v == 0 else 1.0)
-        mr, vr, ma, va = K.step_moments(start_r, 0.0, 0.0, v, self.settings.dt_s,
+        mr, vr, ma, va = kernel.step_moments(start_r, 0.0, 0.0, v, self.settings.dt_s,
                                         d.translational_um2_s, d_r_star)
         wr = np.empty(self.r_w.shape[-1])
         wa = np.empty(self.a_w.shape[-1])
-        i0 = K.sampled_gaussian(mr, vr, self.h_r, self.radius, len(wr), wr)
-        j0 = K.sampled_gaussian(ma, va, self.h_a, 0.0, len(wa), wa)
+        i0 = kernel.sampled_gaussian(mr, vr, self.h_r, self.radius, len(wr), wr)
+        j0 = kernel.sampled_gaussian(ma, va, self.h_a, 0.0, len(wa), wa)
         # the tilt starts at 0: its step is a half-Gaussian folded at 0 (mirror)
         sig = math.sqrt(2 * d_r_star * self.settings.dt_s)
         m_nodes = self.p_nodes
@@ -218,7 +218,7 @@ class PolarProblem:
             if ii >= n_r:
                 ii = 2 * n_r - 1 - ii
             for ta, wta in enumerate(wa):
-                jj = int(K._fold_a(j0 + ta, n_a))
+                jj = int(kernel._fold_a(j0 + ta, n_a))
                 total += wtr * wta * float(pw @ values[ii, jj])
         return float(self.costs[action] + total)
 

@@ -142,7 +142,9 @@ def provenance(levels: Sequence[Level], objective: Objective,
     return {"method": "dp (value iteration on distance, alpha, tilt)",
             "physics": settings.physics(), "distances_um": list(objective.distances_um),
             "weights": {"d_s_per_um": objective.weight_d, "e_s_per_j_mm2": objective.weight_e},
-            "levels": [level.row() for level in levels], "navctl": versions()["navctl"]}
+            "levels": [level.row() for level in levels],
+            # nothing is sampled: no training runs, no seed (the fresh measurement is the CLI's)
+            "runs": None, "seed": None, "navctl": versions()["navctl"]}
 
 
 def run(objective: Objective, settings: EnsembleSettings, seed: int, name: str,
