@@ -80,8 +80,9 @@ def sampled_gaussian(center, var, h, offset, taps, out):  # type: ignore[no-unty
 
 
 @_pjit
-def build(r_nodes, a_nodes, p_nodes, speeds, d_r_stars, dt, d_t, radius, h_r, h_a,
-          r_lo, r_w, a_lo, a_w):  # type: ignore[no-untyped-def]
+def build(  # type: ignore[no-untyped-def]
+    r_nodes, a_nodes, p_nodes, speeds, d_r_stars, dt, d_t, radius, h_r, h_a, r_lo, r_w, a_lo, a_w,
+):
     """Fill the r and alpha kernels of every (i, j, m, action)."""
     n_r, n_a, n_p = r_nodes.shape[0], a_nodes.shape[0], p_nodes.shape[0]
     t_r, t_a = r_w.shape[-1], a_w.shape[-1]

@@ -235,7 +235,7 @@ class PolarProblem:
         v, sweeps, delta, bound, ok, act = self.iterate(v0, self.costs, None, tol_s,
                                                         max_sweeps)
         start = self.start_value(v, self.start_action(act))
-        r_edges = self.radius + np.arange(self.shape[0] + 1) * self.h_r
+        r_edges = np.asarray(self.radius + np.arange(self.shape[0] + 1) * self.h_r, np.float64)
         return PolarSolution(self.grid, self.distance_um, r_edges, v, act, self.speeds, start,
                              sweeps, delta, bound, ok, self.build_s,
                              time.perf_counter() - began)
