@@ -195,6 +195,19 @@ def limit_lines(measured: dict[float, dict[str, Any]]) -> list[str]:
                          f"{row['minus_optimal_s']:+.1f} ± {row['minus_optimal_se_s']:.1f} | "
                          f"{100 * row['arrived_fraction']:.2f} % |")
         lines.append("")
+    gaps = []
+    for d, m in measured.items():
+        row = next(r for r in m["rows"] if r["label"] == f"onoff {FAST[d]:g}°")
+        gaps.append(f"OnOff {FAST[d]:g}° is {100 * (row['ratio'] - 1):.1f} % above T* at "
+                    f"{d:g} µm")
+    fast = ", ".join(gaps)
+    lines += ["What the limit settles, and what it does not: no policy, however it uses what "
+              "the camera sees, has a mean T below T*, so every point of a (T, D) front left of "
+              "the dashed line in the figures below is impossible, and a fast end of the front "
+              "can gain at most the gap between T* and the fastest strategy there "
+              f"({fast}). Whether a policy can be as fast as OnOff 63° with 15 % less D is not "
+              "settled by T*: that needs the D-weighted Bellman front, which `--method dp` does "
+              "not build yet (the state needs the lateral offset and the heading).", ""]
     return lines
 
 
@@ -355,7 +368,8 @@ def t_optimal(distance: float, points: Sequence[Point]) -> dict[str, Any]:
             "limit_s": limit}
 
 
-def figure(distance: float, points: Sequence[Point], path: Path) -> None:
+def figure(distance: float, points: Sequence[Point], path: Path,
+           t_star_s: float | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -365,7 +379,15 @@ def figure(distance: float, points: Sequence[Point], path: Path) -> None:
     sweep = [p for p in points if p.kind == "sweep"]
     ax.plot([p.mean("T_s") for p in sweep], [p.mean("D_um") for p in sweep], "-", color="0.7",
             lw=1, label=f"OnOff, alpha0 {ALPHA0_SWEEP[0]:g}–{ALPHA0_SWEEP[-1]:g}°")
-    policies = sorted((p for p in points if p.kind == "policy"), key=lambda p: p.mean("T_s"))
+    policies = sorted((p for p in points if p.kind == "policy" and p.label.startswith("front-")),
+                      key=lambda p: p.mean("T_s"))
+    for p in (p for p in points if p.label == optimal_name(distance)):
+        ax.errorbar(p.mean("T_s"), p.mean("D_um"), xerr=p.se("T_s"), yerr=p.se("D_um"),
+                    fmt="*", ms=11, color="tab:green", capsize=3,
+                    label=f"{p.label}: the T-optimal table (dp)")
+    if t_star_s is not None:
+        ax.axvline(t_star_s, color="tab:green", ls="--", lw=1,
+                   label=f"T* = {t_star_s:.0f} s: no policy is faster (left: impossible)")
     ax.errorbar([p.mean("T_s") for p in policies], [p.mean("D_um") for p in policies],
                 xerr=[p.se("T_s") for p in policies], yerr=[p.se("D_um") for p in policies],
                 fmt="o-", color="tab:blue", capsize=3, label="optimised policies (navctl)")
@@ -428,13 +450,19 @@ def write_report(out: Path, evaluated: dict[float, list[Point]], runs: int, seed
         limit_figure(measured, out / "figures" / "policies_limit.png")
         lines += limit_lines(measured)
         all_goals += limit_goals(measured)
+    if limit is not None:
+        solve_s = sum(float(v.get("elapsed_s", 0.0)) for v in limit.values())
+        lines += [f"Solving the limit (`--dp`: both distances, three grids each) took "
+                  f"{solve_s / 60:.1f} min on the 2-core development machine, measured when it "
+                  "was last solved (`bench/dp.py` times each grid).", ""]
     if timings is not None:
         lines += [f"Regenerating the whole front (`--optimize`, {len(timings)} searches) took "
                   f"{sum(timings.values()) / 60:.1f} min on the 2-core development machine "
                   "(goal: at most 20 min), measured when it was last regenerated; "
                   f"evaluating it for this report {elapsed_s:.0f} s.", ""]
     for distance, points in evaluated.items():
-        figure(distance, points, out / "figures" / f"policies_{distance:g}um.png")
+        figure(distance, points, out / "figures" / f"policies_{distance:g}um.png",
+               measured[distance]["T_star_s"] if measured and distance in measured else None)
         lines += [f"## l = {distance:g} µm", "",
                   f"![the front at {distance:g} µm](figures/policies_{distance:g}um.png)", "",
                   "| strategy | T (s) | D (µm) | E (J/mm²) | S (µm) | arrived |",
@@ -461,7 +489,7 @@ def write_report(out: Path, evaluated: dict[float, list[Point]], runs: int, seed
             lines[-1] += (f"; the limit T* = {t_star:.0f} s (the table's T is "
                           f"{t['T_s'] / t_star:.3f} times that, the cone's "
                           f"{t['T_fixed_s'] / t_star:.3f}). No policy has a mean T below "
-                          "T*: a point of the front left of it is impossible.")
+                          "T*: a point of the front left of it is impossible")
         lines[-1] += "."
         lines.append("")
         all_goals.append({"distance_um": distance, "goal": "T-optimal"} | t)
@@ -520,10 +548,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      args.limit_runs) for d in FRONT if f"{d:g}" in limit}
     command = " ".join(["python -m navctl.controller.studies.policy_report",
                         *(argv if argv is not None else sys.argv[1:])])
+    solve_s = sum(float(v.get("elapsed_s", 0.0)) for v in limit.values()) \
+        if args.dp and limit else 0.0
     all_goals = write_report(args.out, evaluated, args.runs, args.seed, timings,
                              time.perf_counter() - start - sum((timings or {}).values())
-                             if args.optimize else time.perf_counter() - start, measured,
-                             command, limit)
+                             - solve_s, measured, command, limit)
     met = sum(1 for g in all_goals if g.get("met"))
     scored = sum(1 for g in all_goals if "met" in g)
     log(f"wrote {args.out / 'policies.md'}: {met} of {scored} goals met")
