@@ -266,12 +266,9 @@ def regenerate(folder: Path, log: Callable[[str], None]) -> dict[str, float]:
 
 
 def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
+    from navctl.controller.studies.dp.solve import navctl_version
 
-    try:
-        return version("navctl")
-    except PackageNotFoundError:
-        return "unknown"
+    return navctl_version()
 
 
 @dataclass

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from navctl.controller.studies.dp import _polar_kernel as kernel
 from navctl.controller.studies.ensemble import EnsembleSettings
+from navctl.hardware.calibration import intensity_for_speed
 from navctl.strategies.policy import PolicyTable
 
 FloatArray = NDArray[np.float64]
@@ -79,7 +80,6 @@ class PolarSolution:
     converged: bool
     build_s: float
     solve_s: float
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 class PolarProblem:
@@ -118,12 +118,10 @@ class PolarProblem:
         self.a_nodes = (np.arange(n_a) + 0.5) * self.h_a
         self.p_nodes = (np.arange(n_p) + 0.5) * self.h_p
         v = self.speeds * settings.v_max_um_s
-        # rotation classes: the passive speed rotates with epsilon D_R
-        self.classes = np.array([0 if (s == 0 and eps != 1.0) else (1 if eps != 1.0 else 0)
-                                 for s in self.speeds], np.int64)
+        # rotation classes: with rotation control the passive speed rotates with epsilon D_R
+        self.classes = np.array([int(eps != 1.0 and s > 0) for s in self.speeds], np.int64)
         d_r_star = np.array([d.rotational_1_s * (eps if s == 0 else 1.0) for s in self.speeds])
-        sig_max = math.sqrt(max(2 * d.rotational_1_s * dt, 2 * d.rotational_1_s * dt * eps)
-                            + (sigma_r / self.radius) ** 2)
+        sig_max = math.sqrt(max(sig_rot) ** 2 + (sigma_r / self.radius) ** 2)
         t_r = 2 * math.ceil(4.5 * sigma_r * 1.05 / self.h_r) + 2
         t_a = 2 * math.ceil(4.5 * sig_max / self.h_a) + 2
         shape = (n_r, n_a, n_p, len(self.speeds))
@@ -132,21 +130,18 @@ class PolarProblem:
         self.r_w = np.zeros((*shape, t_r))
         self.a_w = np.zeros((*shape, t_a))
         kernel.build(self.r_nodes, self.a_nodes, self.p_nodes, v, d_r_star, dt,
-                d.translational_um2_s, self.radius, self.h_r, self.h_a, self.r_lo, self.r_w,
-                self.a_lo, self.a_w)
-        n_cls = 2 if eps != 1.0 else 1
-        sig_cls = ([math.sqrt(2 * d.rotational_1_s * dt * eps),
-                    math.sqrt(2 * d.rotational_1_s * dt)] if n_cls == 2 else
-                   [math.sqrt(2 * d.rotational_1_s * dt)])
+                     d.translational_um2_s, self.radius, self.h_r, self.h_a, self.r_lo,
+                     self.r_w, self.a_lo, self.a_w)
+        active = math.sqrt(2 * d.rotational_1_s * dt)
+        sig_cls = [math.sqrt(eps) * active, active] if eps != 1.0 else [active]  # by class
         half = math.ceil(4.5 * max(sig_cls) / self.h_p)
         offsets = (np.arange(2 * half + 1) - half) * self.h_p
         self.p_w = np.array([np.exp(-0.5 * (offsets / s) ** 2) for s in sig_cls])
         self.p_w /= self.p_w.sum(axis=1, keepdims=True)
         cal = settings.calibration
-        intensity = np.array([min(cal.threshold_w_mm2 + s / cal.slope_um_s_per_w_mm2,
-                                  cal.max_intensity_w_mm2) if s > 0 else 0.0 for s in v])
-        self.step_intensity = intensity
-        self.costs = dt * (1.0 + weight_e * intensity)
+        intensity = intensity_for_speed(v, cal.threshold_w_mm2, cal.slope_um_s_per_w_mm2,
+                                        cal.max_intensity_w_mm2)
+        self.costs = np.asarray(dt * (1.0 + weight_e * intensity), np.float64)
         self.build_s = time.perf_counter() - began
 
     @property

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -68,7 +68,6 @@ class DpResult:
     fresh_objective: float
     fresh_objective_se: float
     elapsed_s: float = 0.0
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def bellman_value_s(self) -> float:
@@ -137,14 +136,22 @@ def solve_levels(objective: Objective, settings: EnsembleSettings,
 
 def provenance(levels: Sequence[Level], objective: Objective,
                settings: EnsembleSettings) -> dict[str, Any]:
-    from navctl.controller.live.recording import versions
-
     return {"method": "dp (value iteration on distance, alpha, tilt)",
             "physics": settings.physics(), "distances_um": list(objective.distances_um),
             "weights": {"d_s_per_um": objective.weight_d, "e_s_per_j_mm2": objective.weight_e},
             "levels": [level.row() for level in levels],
             # nothing is sampled: no training runs, no seed (the fresh measurement is the CLI's)
-            "runs": None, "seed": None, "navctl": versions()["navctl"]}
+            "runs": None, "seed": None, "navctl": navctl_version()}
+
+
+def navctl_version() -> str:
+    """The installed navctl's version, for a file's provenance ("unknown" if not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("navctl")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def run(objective: Objective, settings: EnsembleSettings, seed: int, name: str,
