@@ -61,6 +61,10 @@ MIDDLE = {30.0: 32.0, 100.0: 35.0}
 #: The fixed cones searched for the best fixed alpha0 (T).
 ALPHA0_SWEEP = [float(a) for a in range(40, 101, 3)]
 TRAINING_SEED = 1
+#: cem points searched (the next weight starts from them) but not shipped: dominated by a dp
+#: table in this report (seed 7, 1200 runs: optimal-30um T 673 ± 13 s, D 4.93 ± 0.07 µm
+#: against 711 ± 14 s, 5.16 ± 0.07 µm).
+NOT_SHIPPED = {"front-30um-w0": "dominated by optimal-30um, the dp T-optimal table"}
 #: Runs of the limit's paired comparison (an SE of about 0.35 % of T).
 LIMIT_RUNS = 40_000
 
@@ -160,7 +164,10 @@ def limit_figure(measured: dict[float, dict[str, Any]], path: Path) -> None:
         ax.fill_between([distance * 0.93, distance * 1.07], 1 - err, 1 + err, color="0.85")
     ax.set(xscale="log", xlabel="distance l (µm)", ylabel="mean T / T* (± SE)",
            title="Arrival time against the limit T* (grey: T*'s refinement error)")
+    from matplotlib.ticker import NullFormatter
+
     ax.set_xticks(list(measured), [f"{d:g}" for d in measured])
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.legend(fontsize=8)
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -259,8 +266,13 @@ def regenerate(folder: Path, log: Callable[[str], None]) -> dict[str, float]:
                 log(f"{name}: {result.evaluations} evaluations, {timings[name]:.0f} s: the "
                     "previous point again (nothing better on validation): not shipped")
                 continue
-            write_policy(folder / f"{name}.json", table)
             start = previous = result.cones_deg  # the next weight starts from here
+            if name in NOT_SHIPPED:
+                (folder / f"{name}.json").unlink(missing_ok=True)
+                log(f"{name}: {result.evaluations} evaluations, {timings[name]:.0f} s: not "
+                    f"shipped ({NOT_SHIPPED[name]})")
+                continue
+            write_policy(folder / f"{name}.json", table)
             log(f"{name}: {result.evaluations} evaluations, {timings[name]:.0f} s")
     return timings
 
@@ -548,8 +560,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     solve_s = sum(float(v.get("elapsed_s", 0.0)) for v in limit.values()) \
         if args.dp and limit else 0.0
     all_goals = write_report(args.out, evaluated, args.runs, args.seed, timings,
-                             time.perf_counter() - start - sum((timings or {}).values())
-                             - solve_s, measured, command, limit)
+                             time.perf_counter() - start - solve_s
+                             - (sum((timings or {}).values()) if args.optimize else 0.0),
+                             measured, command, limit)
     met = sum(1 for g in all_goals if g.get("met"))
     scored = sum(1 for g in all_goals if "met" in g)
     log(f"wrote {args.out / 'policies.md'}: {met} of {scored} goals met")

@@ -106,7 +106,7 @@ def test_the_shipped_policies_load_and_name_their_provenance():
             table.trained), name
 
 
-@pytest.mark.parametrize("name", ["front-30um-w0", "front-30um-w1000"])
+@pytest.mark.parametrize("name", ["optimal-30um", "front-30um-w1000"])
 def test_the_live_loop_with_a_shipped_policy_reaches_the_target_and_replays(capsys, tmp_path,
                                                                           name):
     loop, _ = make_loop(record=tmp_path, strategy={"name": f"policy:{name}"},
