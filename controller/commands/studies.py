@@ -212,7 +212,6 @@ def _optimize_dp(args: argparse.Namespace) -> int:
     try:
         objective = Objective(tuple(args.distance), args.weight_d, args.weight_e)
         settings = EnsembleSettings.from_config(config, args.runs)
-        dp.check_supported(objective, settings)
         with where(args) as run:
             result = dp.run(objective, settings, config.seed, name, _description(objective),
                             executor=run,
