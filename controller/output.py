@@ -15,13 +15,14 @@ import contextlib
 import json
 import math
 import os
+import re
 import stat
 import sys
 import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from navctl.hardware.errors import ConfigError
 
@@ -30,6 +31,29 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_SIGINT, EXIT_SIGTERM = 0, 1, 2, 130, 143
 
 class UsageError(ConfigError):
     """A command-line value is not allowed (exit 2)."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors raise :class:`UsageError` with one line: a flag's bad
+    value reads ``PROG: --alpha0 '0': must be greater than 0 ...``. The command line catches
+    it (:func:`navctl.controller.commands.__main__.main`); a module run as a script reads
+    ``run_parsed`` below."""
+
+    def error(self, message: str) -> NoReturn:
+        flag = re.match(r"argument (-[\w-]+)(?:/-[\w-]+)*: ('.*)", message)
+        if flag is not None:  # a value our check refused: "--flag 'value': why"
+            raise UsageError(f"{self.prog}: {flag.group(1)} {flag.group(2)}")
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def run_parsed(main: Callable[[], int]) -> int:
+    """A script's ``main`` whose parser is a :class:`OneLineParser`: a usage error is one line
+    on stderr and exit code 2."""
+    try:
+        return main()
+    except UsageError as exc:
+        print(str(exc), file=sys.stderr)
+        return EXIT_USAGE
 
 
 def json_safe(obj: Any) -> Any:
@@ -140,3 +164,13 @@ def figure_dpi(text: str) -> int:
         raise argparse.ArgumentTypeError(f"{text!r}: must be a whole number of dots per inch "
                                          f"from {low} to {high}")
     return value
+
+
+def add_figure_flags(parser: argparse.ArgumentParser) -> None:
+    """``--format`` and ``--dpi``, as every command that draws takes them."""
+    parser.add_argument("--format", type=figure_format, default=FIGURE_FORMATS[0],
+                        metavar="|".join(FIGURE_FORMATS),
+                        help="the figures' file format (default png)")
+    parser.add_argument("--dpi", type=figure_dpi, default=DEFAULT_DPI, metavar="N",
+                        help=f"the figures' dots per inch, {DPI_RANGE[0]} to {DPI_RANGE[1]} "
+                        f"(default {DEFAULT_DPI}; in a PDF or SVG only the raster parts)")

@@ -13,12 +13,11 @@ import contextlib
 import logging
 import math
 import os
-import re
 import signal
 import sys
 from collections.abc import Sequence
 from importlib import import_module
-from typing import Any, NoReturn
+from typing import Any
 
 from navctl.controller import signals
 from navctl.controller.commands.settings import IMAGING, RUN, STEERING, STUDY, add
@@ -29,7 +28,8 @@ from navctl.controller.output import (
     EXIT_SIGINT,
     EXIT_SIGTERM,
     EXIT_USAGE,
-    UsageError,
+    OneLineParser,
+    add_figure_flags,
 )
 from navctl.controller.signals import RunAborted, SignalGuard
 from navctl.hardware.errors import (
@@ -43,15 +43,6 @@ from navctl.hardware.errors import (
 log = logging.getLogger("navctl")
 
 
-class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line on stderr and exit code 2. A flag's bad
-    value reads ``--alpha0 '0': must be greater than 0 (the rule of the config key ...)``."""
-
-    def error(self, message: str) -> NoReturn:
-        flag = re.match(r"argument (-[\w-]+)(?:/-[\w-]+)*: ('.*)", message)
-        if flag is not None:  # a value our check refused: "--flag 'value': why"
-            raise UsageError(f"{self.prog}: {flag.group(1)} {flag.group(2)}")
-        raise UsageError(f"{self.prog}: {message}")
 
 
 # -- sub-commands ----------------------------------------------------------------------------
@@ -223,7 +214,6 @@ def _add_export(sub: Any) -> None:
 
 
 def _add_plot(sub: Any) -> None:
-    from navctl.controller.output import DEFAULT_DPI, DPI_RANGE, figure_dpi, figure_format
 
     p = sub.add_parser(
         "plot", help="draw figures (PNG, PDF or SVG) of a run, a replay, or a simulate sweep",
@@ -234,12 +224,7 @@ def _add_plot(sub: Any) -> None:
     p.add_argument("path", metavar="PATH")
     p.add_argument("--out", metavar="DIR", help="where to write the figures (default: beside "
                    "PATH, or PATH/plots for a run directory)")
-    p.add_argument("--format", type=figure_format, default="png", metavar="png|pdf|svg",
-                   help="the figures' file format (default png); PDF and SVG keep the text "
-                   "as text")
-    p.add_argument("--dpi", type=figure_dpi, default=DEFAULT_DPI, metavar="N",
-                   help=f"dots per inch, {DPI_RANGE[0]} to {DPI_RANGE[1]} (default "
-                   f"{DEFAULT_DPI}); in a PDF or SVG it sets only the raster parts")
+    add_figure_flags(p)
     p.set_defaults(command="navctl.controller.commands.plot:main")
 
 
@@ -248,7 +233,7 @@ def _add_calibrate(sub: Any) -> None:
 
     p = sub.add_parser("calibrate", help="measure the rig's propulsion v(I) or orientation |p|",
                        description="Calibration workflows whose results navctl run uses.")
-    kinds = p.add_subparsers(title="what", metavar="WHAT", parser_class=_Parser)
+    kinds = p.add_subparsers(title="what", metavar="WHAT", parser_class=OneLineParser)
     prop = kinds.add_parser(
         "propulsion", help="step the intensity, measure the speed, fit v = k (I - I_th)",
         description="Steps the intensity through a list of levels, tracks the particle at each "
@@ -362,8 +347,8 @@ class _Version(argparse.Action):
         parser.exit()
 
 
-def build_parser() -> _Parser:
-    parser = _Parser(
+def build_parser() -> OneLineParser:
+    parser = OneLineParser(
         prog="navctl",
         description="Closed-loop navigation of a light-driven Janus microswimmer. "
         "`navctl --strategy S` is `navctl run --strategy S`.",
@@ -371,7 +356,7 @@ def build_parser() -> _Parser:
     parser.add_argument("--version", action=_Version)
     parser.add_argument("--debug", action="store_true",
                         help="log everything, tracebacks included, to stderr (any command)")
-    sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=OneLineParser)
     _add_run(sub)
     _add_simulate(sub)
     _add_optimize(sub)
@@ -387,7 +372,7 @@ def build_parser() -> _Parser:
     return parser
 
 
-def _commands(parser: _Parser) -> set[str]:
+def _commands(parser: OneLineParser) -> set[str]:
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             return set(action.choices)

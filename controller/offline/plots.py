@@ -116,7 +116,7 @@ def merit_curves(
     fig.suptitle((title + "\n" if title else "") + f"N = {', '.join(map(str, n_runs))} runs "
                  "per point; figures over the runs that arrived", fontsize=10)
     fig.tight_layout(rect=(0, 0.06 + 0.02 * (len(labels) > 4), 1, 1))
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def fingerprint(rows: Sequence[Row], labels: Sequence[str], path: Path, title: str, *,
@@ -146,7 +146,7 @@ def fingerprint(rows: Sequence[Row], labels: Sequence[str], path: Path, title: s
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle(f"{title} (below 1 is better)", fontsize=10)
     fig.tight_layout()
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def arrival(series: Mapping[str, Sequence[Row]], path: Path, *, title: str,
@@ -169,7 +169,7 @@ def arrival(series: Mapping[str, Sequence[Row]], path: Path, *, title: str,
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def _num(value: Any) -> float:
@@ -177,7 +177,7 @@ def _num(value: Any) -> float:
     return math.nan if value is None else float(value)
 
 
-def _save(fig: Any, path: Path, dpi: float) -> Path:
+def save_figure(fig: Any, path: Path, dpi: float) -> Path:
     """Write ``fig`` in the format of ``path``'s suffix (see the module docstring); close it."""
     fmt = path.suffix.lstrip(".").lower()
     try:
@@ -238,7 +238,7 @@ def trajectory(
     ax.legend(fontsize=8, loc="best")
     ax.grid(alpha=0.3)
     fig.tight_layout(rect=(0, 0.05 if caption else 0, 1, 1))
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def decisions(t_s: Sequence[float], distance_um: Sequence[float], angle_deg: Sequence[float],
@@ -267,7 +267,7 @@ def decisions(t_s: Sequence[float], distance_um: Sequence[float], angle_deg: Seq
     if title:
         a.set_title(title, fontsize=10)
     fig.tight_layout()
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def _sliding_mean(t_s: Sequence[float], values: Sequence[float], window_s: float
@@ -329,7 +329,7 @@ def propulsion_fit(data: Mapping[str, Any], path: Path, *,
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def _finite(value: Any) -> bool:
@@ -360,7 +360,7 @@ def orientation_figures(data: Mapping[str, Any], speed_path: Path, angle_path: P
     ax.set_ylabel("speed along p (µm/s)")
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    first = _save(fig, speed_path, dpi)
+    first = save_figure(fig, speed_path, dpi)
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     bins = list(range(-180, 181, 15))
     for kind, values in data["angles_deg"].items():
@@ -374,4 +374,4 @@ def orientation_figures(data: Mapping[str, Any], speed_path: Path, angle_path: P
     if any(counts.values()):
         ax.legend(fontsize=8)
     fig.tight_layout()
-    return [first, _save(fig, angle_path, dpi)]
+    return [first, save_figure(fig, angle_path, dpi)]

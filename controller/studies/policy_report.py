@@ -18,7 +18,6 @@ per distance under ``docs/figures/``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -30,11 +29,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from navctl.controller.offline.plots import standard_error
+from navctl.controller.offline.plots import save_figure, standard_error
+from navctl.controller.output import DEFAULT_DPI, OneLineParser, add_figure_flags, run_parsed
 from navctl.controller.policy_files import read_policy, shipped_folder, shipped_names, write_policy
 from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
 from navctl.controller.studies.family import ConeFamily
 from navctl.controller.studies.optimize import Objective, search
+from navctl.controller.studies.reproduction import Figures
 
 if TYPE_CHECKING:
     from navctl.controller.studies.dp.solve import Level
@@ -141,7 +142,7 @@ def measure_limit(distance: float, points: Sequence[Point], limit: dict[str, Any
             "levels": limit["levels"], "best_fixed": f"onoff {best_deg:g}°", "rows": rows}
 
 
-def limit_figure(measured: dict[float, dict[str, Any]], path: Path) -> None:
+def limit_figure(measured: dict[float, dict[str, Any]], path: Path, dpi: int) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -169,11 +170,10 @@ def limit_figure(measured: dict[float, dict[str, Any]], path: Path) -> None:
     ax.set_xticks(list(measured), [f"{d:g}" for d in measured])
     ax.xaxis.set_minor_formatter(NullFormatter())
     ax.legend(fontsize=8)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi)
 
 
-def limit_lines(measured: dict[float, dict[str, Any]]) -> list[str]:
+def limit_lines(measured: dict[float, dict[str, Any]], link: str) -> list[str]:
     lines = ["## The limit: the Bellman-optimal T", "",
              "T* is the smallest mean arrival time of any feedback policy for this model and "
              "noise: the value at the start of the Bellman equation, solved by `navctl optimize "
@@ -186,7 +186,7 @@ def limit_lines(measured: dict[float, dict[str, Any]]) -> list[str]:
              f"{next(iter(measured.values()))['runs']} runs each on one seed (every policy "
              "sees the same noise); T is the mean over every run, ± its SE; the last column "
              "is the paired difference from the optimal table, ± its SE.", "",
-             "![T against T*](figures/policies_limit.png)", ""]
+             f"![T against T*]({link})", ""]
     for distance, m in measured.items():
         grids = "; ".join(f"{lv['grid']}: {lv['bellman_value_s']:.1f} s"
                           for lv in m["levels"])
@@ -378,7 +378,7 @@ def t_optimal(distance: float, points: Sequence[Point]) -> dict[str, Any]:
 
 
 def figure(distance: float, points: Sequence[Point], path: Path,
-           t_star_s: float | None = None) -> None:
+           t_star_s: float | None = None, dpi: int = DEFAULT_DPI) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -396,13 +396,15 @@ def figure(distance: float, points: Sequence[Point], path: Path,
                     label=f"{p.label}: the T-optimal table (dp)")
     if t_star_s is not None:
         ax.axvline(t_star_s, color="tab:green", ls="--", lw=1,
-                   label=f"T* = {t_star_s:.0f} s: no policy is faster (left: impossible)")
+                   label=f"T* = {t_star_s:.0f} s, the limit: no policy's mean T is below it "
+                   "(a point left of it is within its SE)")
     ax.errorbar([p.mean("T_s") for p in policies], [p.mean("D_um") for p in policies],
                 xerr=[p.se("T_s") for p in policies], yerr=[p.se("D_um") for p in policies],
                 fmt="o-", color="tab:blue", capsize=3, label="optimised policies (navctl)")
-    for p in policies:
+    for p in policies:  # below left: the paper's labels are below right
         ax.annotate(p.label.split("-")[-1], (p.mean("T_s"), p.mean("D_um")), fontsize=8,
-                    xytext=(4, 4), textcoords="offset points", color="tab:blue")
+                    xytext=(-5, -11), textcoords="offset points", ha="right",
+                    color="tab:blue")
     for p in (p for p in points if p.kind == "paper"):
         ax.errorbar(p.mean("T_s"), p.mean("D_um"), xerr=p.se("T_s"), yerr=p.se("D_um"),
                     fmt="s", color="tab:red", capsize=3)
@@ -411,17 +413,28 @@ def figure(distance: float, points: Sequence[Point], path: Path,
     ax.plot([], [], "s", color="tab:red", label="the paper's strategies")
     runs = policies[0].row["runs"] if policies else 0
     ax.set(xlabel="T, time to target (s), mean ± SE", ylabel="D, rms deviation (µm), mean ± SE",
-           title=f"l = {distance:g} µm: the (T, D) front, {runs} runs each, one seed")
+           title=f"distance l = {distance:g} µm: the (T, D) front, {runs} runs each, one "
+           "seed")
     ax.set_xscale("log")
-    from matplotlib.ticker import FuncFormatter
-
-    plain = FuncFormatter(lambda x, _: f"{x:g}")
-    ax.xaxis.set_major_formatter(plain)
-    ax.xaxis.set_minor_formatter(plain)
-    ax.tick_params(axis="x", which="minor", labelsize=7)
+    _plain_log_ticks(ax.xaxis, *ax.get_xlim())
     ax.legend(loc="upper right", fontsize=8)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_figure(fig, path, dpi)
+
+
+#: The values a log axis of seconds is labelled at: 1, 1.5, 2, 3, 4, 5, 6, 8 x 10^k.
+_NICE = (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0)
+
+
+def _plain_log_ticks(axis: Any, low: float, high: float) -> None:
+    """Label a log axis at round values in plain numbers, all alike (no minor labels)."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
+
+    ticks = [m * 10.0 ** k for k in range(math.floor(math.log10(low)),
+                                          math.ceil(math.log10(high)) + 1)
+             for m in _NICE if low <= m * 10.0 ** k <= high]
+    axis.set_major_locator(FixedLocator(ticks))
+    axis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))
+    axis.set_minor_locator(NullLocator())
 
 
 def _cell(p: Point, key: str, digits: int) -> str:
@@ -432,7 +445,9 @@ def write_report(out: Path, evaluated: dict[float, list[Point]], runs: int, seed
                  timings: dict[str, float] | None, elapsed_s: float,
                  measured: dict[float, dict[str, Any]] | None = None,
                  command: str = "python -m navctl.controller.studies.policy_report --out docs",
-                 limit: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+                 limit: dict[str, Any] | None = None,
+                 figures: Figures | None = None) -> list[dict[str, Any]]:
+    figures = figures or Figures(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     lines = [
         "# Optimised policies against the paper's strategies and the limit",
@@ -456,8 +471,8 @@ def write_report(out: Path, evaluated: dict[float, list[Point]], runs: int, seed
     ]
     all_goals: list[dict[str, Any]] = []
     if measured:
-        limit_figure(measured, out / "figures" / "policies_limit.png")
-        lines += limit_lines(measured)
+        limit_figure(measured, figures.path("policies_limit"), figures.dpi)
+        lines += limit_lines(measured, figures.link("policies_limit"))
         all_goals += limit_goals(measured)
     if limit is not None:
         solve_s = sum(float(v.get("elapsed_s", 0.0)) for v in limit.values())
@@ -470,10 +485,12 @@ def write_report(out: Path, evaluated: dict[float, list[Point]], runs: int, seed
                   "(goal: at most 20 min), measured when it was last regenerated; "
                   f"evaluating it for this report {elapsed_s:.0f} s.", ""]
     for distance, points in evaluated.items():
-        figure(distance, points, out / "figures" / f"policies_{distance:g}um.png",
-               measured[distance]["T_star_s"] if measured and distance in measured else None)
+        figure(distance, points, figures.path(f"policies_{distance:g}um"),
+               measured[distance]["T_star_s"] if measured and distance in measured else None,
+               figures.dpi)
         lines += [f"## l = {distance:g} µm", "",
-                  f"![the front at {distance:g} µm](figures/policies_{distance:g}um.png)", "",
+                  f"![the front at {distance:g} µm]({figures.link(f'policies_{distance:g}um')})",
+                  "",
                   "| strategy | T (s) | D (µm) | E (J/mm²) | S (µm) | arrived |",
                   "|---|---|---|---|---|---|"]
         for p in (p for p in points if p.kind != "sweep"):
@@ -527,8 +544,8 @@ def last_timings(out: Path) -> dict[str, float] | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m navctl.controller.studies.policy_report",
-                                     description=__doc__.split("\n\n")[0].replace("\n", " "))
+    parser = OneLineParser(prog="python -m navctl.controller.studies.policy_report",
+                           description=__doc__.split("\n\n")[0].replace("\n", " "))
     parser.add_argument("--out", type=Path, required=True,
                         help="the folder to write the report into (docs: the shipped one)")
     parser.add_argument("--optimize", action="store_true",
@@ -538,6 +555,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=1200)
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--limit-runs", type=int, default=LIMIT_RUNS)
+    add_figure_flags(parser)
     args = parser.parse_args(argv)
     start = time.perf_counter()
 
@@ -562,7 +580,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     all_goals = write_report(args.out, evaluated, args.runs, args.seed, timings,
                              time.perf_counter() - start - solve_s
                              - (sum((timings or {}).values()) if args.optimize else 0.0),
-                             measured, command, limit)
+                             measured, command, limit, Figures(args.out, args.format, args.dpi))
     met = sum(1 for g in all_goals if g.get("met"))
     scored = sum(1 for g in all_goals if "met" in g)
     log(f"wrote {args.out / 'policies.md'}: {met} of {scored} goals met")
@@ -587,4 +605,4 @@ def last_limit(out: Path) -> dict[str, Any] | None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_parsed(main))

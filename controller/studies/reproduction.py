@@ -17,25 +17,22 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 import shlex
 import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 import numpy as np
 
 from navctl.controller.offline import plots
 from navctl.controller.output import (
     DEFAULT_DPI,
-    DPI_RANGE,
-    EXIT_USAGE,
-    FIGURE_FORMATS,
-    figure_dpi,
-    figure_format,
+    OneLineParser,
+    add_figure_flags,
+    run_parsed,
 )
 from navctl.controller.progress import Progress
 from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
@@ -477,16 +474,6 @@ NOTES = """\
 PROG = "python -m navctl.controller.studies.reproduction"
 
 
-class _Parser(argparse.ArgumentParser):
-    """Bad usage is one line on stderr (``PROG: --dpi '0': must be ...``) and exit code 2."""
-
-    def error(self, message: str) -> NoReturn:
-        flag = re.match(r"argument (-[\w-]+)(?:/-[\w-]+)*: ('.*)", message)
-        line = f"{flag.group(1)} {flag.group(2)}" if flag is not None else message
-        print(f"{self.prog}: error: {line}", file=sys.stderr)
-        raise SystemExit(EXIT_USAGE)
-
-
 def command_line(args: argparse.Namespace) -> str:
     """The command that makes this report again: every argument explicit, --out as given."""
     return shlex.join([*PROG.split(), "--out", str(args.out), "--runs", str(args.runs),
@@ -495,17 +482,12 @@ def command_line(args: argparse.Namespace) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = _Parser(prog=PROG, description=__doc__.split("\n\n")[0].replace("\n", " "))
+    parser = OneLineParser(prog=PROG, description=__doc__.split("\n\n")[0].replace("\n", " "))
     parser.add_argument("--out", type=Path, required=True,
                         help="the folder to write the report into (docs: the shipped one)")
     parser.add_argument("--runs", type=int, default=600)
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--format", type=figure_format, default=FIGURE_FORMATS[0],
-                        metavar="|".join(FIGURE_FORMATS),
-                        help="the figures' file format (default png)")
-    parser.add_argument("--dpi", type=figure_dpi, default=DEFAULT_DPI, metavar="N",
-                        help=f"the figures' dots per inch, {DPI_RANGE[0]} to {DPI_RANGE[1]} "
-                        f"(default {DEFAULT_DPI}; in a PDF or SVG only the raster parts)")
+    add_figure_flags(parser)
     args = parser.parse_args(argv)
     start = time.perf_counter()
 
@@ -522,4 +504,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_parsed(main))

@@ -12,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from navctl.controller.commands.cli import main
-from navctl.controller.studies import reproduction
+from navctl.controller.output import run_parsed
+from navctl.controller.studies import policy_report, reproduction
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 
@@ -110,13 +111,13 @@ def test_a_bad_format_or_dpi_is_one_line_and_exit_2(capsys, tmp_path, flag, valu
     out, err = capsys.readouterr()
     assert not out and len(err.strip().splitlines()) == 1, err
     assert f"{flag} {value!r}: {allowed}" in err and "Traceback" not in err
-    with pytest.raises(SystemExit) as stop:
-        reproduction.main(["--out", str(tmp_path / "report"), flag, value])
-    assert stop.value.code == 2
-    err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1, err
-    assert f"{flag} {value!r}: {allowed}" in err
-    assert not (tmp_path / "report").exists()
+    for report in (reproduction, policy_report):  # as python -m runs them
+        argv = ["--out", str(tmp_path / "report"), flag, value]
+        assert run_parsed(lambda r=report, a=argv: r.main(a)) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1, err
+        assert f"{flag} {value!r}: {allowed}" in err
+        assert not (tmp_path / "report").exists()
 
 
 def test_the_figures_say_distance_l_and_what_their_spread_is(capsys, tmp_path):
