@@ -560,7 +560,8 @@ def test_a_broken_install_without_the_views_server_is_one_line_saying_how_to_men
 
 
 def test_a_recorded_run_in_the_view_with_its_time_slider(browser, tmp_path):
-    data = Path(__file__).resolve().parents[1] / "data" / "run_onoff"
+    # run_onoff_v1: recorded by an earlier navctl (one TIFF a tick, no read-backs)
+    data = Path(__file__).resolve().parents[1] / "data" / "run_onoff_v1"
     proc = subprocess.Popen([NAVCTL, "view", str(data)], stderr=subprocess.PIPE, text=True,
                             cwd=tmp_path)
     try:
@@ -579,7 +580,8 @@ def test_a_recorded_run_in_the_view_with_its_time_slider(browser, tmp_path):
         shown = light_shown(page)  # a recording from before read-backs were recorded
         assert shown["on"] and shown["on_class"] == "unknown" and not shown["off"], shown
         assert "UNCONFIRMED" in shown["on_text"] and "not in the recording" in shown["on_text"]
-        assert shown["laser"] == "laser (simulated, SN SIM-COBOLT-0001): emission unknown " \
+        # and before the devices' identities were: what it was is all there is
+        assert shown["laser"] == "laser (simulated): emission unknown " \
                                  "(not in the recording: may have been on)", shown
         page.locator("#tick").fill("80")
         page.wait_for_function("window.navctlView.last.summary !== null")
@@ -589,6 +591,33 @@ def test_a_recorded_run_in_the_view_with_its_time_slider(browser, tmp_path):
         page.locator("#tick").fill("40")  # back: no end shown
         page.wait_for_function("window.navctlView.last.step.tick === 40")
         assert not page.locator("#final").is_visible() and light_shown(page)["on"]
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 130
+        proc.stderr.close()  # type: ignore[union-attr]
+
+
+def test_a_recorded_run_shows_its_labels_and_the_light_it_read_back(browser, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "data" / "run_onoff", run)
+    header = json.loads((run / "run.json").read_text())
+    header |= {"experiment": {"sample": "lutidine <b>28.6 %</b>"}, "note": "focus checked"}
+    (run / "run.json").write_text(json.dumps(header))
+    proc = subprocess.Popen([NAVCTL, "view", str(run)], stderr=subprocess.PIPE, text=True,
+                            cwd=tmp_path)
+    try:
+        match = re.search(r"view: (\S+)", proc.stderr.readline())  # type: ignore[union-attr]
+        assert match is not None
+        page = browser.new_page(viewport={"width": 1100, "height": 700})
+        page.goto(match.group(1))
+        page.wait_for_function("window.navctlView.recorded && window.navctlView.last")
+        panel = page.locator("#panel").inner_text()
+        assert "lutidine <b>28.6 %</b>" in panel and "focus checked" in panel  # as text
+        page.locator("#tick").fill("30")
+        page.wait_for_function("window.navctlView.last.step.tick === 30")
+        shown = light_shown(page)  # a lit tick, as the devices confirmed it
+        assert shown["on"] and shown["on_class"] != "unknown", shown
+        assert shown["laser"].endswith("emission on (recorded read-back)"), shown
     finally:
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=30) == 130
