@@ -1,6 +1,6 @@
 """What every command prints and returns: exit codes, JSON on stdout, one-line errors.
 
-Exit codes (DESIGN.md): 0 success (or a run that ended reached/timeout), 1 a run that ended in
+Exit codes (docs/running.md): 0 success (or a run that ended reached/timeout), 1 a run that ended in
 fault or lost, 2 bad usage or bad input (one line on stderr naming the value and what is
 allowed, no traceback), 130 SIGINT (and Stop in the live view), 143 SIGTERM.
 
