@@ -26,10 +26,13 @@ ALLOWED = {
                            "strategies", "sim_camera"},
     "controller.studies": {"controller.offline", "controller.shared", "hardware", "imaging",
                            "strategies", "sim_camera"},
+    "controller.campaign": {"controller.live", "controller.offline", "controller.studies",
+                            "controller.shared", "hardware", "imaging", "strategies",
+                            "sim_camera"},
     "controller.view": {"controller.live", "controller.shared", "hardware"},
     "controller.commands": {"controller.live", "controller.offline", "controller.studies",
-                            "controller.view", "controller.shared", "hardware", "imaging",
-                            "strategies", "sim_camera"},
+                            "controller.campaign", "controller.view", "controller.shared",
+                            "hardware", "imaging", "strategies", "sim_camera"},
 }
 
 

@@ -68,8 +68,8 @@ class StartFailed(Exception):  # noqa: N818 (it carries the cause; the cause is 
 @dataclass
 class DeviceInfo:
     """One device of the rig, as the ``devices`` list of run.json, the summary and
-    ``navctl check --json`` describes it (docs/running.md): its role, whether it is real, its port, what it said of itself, and how
-    its teardown ended."""
+    ``navctl check --json`` describes it (docs/running.md): its role, whether it is real,
+    its port, what it said of itself, and how its teardown ended."""
 
     role: str  # laser | aod | camera | watchdog
     real: bool

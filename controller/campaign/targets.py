@@ -1,0 +1,85 @@
+"""Where a particle's next leg goes: a target at distance l in the direction it points, or the
+nearest direction that keeps the leg inside the field and clear of the other particles' legs.
+
+Geometry (image µm: x = column, y = row, down). A leg is the segment from the particle's
+position r0 to its target r_T = r0 + l (cos theta, sin theta). The preferred direction is the
+particle's p (the paper's runs start with p towards the target). Directions are tried in order
+of their angle from p (0, +step, -step, +2 step, ...; 5° steps up to 180°), and the first is
+taken whose leg
+
+* keeps its whole target circle at least ``margin_um`` inside the field (the segment then is
+  inside too: the field is convex), and
+* passes no closer than ``clearance_um`` to any other leg in progress (segment to segment) and
+  to any other particle (a point) — the particles' bodies and their paths stay apart, so a
+  leg is not steered through a neighbour.
+
+None when no direction fits: the particle waits (blanked) and is asked again next tick.
+Pure functions, no state: the campaign and its tests call them alike.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+Point = NDArray[np.float64]
+Segment = tuple[Point, Point]
+
+#: The step between the directions tried (deg).
+STEP_DEG = 5.0
+
+
+def segment_distance_um(a: Segment, b: Segment) -> float:
+    """The least distance between two segments (µm); 0 when they cross."""
+    (p1, p2), (q1, q2) = a, b
+    if _crosses(p1, p2, q1, q2):
+        return 0.0
+    return min(_point_segment(p1, q1, q2), _point_segment(p2, q1, q2),
+               _point_segment(q1, p1, p2), _point_segment(q2, p1, p2))
+
+
+def _point_segment(p: Point, a: Point, b: Point) -> float:
+    ab = b - a
+    length2 = float(ab @ ab)
+    t = 0.0 if length2 == 0.0 else min(1.0, max(0.0, float((p - a) @ ab) / length2))
+    return float(np.hypot(*(p - (a + t * ab))))
+
+
+def _crosses(p1: Point, p2: Point, q1: Point, q2: Point) -> bool:
+    def side(a: Point, b: Point, c: Point) -> float:
+        return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
+    d1, d2 = side(q1, q2, p1), side(q1, q2, p2)
+    d3, d4 = side(p1, p2, q1), side(p1, p2, q2)
+    return d1 * d2 < 0 and d3 * d4 < 0
+
+
+def next_target(r0_um: Point, p: Point, distance_um: float, field_um: tuple[float, float],
+                margin_um: float, clearance_um: float, legs: Sequence[Segment] = (),
+                others_um: Sequence[Point] = ()) -> Point | None:
+    """The target of the particle at ``r0_um`` pointing along ``p`` (see the module
+    docstring); ``legs`` are the other particles' legs in progress, ``others_um`` the other
+    particles' positions. ``margin_um``: the least distance from the target's centre to the
+    field's edge; ``clearance_um``: the least distance of the new leg from the others."""
+    width, height = field_um
+    preferred = math.atan2(float(p[1]), float(p[0])) if np.any(p) else 0.0
+    steps = int(180.0 / STEP_DEG)
+    for k in range(2 * steps + 1):
+        offset = math.radians(STEP_DEG) * ((k + 1) // 2) * (1 if k % 2 else -1)
+        if k == 0:
+            offset = 0.0
+        theta = preferred + offset
+        target = r0_um + distance_um * np.array([math.cos(theta), math.sin(theta)])
+        if not (margin_um <= target[0] <= width - margin_um
+                and margin_um <= target[1] <= height - margin_um):
+            continue
+        leg = (np.asarray(r0_um, float), target)
+        if any(segment_distance_um(leg, other) < clearance_um for other in legs):
+            continue
+        if any(_point_segment(np.asarray(q, float), *leg) < clearance_um for q in others_um):
+            continue
+        return target
+    return None

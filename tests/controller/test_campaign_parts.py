@@ -1,0 +1,96 @@
+"""The campaign's pure parts: where a leg goes, and the record a resume reads."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from navctl.controller.campaign.record import (
+    Leg,
+    LegLog,
+    figures,
+    read_legs,
+    z_score,
+)
+from navctl.controller.campaign.targets import next_target, segment_distance_um
+
+FIELD = (390.0, 310.0)
+
+
+def test_the_leg_goes_where_p_points_when_that_fits():
+    target = next_target(np.array([100.0, 150.0]), np.array([0.0, 1.0]), 30.0, FIELD, 5, 8)
+    assert target == pytest.approx([100.0, 180.0])
+
+
+def test_near_the_edge_the_nearest_direction_that_fits_is_taken():
+    r0 = np.array([370.0, 150.0])  # 20 µm from the right edge, pointing at it
+    target = next_target(r0, np.array([1.0, 0.0]), 30.0, FIELD, 5, 8)
+    assert target is not None and target[0] <= FIELD[0] - 5
+    angle = math.degrees(math.atan2(target[1] - r0[1], target[0] - r0[0]))
+    assert 45 < abs(angle) < 90  # turned as little as the field needs (acos(15/30) = 60°)
+
+
+def test_a_leg_is_not_laid_through_a_neighbours_leg_or_body():
+    r0, p = np.array([100.0, 150.0]), np.array([1.0, 0.0])
+    other = (np.array([115.0, 120.0]), np.array([115.0, 180.0]))  # crosses the straight leg
+    target = next_target(r0, p, 30.0, FIELD, 5, 8, legs=[other])
+    assert target is not None
+    assert segment_distance_um((r0, target), other) >= 8
+    blocked = next_target(r0, p, 30.0, FIELD, 5, 8, others_um=[np.array([110.0, 150.0])])
+    assert blocked is not None and not np.allclose(blocked, [130.0, 150.0])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0, 390), st.floats(0, 310), st.floats(-math.pi, math.pi),
+       st.floats(5, 200))
+def test_a_target_is_always_inside_the_field_or_none(x, y, phi, distance):
+    target = next_target(np.array([x, y]), np.array([math.cos(phi), math.sin(phi)]),
+                         distance, FIELD, 5.0, 8.0)
+    if target is not None:
+        assert 5.0 - 1e-9 <= target[0] <= FIELD[0] - 5.0 + 1e-9
+        assert 5.0 - 1e-9 <= target[1] <= FIELD[1] - 5.0 + 1e-9
+        assert math.hypot(target[0] - x, target[1] - y) == pytest.approx(distance)
+
+
+def leg(session: int, number: int, outcome: str = "reached", t: float = 100.0) -> Leg:
+    return Leg(session, number, number % 3, outcome, 0.0, t, (1.0, 2.0), (31.0, 2.0),
+               t if outcome == "reached" else None, 1.5, 20.0, 35.0)
+
+
+def test_the_leg_log_keeps_every_leg_once_and_skips_a_torn_line(tmp_path):
+    log = LegLog(tmp_path)
+    for k in range(3):
+        log.append(leg(0, k))
+    log.append(leg(0, 1))  # written twice (it must never be): counted once
+    log.close()
+    with open(tmp_path / "legs.jsonl", "a") as fh:
+        fh.write('{"session": 0, "leg": 3, "parti')  # SIGKILL mid-line
+    bad: list[int] = []
+    legs = read_legs(tmp_path, bad)
+    assert [x.key for x in legs] == [(0, 0), (0, 1), (0, 2)] and bad == [5]
+    # a resumed session appends after the torn line, and its legs are read
+    log = LegLog(tmp_path)
+    log.append(leg(1, 0, "timeout"))
+    log.close()
+    legs = read_legs(tmp_path, bad)
+    assert [x.key for x in legs][-1] == (1, 0)
+
+
+def test_the_figures_are_a_simulate_row_over_the_legs_that_arrived():
+    legs = [leg(0, 0, t=100), leg(0, 1, t=200), leg(0, 2, "timeout", t=900), leg(0, 3, "lost")]
+    row = figures(legs)
+    assert row["runs"] == 4 and row["arrived_fraction"] == 0.5
+    assert row["T_s"]["mean"] == 150 and row["T_s"]["std"] == pytest.approx(70.7107, 1e-4)
+    assert json.loads(json.dumps(row)) == row
+    assert figures([])["T_s"] == {"mean": None, "std": None}
+
+
+def test_z_is_the_difference_in_standard_errors():
+    assert z_score({"mean": 110, "std": 30}, 9, {"mean": 100, "std": 40}, 16) == \
+        pytest.approx(10 / math.hypot(10, 10))
+    assert z_score({"mean": 1, "std": None}, 1, {"mean": 1, "std": 1}, 10) is None
