@@ -288,8 +288,15 @@ def describe(error: ValidationError, source: str,
         return f"{source}: unknown key {key!r} (allowed here: {allowed})"
     message = first["msg"].removeprefix("Value error, ")
     value = first.get("input")
-    shown = "" if isinstance(value, Mapping) else f" (got {value!r})"
+    shown = "" if isinstance(value, Mapping) else f" (got {_short(value)})"
     return f"{source}: {key}: {message}{shown}"
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr(value)``, cut to ``limit`` characters: an error stays one readable line."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit - 5]}...{text[-2:]} " \
+        f"({len(text)} characters)"
 
 
 def _merge(base: dict[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:

@@ -33,6 +33,36 @@ class UsageError(ConfigError):
     """A command-line value is not allowed (exit 2)."""
 
 
+#: The longest a value is quoted in an error line (longer ones are cut, their length said).
+QUOTED_MAX_CHARS = 80
+#: The longest an error line is (beyond it, its middle is cut).
+LINE_MAX_CHARS = 400
+_QUOTED = re.compile(f"'[^'\\n]{{{QUOTED_MAX_CHARS},}}'|\"[^\"\\n]{{{QUOTED_MAX_CHARS},}}\"")
+
+
+def one_line(message: str) -> str:
+    """The first line of ``message``, each quoted value longer than
+    :data:`QUOTED_MAX_CHARS` cut (a 100 kB flag value is named, not echoed).
+
+    Examples
+    --------
+    >>> one_line("--camera '" + "x" * 200 + "': no such file")[:40]
+    "--camera 'xxxxxxxxxxxxxxxxxxxxxxxxxxxxxx"
+    >>> one_line("--camera '" + "x" * 200 + "': no such file")[-40:]
+    "xxxxx...' (202 characters): no such file"
+    """
+    first = message.splitlines()[0] if message else ""
+
+    def cut(match: re.Match[str]) -> str:
+        text = match.group(0)
+        return f"{text[:QUOTED_MAX_CHARS - 5]}...{text[-1]} ({len(text)} characters)"
+
+    line = _QUOTED.sub(cut, first)
+    if len(line) > LINE_MAX_CHARS:  # an unquoted echo (a library's message): its middle cut
+        line = f"{line[:LINE_MAX_CHARS - 60]} ... {line[-40:]} ({len(line)} characters)"
+    return line
+
+
 class OneLineParser(argparse.ArgumentParser):
     """An ArgumentParser whose errors raise :class:`UsageError` with one line: a flag's bad
     value reads ``PROG: --alpha0 '0': must be greater than 0 ...``. The command line catches
@@ -52,7 +82,7 @@ def run_parsed(main: Callable[[], int]) -> int:
     try:
         return main()
     except UsageError as exc:
-        print(str(exc), file=sys.stderr)
+        print(one_line(str(exc)), file=sys.stderr)
         return EXIT_USAGE
 
 

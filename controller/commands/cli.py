@@ -30,6 +30,7 @@ from navctl.controller.output import (
     EXIT_USAGE,
     OneLineParser,
     add_figure_flags,
+    one_line,
 )
 from navctl.controller.signals import RunAborted, SignalGuard
 from navctl.hardware.errors import (
@@ -436,6 +437,6 @@ def _main(args_list: list[str], guard: SignalGuard) -> int:
 def _fail(exc: BaseException, code: int, debug: bool = False) -> int:
     if debug:
         log.error("%s", exc, exc_info=exc)
-    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    text = one_line(str(exc)) if str(exc) else type(exc).__name__
     print(text if text.startswith("navctl") else f"navctl: error: {text}", file=sys.stderr)
     return code

@@ -26,6 +26,7 @@ from navctl.controller.output import (
     EXIT_SIGINT,
     EXIT_SIGTERM,
     EXIT_USAGE,
+    one_line,
     print_json,
 )
 from navctl.controller.policy_files import uses_alpha0
@@ -103,7 +104,7 @@ def summary_table(result: RunResult, config: RigConfig) -> str:
     rows = [
         ("strategy", config.strategy.name + (f" (alpha0 {config.strategy.alpha0_deg:g}°)"
                                              if uses_alpha0(config.strategy.name) else "")),
-        ("outcome", f"{result.outcome.value}: {result.reason}"),
+        ("outcome", one_line(f"{result.outcome.value}: {result.reason}")),
         ("time to target T", num(result.time_to_target_s, 1, "s")),
         ("path deviation D", num(result.deviation_um, 2, "µm")),
         ("propulsion energy E", num(result.energy_j_mm2, 1, "J/mm²")),
@@ -130,7 +131,7 @@ def summary_table(result: RunResult, config: RigConfig) -> str:
 def main(args: argparse.Namespace) -> int:
     result, config = execute(args)
     if result.usage_error is not None:  # bad input found only once the run began: one line
-        print(f"navctl: error: {result.usage_error}", file=sys.stderr)
+        print(f"navctl: error: {one_line(result.usage_error)}", file=sys.stderr)
         if result.safe_off is not None and not result.safe_off.confirmed:
             print(f"navctl: the laser and the AOD are NOT CONFIRMED OFF "
                   f"({'; '.join(result.safe_off.errors)})", file=sys.stderr)

@@ -331,7 +331,11 @@ def _camera(config: RigConfig, sim: SimRig | None, clock: Callable[[], float],
 
         require_extra()
         cfg = source.removeprefix("mmcore:")
-        if not Path(cfg).is_file():
+        try:
+            is_file = Path(cfg).is_file()
+        except OSError:
+            is_file = False
+        if not is_file:
             raise ConfigError(f"camera {source!r}: no Micro-Manager configuration file {cfg!r}")
         if sim is not None:  # a simulated laser or AOD: the sim device renders their particle
             from navctl.sim_camera import mm_device
@@ -349,7 +353,11 @@ def _camera(config: RigConfig, sim: SimRig | None, clock: Callable[[], float],
                               "number, e.g. opencv:0") from None
         return OpenCVCamera(index, clock, config.camera.timeout_s)
     path = Path(source)
-    if not source.strip() or not path.exists():
+    try:
+        exists = bool(source.strip()) and path.exists()
+    except OSError:  # a name too long for the file system, ...: no such recording either
+        exists = False
+    if not exists:
         raise ConfigError(f"camera {source!r}: not sim, opencv:N or an existing recording")
     check_frame_source(path)
     return FileCamera(path, config.loop.period_s, clock, sleep, config.camera.timeout_s)

@@ -136,3 +136,23 @@ def test_every_flag_of_a_key_names_the_keys_default_and_range_in_its_help():
         if flag.switch:
             continue
         assert "default" in help_text[flag.dest], (name, help_text[flag.dest])
+
+
+VALUED = [f for f in FLAGS.values() if not f.switch and f.name in RUN]
+
+
+@pytest.mark.parametrize("flag", [*(f.name for f in VALUED), "--config", "--record", "--note"])
+def test_a_huge_value_is_named_in_one_short_line_not_echoed(capsys, tmp_path, monkeypatch,
+                                                            flag):
+    """50,000 characters given to a run's flag: exit 2 and one line of at most a few hundred
+    characters (the value cut, its length said), wherever the refusal comes from (the
+    flag's rule, the config key's, the file system, pyserial)."""
+    from navctl.controller.commands.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    code = main([flag, "x" * 50_000, "--max-duration", "1"])
+    err = capsys.readouterr().err
+    assert code == 2, err[:300]
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and len(lines[0]) <= 500, [len(line) for line in lines]
+    assert "characters" in lines[0] or len(lines[0]) < 200
