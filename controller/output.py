@@ -37,7 +37,8 @@ class UsageError(ConfigError):
 QUOTED_MAX_CHARS = 80
 #: The longest an error line is (beyond it, its middle is cut).
 LINE_MAX_CHARS = 400
-_QUOTED = re.compile(f"'[^'\\n]{{{QUOTED_MAX_CHARS},}}'|\"[^\"\\n]{{{QUOTED_MAX_CHARS},}}\"")
+#: Quoted values, paired left to right (so a closing quote never opens the next value).
+_QUOTED = re.compile("'[^'\\n]*'|\"[^\"\\n]*\"")
 
 
 def one_line(message: str) -> str:
@@ -55,6 +56,8 @@ def one_line(message: str) -> str:
 
     def cut(match: re.Match[str]) -> str:
         text = match.group(0)
+        if len(text) <= QUOTED_MAX_CHARS + 2:  # the value within its quotes
+            return text
         return f"{text[:QUOTED_MAX_CHARS - 5]}...{text[-1]} ({len(text)} characters)"
 
     line = _QUOTED.sub(cut, first)

@@ -28,7 +28,7 @@ from navctl.controller.commands.settings import (
     resolve,
     resolve_study,
 )
-from navctl.controller.output import UsageError
+from navctl.controller.output import UsageError, one_line
 from navctl.hardware.errors import ConfigError, InputFileError
 
 KEYED = [f for f in FLAGS.values() if f.key is not None and not f.switch and not f.many]
@@ -156,3 +156,16 @@ def test_a_huge_value_is_named_in_one_short_line_not_echoed(capsys, tmp_path, mo
     lines = err.strip().splitlines()
     assert len(lines) == 1 and len(lines[0]) <= 500, [len(line) for line in lines]
     assert "characters" in lines[0] or len(lines[0]) < 200
+
+
+@pytest.mark.parametrize("path_chars", [10, 60, 79, 80, 81, 200])
+def test_a_cut_value_never_swallows_the_message_between_two_quoted_values(path_chars):
+    """The quotes pair left to right: the text between a file's closing quote and the next
+    value's opening quote is the message, never a "value" to cut (CI's tmp_path was shorter
+    than ours, and the reason was cut from the line)."""
+    path = "/" + "p" * (path_chars - 1)
+    reason = "speed_fraction values (in [0, 1]) must be numbers, not " * 2
+    line = one_line(f"policy file '{path}': {reason}'1'")
+    assert reason in line
+    assert line.endswith("'1'")
+    assert (f"'{path}'" in line) == (path_chars <= 80)
