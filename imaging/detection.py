@@ -16,6 +16,9 @@ class Status(StrEnum):
     SEVERAL = "several"  # more than one particle-like blob and nothing to choose by
     EDGE = "edge"  # the particle touches the frame border, so its shape is cut
     SATURATED = "saturated"  # the sensor clipped the particle or the background
+    #: one of two or more touching particles that form one blob (``analyze_all`` only): the
+    #: position is its share of the blob, p is unknown (NaN)
+    MERGED = "merged"
 
 
 @dataclass(frozen=True)

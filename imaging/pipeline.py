@@ -22,6 +22,10 @@ and noise are smaller or fainter, clumps larger):
 * barycenter b = centroid of w, intensity centroid c = centroid of w s, p = c - b. The same
   coverage in both centroids makes their residual edge errors cancel in p.
 
+Every particle (:func:`analyze_all`, for the multi-particle tracker): the same coarse pass and
+window analysis, every plausible blob measured instead of one chosen; a blob of about k
+particles' area (touching particles) is split into k MERGED detections.
+
 The per-pixel work runs in a compiled kernel (:mod:`navctl.imaging._kernel`). Nothing here raises on
 bad frame *content* (blank, noise, saturated, cut by the border): that is a status. A frame of
 the wrong type or shape raises ``TypeError``/``ValueError``.
@@ -109,6 +113,140 @@ def analyze_roi(
     return found
 
 
+def analyze_all(frame: NDArray[Any], settings: ImagingSettings = DEFAULT_SETTINGS
+                ) -> list[Detection]:
+    """Every particle in ``frame``, each measured as :func:`analyze` measures one.
+
+    The blobs are found as :func:`analyze` finds them (the frame's background level, the
+    coarse pass) and every plausible one is measured in a window around it (a blob cut by its
+    window's border, in a window grown around it). Returned in reading order (by y, then x):
+    FOUND, EDGE (cut by the frame's border) and SATURATED detections, with ``candidates`` the
+    number of detections; and for a blob of two to :data:`MAX_MERGED` touching particles
+    (its area about that many particles'), one MERGED detection per particle at its share
+    of the blob (the centroids of a k-means split of the silhouette; p NaN, the area the
+    blob's over k), so that two touching particles stay two. A blank or saturated frame
+    gives no detections (:func:`analyze` tells which). Same conventions as
+    :class:`Detection`: x = column, y = row, origin at the centre of pixel (0, 0).
+
+    Examples
+    --------
+    >>> [d.status.value for d in analyze_all(frame)]  # doctest: +SKIP
+    ['found', 'found', 'merged', 'merged', 'edge']
+    """
+    check_frame(frame)
+    background = _frame_background(frame, settings)
+    step, offset, contours = _coarse_blobs(frame, settings, background)
+    margin = step + _PAD
+    seen: set[Box] = set()
+    found: list[Detection] = []
+    for contour in contours:
+        bx, by, bw, bh = cv2.boundingRect(contour)
+        box = (bx * step + offset - margin, by * step + offset - margin,
+               (bx + bw - 1) * step + offset + margin + 1,
+               (by + bh - 1) * step + offset + margin + 1)
+        found += _all_in_window(frame, box, settings, background, seen, grow=MAX_MERGED)
+    found.sort(key=lambda d: (d.y_px, d.x_px))
+    return [_with(d, candidates=len(found)) for d in found]
+
+
+#: The most touching particles one blob is taken for (a blob of area A particles' is
+#: round(A) of them, at least 2); a larger blob is a clump, left out.
+MAX_MERGED = 4
+
+
+def _all_in_window(
+    frame: NDArray[Any],
+    box: Box,
+    settings: ImagingSettings,
+    background: float,
+    seen: set[Box],
+    grow: int,
+) -> list[Detection]:
+    """Every plausible blob in the window ``box`` not already in ``seen`` (frame bounding
+    boxes of the blobs measured), measured; a blob cut by the window's border (not the
+    frame's) is left to a window grown around it (at most ``grow`` times over)."""
+    height, width = frame.shape
+    x0, y0 = max(0, box[0]), max(0, box[1])
+    x1, y1 = min(width, box[2]), min(height, box[3])
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return []
+    view = frame[y0:y1, x0:x1]
+    top = _top(frame)
+    mask = _darker_than(view, _threshold(background, settings))
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    expected = settings.expected_area_px
+    lo_area = settings.min_area_fraction * expected
+    hi_area = settings.max_area_fraction * expected
+    margin = settings.coarse_step_px + _PAD
+    out: list[Detection] = []
+    for contour in contours:
+        area = _blob_area(contour)
+        if area < lo_area:
+            continue
+        count = 1 if area <= hi_area else max(2, round(area / expected))
+        if count > MAX_MERGED:
+            continue
+        bx, by, bw, bh = cv2.boundingRect(contour)
+        key = (bx + x0, by + y0, bw, bh)
+        if key in seen:
+            continue
+        # cut by a side of the window that is not the frame's border
+        cut = ((bx <= 0 < x0) or (by <= 0 < y0) or (bx + bw >= x1 - x0 and x1 < width)
+               or (by + bh >= y1 - y0 and y1 < height))
+        if cut:
+            if grow:
+                grown = (key[0] - margin, key[1] - margin, key[0] + bw + margin,
+                         key[1] + bh + margin)
+                out += _all_in_window(frame, grown, settings, background, seen, grow - 1)
+            continue
+        seen.add(key)
+        touches_frame = (key[0] <= 0 or key[1] <= 0 or key[0] + bw >= width
+                         or key[1] + bh >= height)
+        if count == 1:
+            out.append(_measure(view, (x0, y0), contour, background, settings, top,
+                                Status.FOUND, touches_frame, 1))
+        else:
+            out += _split(contour, (x0, y0), count, area, background)
+    return out
+
+
+def _split(contour: NDArray[Any], origin: tuple[int, int], count: int, area: float,
+           background: float) -> list[Detection]:
+    """The ``count`` touching particles of one blob: a k-means split of its silhouette's
+    pixels, started evenly along the blob's long axis (deterministic)."""
+    bx, by, bw, bh = cv2.boundingRect(contour)
+    filled = np.zeros((bh, bw), np.uint8)
+    cv2.drawContours(filled, [contour], -1, 1, thickness=-1, offset=(-bx, -by))
+    rows, columns = np.nonzero(filled)
+    points = np.column_stack([columns, rows]).astype(np.float64)
+    centres = _kmeans(points, count)
+    return [Detection(Status.MERGED, float(x) + bx + origin[0], float(y) + by + origin[1],
+                      area_px=area / count, candidates=count, background=background)
+            for x, y in centres]
+
+
+def _kmeans(points: NDArray[np.float64], count: int, iterations: int = 20
+            ) -> NDArray[np.float64]:
+    """Lloyd's k-means of ``points`` (n, 2) into ``count`` clusters, started at ``count``
+    points spread evenly along the principal axis (as far apart as a chain of discs)."""
+    mean = points.mean(axis=0)
+    centred = points - mean
+    _, vectors = np.linalg.eigh(centred.T @ centred / len(points))
+    axis = vectors[:, -1]
+    spread = float(np.std(centred @ axis)) * math.sqrt(3 * (count - 1) / (count + 1))
+    centres: NDArray[np.float64] = mean + np.outer(np.linspace(-spread, spread, count), axis)
+    for _ in range(iterations):
+        label = ((points[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2).argmin(axis=1)
+        moved = centres.copy()
+        for k in range(count):
+            if np.any(label == k):
+                moved[k] = points[label == k].mean(axis=0)
+        if np.allclose(moved, centres, atol=1e-3):
+            return moved
+        centres = moved
+    return centres
+
+
 def _top(frame: NDArray[Any]) -> int:
     return 255 if frame.dtype == np.uint8 else 65535
 
@@ -124,18 +262,32 @@ def _threshold(background: float, settings: ImagingSettings) -> float:
     return settings.relative_threshold * background
 
 
-def _analyze_full(
-    frame: NDArray[Any], settings: ImagingSettings, near: tuple[float, float] | None
-) -> Detection:
+def _frame_background(frame: NDArray[Any], settings: ImagingSettings) -> float:
+    """The frame's background level: the median of every ``background_step_px``-th pixel."""
     step = settings.background_step_px
     first = min(step // 2, min(frame.shape) - 1)  # a step larger than the frame: one pixel
     sample = frame[first::step, first::step].ravel()
-    background = float(np.partition(sample, sample.size // 2)[sample.size // 2])
+    return float(np.partition(sample, sample.size // 2)[sample.size // 2])
+
+
+def _coarse_blobs(
+    frame: NDArray[Any], settings: ImagingSettings, background: float
+) -> tuple[int, int, Any]:
+    """(step, offset, outer contours) of the below-threshold blobs on the coarse grid: frame
+    pixel = coarse pixel x step + offset."""
     coarse_step = settings.coarse_step_px
     offset = min(coarse_step // 2, min(frame.shape) - 1)
     mask = _darker_than(frame[offset::coarse_step, offset::coarse_step],
                         _threshold(background, settings))
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    return coarse_step, offset, contours
+
+
+def _analyze_full(
+    frame: NDArray[Any], settings: ImagingSettings, near: tuple[float, float] | None
+) -> Detection:
+    background = _frame_background(frame, settings)
+    coarse_step, offset, contours = _coarse_blobs(frame, settings, background)
     half = max(settings.roi_size_px, 3 * settings.particle_diameter_px) / 2
     measured = []
     for contour in contours:
@@ -208,17 +360,38 @@ def _analyze_window(
         return _analyze_window(frame, (x0 - w // 2, y0 - h // 2, x1 + w // 2, y1 + h // 2),
                                settings, near, background, grow=False)
 
+    return _measure(view, (x0, y0), chosen, background, settings, top, status, touches_frame,
+                    len(blobs))
+
+
+def _measure(
+    view: NDArray[Any],
+    origin: tuple[int, int],
+    contour: NDArray[Any],
+    background: float,
+    settings: ImagingSettings,
+    top: int,
+    status: Status,
+    touches_frame: bool,
+    candidates: int,
+) -> Detection:
+    """Measure the blob ``contour`` of ``view`` (whose top-left pixel is ``origin`` in the
+    frame) in a window of its bounding box plus ``_PAD``; ``status`` unless the blob touches
+    the frame (EDGE) or is clipped (SATURATED)."""
+    bx, by, bw, bh = cv2.boundingRect(contour)
+    height, width = view.shape
     wx0, wy0 = max(bx - _PAD, 0), max(by - _PAD, 0)
-    wx1, wy1 = min(bx + bw + _PAD, x1 - x0), min(by + bh + _PAD, y1 - y0)
+    wx1, wy1 = min(bx + bw + _PAD, width), min(by + bh + _PAD, height)
     window = view[wy0:wy1, wx0:wx1]
     filled = np.zeros(window.shape, np.uint8)
-    cv2.drawContours(filled, [chosen], -1, 1, thickness=-1, offset=(-wx0, -wy0))
+    cv2.drawContours(filled, [contour], -1, 1, thickness=-1, offset=(-wx0, -wy0))
     x, y, px, py, area, clipped = _kernel.measure(window, filled, background, float(top))
     if touches_frame:
         status = Status.EDGE
     elif clipped > settings.saturation_fraction * window.size or background >= top:
         status = Status.SATURATED
-    return Detection(status, x + wx0 + x0, y + wy0 + y0, px, py, area, len(blobs), background)
+    return Detection(status, x + wx0 + origin[0], y + wy0 + origin[1], px, py, area,
+                     candidates, background)
 
 
 def _blob_area(contour: NDArray[Any]) -> float:

@@ -201,13 +201,14 @@ def replay(path: str | Path, **settings: Any) -> dict[str, Any]:
 
 def analyze(path: str | Path, **settings: Any) -> list[dict[str, Any]]:
     """The particle in every frame of an image, a stack or a video: ``navctl analyze``; one
-    dict per frame (its ``--json`` row). ``settings``: ``track``, ``relative_threshold``,
-    ``fixed_threshold``, ``particle_diameter_px``."""
-    from navctl.controller.commands.analyze import detections
+    dict per frame (its ``--json`` row), or with ``particles="all"`` (or N) one per particle
+    per frame, with its ``id``. ``settings``: ``track``, ``particles``,
+    ``relative_threshold``, ``fixed_threshold``, ``particle_diameter_px``."""
+    from navctl.controller.commands.analyze import rows
 
     args = _parse([*_argv("analyze", settings), str(path)])
     with _guarded():
-        return [row for _, row in detections(args)]
+        return list(rows(args))
 
 
 def load_config(path: str | Path | None = None, **settings: Any) -> RigConfig:

@@ -19,7 +19,9 @@ blurred by a Gaussian PSF); objects multiply, so overlaps work.
 Noise: Gaussian read noise plus shot noise (Gaussian approximation of Poisson, variance
 value / gain), in 8-bit DN; 16-bit frames scale levels and noise by 256. To keep a 1280x1024
 frame cheap, the noisy *background* comes from a bank of pre-drawn noisy frames (seeded),
-viewed at a random offset each time; the patches around objects get fresh noise every frame.
+viewed at a random offset each time; the patches around objects get fresh noise every frame
+(objects whose patches overlap share one region; those apart are regions of their own, so a
+frame of 20 particles costs 20 small patches, not a whole frame of fresh noise).
 So background noise repeats across frames (a bank of ``noise_bank`` frames), which no per-frame
 analysis can notice. Everything random comes from the Generator given to the renderer.
 """
@@ -135,7 +137,9 @@ class Renderer:
     def render(
         self, particles: Sequence[ParticleView] = (), dust: Sequence[Dust] = ()
     ) -> NDArray[Any]:
-        """A new frame (uint8 or uint16, shape (height, width)) showing the given objects."""
+        """A new frame (uint8 or uint16, shape (height, width)) showing the given objects:
+        any number of particles and dust, anywhere (overlapping ones multiply; those partly
+        or wholly outside the frame are cut)."""
         cam = self.camera
         k = int(self.rng.integers(len(self._bank)))
         oy, ox = (int(v) for v in self.rng.integers(0, self._margin + 1, 2))
@@ -146,20 +150,21 @@ class Renderer:
             box = self._clip(top, left, patch.shape)
             if box is not None:
                 placed.append((top, left, patch, box))
-        if not placed:
-            return frame
-        # Compose the transmission of every object over the union of their boxes, then
-        # render that region afresh (clean level times transmission, plus fresh noise).
-        y0 = min(box[0] for *_, box in placed)
-        y1 = max(box[1] for *_, box in placed)
-        x0 = min(box[2] for *_, box in placed)
-        x1 = max(box[3] for *_, box in placed)
-        transmission = np.ones((y1 - y0, x1 - x0), np.float32)
-        for top, left, patch, (by0, by1, bx0, bx1) in placed:
-            transmission[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0] *= patch[
-                by0 - top:by1 - top, bx0 - left:bx1 - left]
-        clean = transmission * np.float32(self.look.background_dn)
-        frame[y0:y1, x0:x1] = self._noisy(clean)
+        # Compose the transmission of every group of overlapping objects over the union of
+        # their boxes, then render that region afresh (clean level times transmission, plus
+        # fresh noise). Objects far apart are separate regions: 20 particles across the
+        # frame re-noise 20 small boxes, not the whole frame.
+        for group in _overlapping(placed):
+            y0 = min(box[0] for *_, box in group)
+            y1 = max(box[1] for *_, box in group)
+            x0 = min(box[2] for *_, box in group)
+            x1 = max(box[3] for *_, box in group)
+            transmission = np.ones((y1 - y0, x1 - x0), np.float32)
+            for top, left, patch, (by0, by1, bx0, bx1) in group:
+                transmission[by0 - y0:by1 - y0, bx0 - x0:bx1 - x0] *= patch[
+                    by0 - top:by1 - top, bx0 - left:bx1 - left]
+            clean = transmission * np.float32(self.look.background_dn)
+            frame[y0:y1, x0:x1] = self._noisy(clean)
         return frame
 
     # -- patches ------------------------------------------------------------------------------
@@ -222,3 +227,30 @@ class Renderer:
         out: NDArray[Any] = np.clip(np.rint(value), 0, self.camera.max_value).astype(
             self.camera.dtype)
         return out
+
+
+Placed = tuple[int, int, NDArray[np.float32], tuple[int, int, int, int]]
+
+
+def _overlapping(placed: list[Placed]) -> list[list[Placed]]:
+    """``placed`` split into groups whose union boxes do not overlap (in first-seen order):
+    each group is composed and re-noised as one region, so a pixel gets fresh noise once."""
+    groups: list[tuple[list[int], list[Placed]]] = []  # (union box y0, y1, x0, x1), members
+    for item in placed:
+        box = list(item[3])
+        members = [item]
+        merged = True
+        while merged:  # absorb every group the (growing) box overlaps
+            merged = False
+            for group in groups:
+                other = group[0]
+                if box[0] < other[1] and other[0] < box[1] and box[2] < other[3] \
+                        and other[2] < box[3]:
+                    groups.remove(group)
+                    box = [min(box[0], other[0]), max(box[1], other[1]),
+                           min(box[2], other[2]), max(box[3], other[3])]
+                    members = group[1] + members
+                    merged = True
+                    break
+        groups.append((box, members))
+    return [members for _, members in groups]

@@ -1,4 +1,5 @@
-"""``navctl analyze PATH``: the particle in every frame of an image, TIFF, folder or video."""
+"""``navctl analyze PATH``: the particle in every frame of an image, TIFF, folder or video;
+with ``--particles all|N`` every particle, each with an id (:class:`MultiTracker`)."""
 
 from __future__ import annotations
 
@@ -50,6 +51,8 @@ def settings_from(args: argparse.Namespace, base: ImagingSettings | None = None,
 
 
 def main(args: argparse.Namespace) -> int:
+    if getattr(args, "particles", None) is not None:
+        return _main_many(args)
     for index, (detection, row) in enumerate(detections(args, say=True)):
         if args.json:
             print_json(row)
@@ -59,6 +62,26 @@ def main(args: argparse.Namespace) -> int:
                   f"{'phi deg':>8}")
         print(_line(index, detection))
     return EXIT_OK
+
+
+def _main_many(args: argparse.Namespace) -> int:
+    for index, (detection, row) in enumerate(particle_rows(args, say=True)):
+        if args.json:
+            print_json(row)
+            continue
+        if index == 0:
+            print(f"{'frame':>6} {'id':>5} {'status':>10} {'x_px':>9} {'y_px':>9} "
+                  f"{'|p| px':>7} {'phi deg':>8}")
+        print(_line(row["frame"], detection, row["id"]))
+    return EXIT_OK
+
+
+def rows(args: argparse.Namespace) -> Iterator[dict[str, Any]]:
+    """The ``--json`` rows the command line prints: per frame, or with ``--particles`` per
+    particle per frame (the Python API's :func:`navctl.analyze`)."""
+    if getattr(args, "particles", None) is not None:
+        return (row for _, row in particle_rows(args))
+    return (row for _, row in detections(args))
 
 
 def detections(args: argparse.Namespace, say: bool = False
@@ -90,6 +113,47 @@ def detections(args: argparse.Namespace, say: bool = False
         if t_s is not None:
             row["t_s"] = t_s
         yield detection, row
+
+
+def particle_rows(args: argparse.Namespace, say: bool = False
+                  ) -> Iterator[tuple[Detection, dict[str, Any]]]:
+    """Every particle of every frame, each with its id (``--particles``): the detection and
+    its ``--json`` row (the per-frame row's keys plus ``id``), one per live track per frame
+    in the order of the ids, positions in the full frame (crops placed by their offsets).
+
+    ``--particles all``: every track, as the frames are read. ``--particles N``: the N tracks
+    detected in the most frames (ties: the first seen, i.e. the smaller id), with their own
+    ids; the input is read twice, first to rank the tracks (the tracking is deterministic, so
+    the second reading gives the same ids), then to print them.
+    """
+    chosen: set[int] | None = None
+    if args.particles != "all":
+        seen: dict[int, int] = {}
+        for _, row in _tracked(args, say):
+            if row["status"] != "not_found":
+                seen[row["id"]] = seen.get(row["id"], 0) + 1
+        ranked = sorted(seen, key=lambda i: (-seen[i], i))
+        chosen = set(ranked[:args.particles])
+        say = False  # said once
+    for detection, row in _tracked(args, say):
+        if chosen is None or row["id"] in chosen:
+            yield detection, row
+
+
+def _tracked(args: argparse.Namespace, say: bool) -> Iterator[tuple[Detection, dict[str, Any]]]:
+    from navctl.imaging.multitracker import MultiTracker  # scipy: only when it is needed
+
+    tracker = MultiTracker(settings_from(args))
+    frames, said = _frames_of(Path(args.path))
+    if said and say:
+        print(f"navctl: {'; '.join(said)}", file=sys.stderr)
+    for index, (frame, origin, t_s) in enumerate(frames):
+        signals.check()  # a safe point: a long video stops at once on Ctrl-C
+        for item in tracker.update(frame, origin):
+            row = {"frame": index, "id": item.id} | item.detection.as_dict()
+            if t_s is not None:
+                row["t_s"] = t_s
+            yield item.detection, row
 
 
 Frames = Iterator[tuple[NDArray[Any], tuple[int, int], float | None]]
@@ -140,9 +204,10 @@ def _run_frames(run_dir: Path) -> Frames:
         files.close()
 
 
-def _line(index: int, d: Detection) -> str:
+def _line(index: int, d: Detection, particle: int | None = None) -> str:
     def num(value: float, digits: int) -> str:
         return f"{value:.{digits}f}" if math.isfinite(value) else "-"
 
-    return (f"{index:6d} {d.status.value:>10} {num(d.x_px, 2):>9} {num(d.y_px, 2):>9} "
+    ident = f" {particle:5d}" if particle is not None else ""
+    return (f"{index:6d}{ident} {d.status.value:>10} {num(d.x_px, 2):>9} {num(d.y_px, 2):>9} "
             f"{num(d.p_len_px, 2):>7} {num(d.phi_deg, 1):>8}")

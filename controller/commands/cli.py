@@ -119,15 +119,20 @@ def _add_analyze(sub: Any) -> None:
     p = sub.add_parser(
         "analyze", help="detect the particle in every frame of an image, TIFF, folder or video",
         description="Find the particle and its orientation in every frame of PATH (an image, "
-        "a multi-page TIFF, a folder of images, or a video OpenCV can read). Axes: x = column, "
-        "y = row, origin at the centre of pixel (0, 0); phi = atan2(py, px) in degrees.",
+        "a multi-page TIFF, a folder of images, a video OpenCV can read, or a navctl run), or "
+        "with --particles every particle, each with an id kept from frame to frame. Axes: "
+        "x = column, y = row, origin at the centre of pixel (0, 0); phi = atan2(py, px) in "
+        "degrees.",
     )
     p.add_argument("path", metavar="PATH")
     _add_imaging_flags(p)
     p.add_argument("--track", action="store_true",
                    help="follow one particle from frame to frame (a window around the last "
                    "position; the nearest particle when there are several)")
-    p.add_argument("--json", action="store_true", help="print one JSON line per frame")
+    add(p, "--particles")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON line per frame (per particle per frame with "
+                   "--particles)")
     p.set_defaults(command="navctl.controller.commands.analyze:main")
 
 

@@ -92,6 +92,22 @@ def _strategy(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _particles(text: str) -> int | str:
+    """``all``, or a whole number of particles >= 1 (``--particles``)."""
+    if text.strip().lower() == "all":
+        return "all"
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be all or a whole number >= 1")
+    return value
+
+
+_particles.rule = "all or N >= 1"  # type: ignore[attr-defined]
+
+
 STRATEGY_HELP = ("one of: onoff, linscl, mindev, always-on, off, or policy:NAME (shipped) | "
                  "policy:FILE.json")
 
@@ -149,6 +165,9 @@ FLAGS: dict[str, Flag] = {f.name: f for f in [
          many=True),
     Flag("--dwell", "time at each level in s, after 5 s to settle",
          check=_real(0, 86_400.0, low_open=True), metavar="S"),
+    Flag("--particles", "every particle (all), or the N seen in the most frames (ties: the "
+         "first seen), each with an id kept from frame to frame: one row per particle per "
+         "frame; implies --track", check=_particles, metavar="all|N"),
 ]}
 
 

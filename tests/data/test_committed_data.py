@@ -68,3 +68,8 @@ def test_the_committed_run_is_what_the_generator_makes(tmp_path):
 def test_the_committed_tiff_is_what_the_generator_makes(tmp_path):
     close_frames(tifffile.imread(make_recordings.make_drift(tmp_path)),
                  tifffile.imread(HERE / "drift.tif"))
+
+
+def test_the_committed_three_particles_are_what_the_generator_makes(tmp_path):
+    close_frames(tifffile.imread(make_recordings.make_three(tmp_path)),
+                 tifffile.imread(HERE / "three_particles.tif"))

@@ -96,6 +96,34 @@ def test_objects_multiply_and_may_leave_the_frame():
     assert r.render([ParticleView(-100, -100)]).min() == 200
 
 
+def test_many_particles_each_where_it_is_and_only_their_boxes_renoised():
+    """Twenty particles across a full frame: each one drawn as it would be alone, overlapping
+    ones multiplied, and the background between them left as the noise bank's."""
+    rng = np.random.default_rng(3)
+    views = [ParticleView(60 + 290 * (k % 5) + rng.uniform(-20, 20),
+                          60 + 230 * (k // 5) + rng.uniform(-20, 20), rng.uniform(-3, 3), 0.2)
+             for k in range(20)]
+    views += [ParticleView(500, 400), ParticleView(513, 405)]  # an overlapping pair
+    look = Appearance(read_noise_dn=0.0, electrons_per_dn=0.0)
+    frame = Renderer(appearance=look).render(views).astype(float)
+    for view in views[:20]:
+        alone = Renderer(appearance=look).render([view]).astype(float)
+        y, x = round(view.y_px), round(view.x_px)
+        box = (slice(y - 10, y + 11), slice(x - 10, x + 11))
+        if np.all(np.hypot(*(np.array([[v.x_px - x, v.y_px - y] for v in views
+                                       if v is not view])).T) > 40):
+            np.testing.assert_array_equal(frame[box], alone[box])
+    pair = Renderer(appearance=look).render(views[20:]).astype(float)
+    assert pair[402, 506] < 200 and frame[402, 506] == pair[402, 506]
+    # with noise: pixels far from every particle are the bank's, as in an empty frame
+    empty = Renderer(rng=np.random.default_rng(4)).render([])
+    busy = Renderer(rng=np.random.default_rng(4)).render(views)
+    yy, xx = np.mgrid[0:1024, 0:1280]
+    far = np.all([np.hypot(xx - v.x_px, yy - v.y_px) > 30 for v in views], axis=0)
+    np.testing.assert_array_equal(busy[far], empty[far])
+    assert not np.array_equal(busy[~far], empty[~far])
+
+
 def test_seeded_renderers_repeat_and_frames_differ():
     a = Renderer(SMALL, rng=np.random.default_rng(9))
     b = Renderer(SMALL, rng=np.random.default_rng(9))
