@@ -121,6 +121,10 @@ class TargetConfig(BaseModel):
     waypoints_um: tuple[tuple[float, float], ...] | None = Field(
         None, min_length=1, max_length=100, description="a path instead: the particle is "
         "steered to each point in turn (image µm); T, D, E, S cover the whole path")
+    per_particle_um: tuple[tuple[float, float], ...] | None = Field(
+        None, min_length=1, max_length=500, description="several particles ([many]): the "
+        "target of each, in the order of their ids (image µm); else each goes distance_um "
+        "ahead of where its p points")
     diameter_um: float = Field(PARTICLE_DIAMETER_UM, gt=0.0, le=1000.0)
     wait_for_alignment: bool = Field(False, description="blank until p points at the target")
     alignment_tolerance_deg: float = Field(15.0, gt=0.0, le=180.0)
@@ -146,6 +150,27 @@ class LoopConfig(BaseModel):
     orientation_min_fraction: float = Field(
         0.0, ge=0.0, lt=1.0, description="blank while |p| is below this fraction of "
         "in_plane_p_px (orientation unknown); 0 = off, as in the paper")
+
+
+class ManyConfig(BaseModel):
+    """Several particles steered at once, each to its own target, by spots of light
+    (docs/many.md). ``particles``: how many the loop steers (the first found, by id; ``all``:
+    every particle found at the start); 1 is the paper's one-particle run."""
+
+    model_config = _STRICT
+    particles: Annotated[int, Field(ge=1, le=500)] | Literal["all"] = Field(
+        1, description="particles steered at once, each to its own target "
+        "(all: every one found at the start); the simulated rig places as many")
+    min_separation_um: float = Field(
+        12.6, ge=0.0, le=10_000.0, description="two steered particles "
+        "closer than this (centre to centre) are not both driven towards each other: the "
+        "higher id is blanked")
+    clearance_um: float = Field(
+        8.4, ge=0.0, le=10_000.0, description="a new leg passes no "
+        "closer than this to another leg in progress or another particle")
+    margin_um: float = Field(
+        8.4, ge=0.0, le=10_000.0, description="a target is at least "
+        "this far inside the camera's field")
 
 
 class WatchdogConfig(BaseModel):
@@ -214,6 +239,7 @@ class RigConfig(BaseModel):
         default_factory=dict, max_length=50, description="free-form strings kept with the "
         "run (sample, operator, ...): in run.json, the frames' OME metadata and the summary")
     sim: SimRigSettings = Field(default_factory=SimRigSettings)
+    many: ManyConfig = Field(default_factory=ManyConfig)
 
     @model_validator(mode="after")
     def _consistent(self) -> RigConfig:
@@ -257,6 +283,12 @@ class RigConfig(BaseModel):
             return self.imaging
         return self.imaging.model_copy(update={
             "particle_diameter_px": self.sim.diameter_um / self.camera.pixel_size_um})
+
+    @property
+    def steered_particles(self) -> int | None:
+        """How many particles the loop steers (None: all it finds)."""
+        many = self.many.particles
+        return None if many == "all" else many
 
     def sim_settings(self) -> SimRigSettings:
         return self.sim.model_copy(update={"pixel_size_um": self.camera.pixel_size_um})

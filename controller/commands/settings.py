@@ -126,6 +126,9 @@ FLAGS: dict[str, Flag] = {f.name: f for f in [
          "it runs the Python code its #py lines name) | a recording to play as if live",
          "camera.source", "SOURCE", api="camera"),
     Flag("--max-duration", "time limit of a run in s", "loop.max_duration_s", "S"),
+    Flag("--particles", "particles steered at once, each to its own target l ahead of where "
+         "it points, by spots of light: 1 to 500, or all (every one found at the start); the "
+         "simulated rig places as many", "many.particles", "N|all"),
     Flag("--period", "sampling period in s", "loop.period_s", "S"),
     Flag("--seed", "random seed (the simulated rig; a study's noise)", "seed", "N"),
     Flag("--realtime", "pace the simulated rig at the period (default: virtual time)",
@@ -165,7 +168,8 @@ FLAGS: dict[str, Flag] = {f.name: f for f in [
          many=True),
     Flag("--dwell", "time at each level in s, after 5 s to settle",
          check=_real(0, 86_400.0, low_open=True), metavar="S"),
-    Flag("--particles", "every particle (all), or the N seen in the most frames (ties: the "
+    # analyze's --particles (spelled so; the name here keeps it apart from the run's)
+    Flag("--track-particles", "every particle (all), or the N seen in the most frames (ties: the "
          "first seen), each with an id kept from frame to frame: one row per particle per "
          "frame; implies --track", check=_particles, metavar="all|N"),
 ]}
@@ -173,7 +177,7 @@ FLAGS: dict[str, Flag] = {f.name: f for f in [
 
 #: The flags of a run (config keys), those only a steered run has, a study's, imaging's.
 RUN = ("--strategy", "--alpha0", "--distance", "--laser-port", "--aod-port", "--camera",
-       "--max-duration", "--period", "--seed", "--realtime")
+       "--max-duration", "--period", "--seed", "--realtime", "--particles")
 STEERING = ("--strategy", "--alpha0", "--distance", "--max-duration")
 STUDY = ("--seed", "--dt", "--epsilon", "--max-duration", "--d-t", "--d-r", "--v-max",
          "--target-diameter")

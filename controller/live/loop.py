@@ -170,6 +170,8 @@ class RunResult:
     steps: list[Step] = field(default_factory=list)
     experiment: dict[str, str] = field(default_factory=dict)
     note: str = ""
+    #: several particles: one object per steered particle (id, outcome, legs)
+    particles: list[dict[str, Any]] | None = None
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -184,7 +186,8 @@ class RunResult:
             "devices": self.devices,
         } | ({"legs": self.legs} if self.legs is not None else {}) | (
             {"experiment": self.experiment} if self.experiment else {}) | (
-            {"note": self.note} if self.note else {})
+            {"note": self.note} if self.note else {}) | (
+            {"particles": self.particles} if self.particles is not None else {})
 
 
 class ControlLoop:

@@ -186,10 +186,10 @@ class Recorder(Subscriber):
     name = "the recording"
 
     def __init__(self, root: Path, label: str, header: dict[str, Any],
-                 frames: str = "roi", roi_size_px: int = 64) -> None:
+                 frames: str = "roi", roi_size_px: int = 64, folder: str | None = None) -> None:
         root.mkdir(parents=True, exist_ok=True)
         stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
-        base = f"run-{stamp}-{folder_label(label)}"
+        base = folder or f"run-{stamp}-{folder_label(label)}"
         path, n = root / base, 1
         while True:
             try:

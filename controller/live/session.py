@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from navctl.controller import logs
+from navctl.controller.campaign.loop import LegPlanner, ManyLoop
 from navctl.controller.config import RigConfig
 from navctl.controller.live.control import LiveControl
 from navctl.controller.live.events import Hub, RunInfo, StepCallback, Subscriber
@@ -53,7 +54,8 @@ class LiveRun:
                  record_root: Path | None = None, subscribers: Sequence[Subscriber] = (),
                  control: LiveControl | None = None, pick_target: bool = False,
                  console: logs.Console | None = None, keep_steps: bool = False,
-                 header: dict[str, Any] | None = None) -> None:
+                 header: dict[str, Any] | None = None, planner: LegPlanner | None = None,
+                 folder: str | None = None) -> None:
         self.config = config
         self.guard = guard
         self.record_root = record_root
@@ -62,12 +64,16 @@ class LiveRun:
         self.console = console
         self.keep_steps = keep_steps
         self.extra_header = header or {}
+        #: several particles (``[many] particles`` > 1, or a campaign's planner): ManyLoop
+        self.many = planner is not None or config.many.particles != 1
+        self.planner = planner
+        self.folder = folder
         self.rig: Rig = open_rig(config, guard)
-        self.loop: ControlLoop | None = None
+        self.loop: ControlLoop | ManyLoop | None = None
         self.recorder: Recorder | None = None
         self.steps: list[Step] = []
 
-    def execute(self, prepare: Callable[[ControlLoop, Rig], None] | None = None) -> RunResult:
+    def execute(self, prepare: Callable[[Any, Rig], None] | None = None) -> RunResult:
         """Run it (``prepare`` sees the loop and the open rig before the loop starts)."""
         kept = logs.keep_records()
         run_log: logging.Handler | None = None
@@ -120,15 +126,28 @@ class LiveRun:
 
     # -- the pieces ----------------------------------------------------------------------------
 
-    def _loop(self, rig: Rig, hub: Hub) -> ControlLoop:
+    def _loop(self, rig: Rig, hub: Hub) -> ControlLoop | ManyLoop:
         config = self.config
         strategy = resolve_strategy(config.strategy.name)
         params = StrategyParams(config.strategy.v_max_um_s,
                                 math.radians(config.strategy.alpha0_deg),
                                 config.target.diameter_um)
-        loop = ControlLoop(rig, strategy, params, config.calibration, config.imaging_settings(),
-                           config.loop, config.target, hub=hub, control=self.control,
-                           pick_target=self.pick_target)
+        loop: ControlLoop | ManyLoop
+        if self.many:
+            if self.pick_target:
+                raise ConfigError("--pick-target steers one particle; with --particles, "
+                                  "give the targets as [target] per_particle_um")
+            rig.enable_spot_mode()
+            planner = self.planner or LegPlanner(
+                config.target.distance_um, config.many, legs_per_particle=1,
+                fixed_um=config.target.per_particle_um)
+            loop = ManyLoop(rig, strategy, params, config.calibration,
+                            config.imaging_settings(), config.loop, config.target, config.many,
+                            planner, hub=hub, control=self.control)
+        else:
+            loop = ControlLoop(rig, strategy, params, config.calibration,
+                               config.imaging_settings(), config.loop, config.target, hub=hub,
+                               control=self.control, pick_target=self.pick_target)
         note = str(self.extra_header.get("note") or "")
         loop.notes = dict(self.extra_header.get("experiment") or {}) | (
             {"note": note} if note else {})
@@ -139,6 +158,9 @@ class LiveRun:
             return None
         config = self.config
         strategy = resolve_strategy(config.strategy.name)
+        frames = config.recording.frames
+        if self.many and frames == "roi":  # a crop around one particle would lose the others
+            frames = "full"
         return Recorder(self.record_root, config.strategy.name, {
             "config": config.model_dump(mode="json"),
             "imaging": config.imaging_settings().model_dump(mode="json"),
@@ -150,7 +172,8 @@ class LiveRun:
             "simulated": {"camera": config.simulated_camera, "laser": not config.laser.port,
                           "aod": not config.aod.port},
             "devices": rig.device_list(),
-        } | self.extra_header, config.recording.frames, config.recording.roi_size_px)
+            "many": config.many.model_dump(mode="json") if self.many else None,
+        } | self.extra_header, frames, config.recording.roi_size_px, folder=self.folder)
 
     def _failed_start(self, failed: StartFailed) -> RunResult:
         cause = failed.cause

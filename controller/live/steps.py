@@ -66,6 +66,10 @@ class ParticleStep:
     p_y: float | None = None
     distance_um: float | None = None
     deviation_um: float | None = None
+    #: several particles: the start of the particle's leg (µm) and the time-averaged
+    #: intensity its spot delivered this tick (W/mm²); None in a one-particle run
+    r0_um: tuple[float, float] | None = None
+    intensity_w_mm2: float | None = None
 
     @property
     def found(self) -> bool:
@@ -81,10 +85,15 @@ class ParticleStep:
             out |= {"target_um": list(self.target_um) if self.target_um else None,
                     "x_um": self.x_um, "y_um": self.y_um, "p_x": self.p_x, "p_y": self.p_y,
                     "distance_um": self.distance_um, "deviation_um": self.deviation_um}
+        if self.r0_um is not None:
+            out["r0_um"] = list(self.r0_um)
+        if self.intensity_w_mm2 is not None:
+            out["intensity_w_mm2"] = self.intensity_w_mm2
         return out
 
     @classmethod
-    def from_json(cls, data: Mapping[str, Any], default_id: int = 0) -> ParticleStep:
+    def from_json(cls, data: Mapping[str, Any], default_id: int = 0,
+                  nested: bool = False) -> ParticleStep:
         window = data.get("window")
         target = data.get("target_um")
         leg = data.get("leg", 0)
@@ -102,6 +111,10 @@ class ParticleStep:
             p_x=_opt(data.get("p_x"), "p_x"), p_y=_opt(data.get("p_y"), "p_y"),
             distance_um=_opt(data.get("distance_um"), "distance_um"),
             deviation_um=_opt(data.get("deviation_um"), "deviation_um"),
+            r0_um=_pair(data.get("r0_um"), "r0_um"),
+            # a flat (one-particle) step's intensity is the tick's, not the particle's
+            intensity_w_mm2=_opt(data.get("intensity_w_mm2"), "intensity_w_mm2")
+            if nested else None,
         )
 
 
@@ -123,6 +136,8 @@ class Step:
     frame_ref: tuple[str, int] | None = None
     #: what the devices confirmed after the tick: ``{"laser": on|off|unknown, "aod": ...}``
     light: Mapping[str, str] = field(default_factory=dict)
+    #: spot mode: the tick's spot plan (:meth:`navctl.hardware.illumination.SpotPlan.as_dict`)
+    spots: Mapping[str, Any] | None = None
 
     @property
     def particle(self) -> ParticleStep:
@@ -158,6 +173,8 @@ class Step:
             out["frame_file"], out["frame_plane"] = self.frame_ref
         if self.light:
             out["light"] = dict(self.light)
+        if self.spots is not None:
+            out["spots"] = dict(self.spots)
         return out
 
     @classmethod
@@ -173,7 +190,8 @@ class Step:
             if not isinstance(listed, list) or not listed or not all(
                     isinstance(p, Mapping) for p in listed):
                 raise ValueError("particles must be a non-empty list of objects")
-            particles = tuple(ParticleStep.from_json(p, i) for i, p in enumerate(listed))
+            particles = tuple(ParticleStep.from_json(p, i, nested=True)
+                              for i, p in enumerate(listed))
         else:
             particles = (ParticleStep.from_json(data),)
         times = {k: v for k in TIME_KEYS if (v := _opt(data.get(k), k)) is not None}
@@ -196,6 +214,7 @@ class Step:
             if isinstance(light, Mapping) else {},
             frame_ref=(file, plane) if isinstance(file, str) and type(plane) is int
             and plane >= 0 else None,
+            spots=dict(spots) if isinstance(spots := data.get("spots"), Mapping) else None,
         )
 
 

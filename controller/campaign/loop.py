@@ -1,0 +1,536 @@
+"""The closed loop for several particles: every period, one frame -> every particle with its id
+-> a decision per particle -> one spot set.
+
+States as the one-particle loop's (:mod:`navctl.controller.live.loop`)::
+
+    IDLE --start--> RUNNING --> REACHED | TIMEOUT | LOST | ABORTED | FAULT --teardown--> SAFE
+
+Start: every particle of the frame is found and given an id
+(:class:`~navctl.imaging.multitracker.MultiTracker`); the loop steers the first
+``[many] particles`` of them by id (``all``: every one found), and waits up to
+``lost_timeout_s`` for as many. Each steered particle gets its own leg: a target from
+``[target] per_particle_um`` (the i-th steered particle, the i-th point), else from the
+:class:`LegPlanner` (:func:`~navctl.controller.campaign.targets.next_target`: l ahead in the
+direction its p points, or the nearest direction that keeps the leg in the field and clear of
+the other legs and particles). Then the light is armed, in spot mode (one spot per steered
+particle, :meth:`~navctl.hardware.illumination.Illumination.set_spots`), and the ticks run on
+the deadline schedule the one-particle loop uses.
+
+One tick: grab the newest frame -> link every particle -> for each steered particle with a leg
+in progress, its own :class:`~navctl.controller.live.loop.Decider` (the same pure function as
+the one-particle loop's: 0 when not seen, orientation unknown or arrived) -> the proximity
+rule (:func:`~navctl.controller.campaign.proximity.blank_converging`) -> calibration -> one
+spot set (a spot at each driven particle's position) -> the typed step, one
+:class:`~navctl.controller.live.steps.ParticleStep` per steered particle, to the
+subscribers.
+
+A leg ends on its own: ``reached`` (inside its target circle), ``timeout`` (longer than
+``loop.max_duration_s``) or ``lost`` (its particle unseen for ``lost_timeout_s``; the particle
+is then steered no more, and the others go on). After a leg ends the planner may give the
+particle another (a campaign does, a run does not). The run ends when no leg is in progress
+and the planner gives no more: REACHED when every leg arrived, else TIMEOUT or LOST (the
+worst of them: lost > timeout). A particle not seen blanks its spot at once.
+
+Energy: a leg's E is the time-integral of the intensity its particle got (the spot's time
+average, as the spot plan delivered it) from the leg's start to its end.
+
+The loop borrows an open rig and never switches a device off: the rig's teardown does, for
+every exit path, in spot mode as in the homogeneous one. Signals are polled at the safe points.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from navctl.controller import signals
+from navctl.controller.campaign.proximity import blank_converging
+from navctl.controller.campaign.targets import Segment, next_target
+from navctl.controller.config import LoopConfig, ManyConfig, TargetConfig
+from navctl.controller.live.control import LiveControl
+from navctl.controller.live.events import Hub, RunInfo, SubscriberFailed
+from navctl.controller.live.loop import Decider, RunResult, RunState, check_targets
+from navctl.controller.live.steps import ParticleStep, Step
+from navctl.controller.live.ticks import FreshFrames, Schedule
+from navctl.controller.merit import MeritAccumulator
+from navctl.controller.signals import RunAborted
+from navctl.hardware.calibration import PropulsionCalibration
+from navctl.hardware.errors import ConfigError, HardwareError
+from navctl.hardware.illumination import SpotTarget
+from navctl.imaging import Detection, ImagingSettings
+from navctl.imaging.multitracker import MultiTracker
+from navctl.strategies import Strategy, StrategyParams
+from navctl.strategies.policy import Policy
+
+if TYPE_CHECKING:
+    from navctl.controller.live.rig import Rig
+
+log = logging.getLogger(__name__)
+
+#: How a leg ends (the outcomes of a leg and of a campaign's legs.jsonl).
+LEG_OUTCOMES = ("reached", "timeout", "lost")
+
+
+@dataclass
+class Leg:
+    """One leg of one particle: from r0 to its target (µm), started at ``started_s`` (run
+    time); ``outcome`` None while in progress."""
+
+    particle: int
+    number: int  # the leg's number in the run (0, 1, ... in the order legs start)
+    r0_um: np.ndarray
+    target_um: np.ndarray
+    started_s: float
+    decider: Decider
+    merit: MeritAccumulator
+    energy_j_mm2: float = 0.0
+    outcome: str | None = None
+    ended_s: float | None = None
+    reason: str = ""
+
+    @property
+    def segment(self) -> Segment:
+        return self.r0_um, self.target_um
+
+    def as_dict(self) -> dict[str, Any]:
+        """The leg's figures: T (reached only), D (rms deviation from its line), E, S."""
+        figures = self.merit.result()
+        elapsed = None if self.ended_s is None else self.ended_s - self.started_s
+        return {"leg": self.number, "outcome": self.outcome, "reason": self.reason,
+                "r0_um": [float(v) for v in self.r0_um],
+                "target_um": [float(v) for v in self.target_um],
+                "started_s": self.started_s, "ended_s": self.ended_s,
+                "T_s": elapsed if self.outcome == "reached" else None,
+                "D_um": float(figures.deviation_um[0]), "E_J_mm2": self.energy_j_mm2,
+                "S_um": float(figures.path_um[0])}
+
+
+@dataclass
+class Steered:
+    """A particle the loop steers: its track's id, its legs, and what it was last seen as."""
+
+    id: int
+    index: int  # its place among the steered (0 .. N-1, by id at the start)
+    last_seen_s: float
+    r_um: np.ndarray
+    p: np.ndarray
+    legs: list[Leg] = field(default_factory=list)
+    dropped: bool = False  # lost: steered no more
+    prev_r: np.ndarray | None = None
+
+    @property
+    def leg(self) -> Leg | None:
+        """The leg in progress, if any."""
+        return self.legs[-1] if self.legs and self.legs[-1].outcome is None else None
+
+
+class LegPlanner:
+    """Where each steered particle's legs go, and how many there are.
+
+    ``legs_per_particle``: legs a particle gets (a run: 1; None: as many as fit, a campaign's);
+    ``total_legs``: legs the run starts at most (a campaign's remaining legs; None: no bound);
+    ``fixed_um``: the first leg's target of the i-th steered particle (``[target]
+    per_particle_um``); ``on_leg_end``: called with each leg as it ends (a campaign's leg log).
+    """
+
+    def __init__(self, distance_um: float, many: ManyConfig, *,
+                 legs_per_particle: int | None = 1, total_legs: int | None = None,
+                 fixed_um: Sequence[tuple[float, float]] | None = None,
+                 on_leg_end: Callable[[Steered, Leg], None] | None = None) -> None:
+        self.distance_um, self.many = distance_um, many
+        self.legs_per_particle, self.total_legs = legs_per_particle, total_legs
+        self.fixed_um = [np.array(t, dtype=float) for t in fixed_um or ()]
+        self.on_leg_end = on_leg_end
+        self.started = 0
+
+    def may_start(self, particle: Steered) -> bool:
+        """Whether the particle may begin another leg."""
+        if particle.dropped:
+            return False
+        if self.total_legs is not None and self.started >= self.total_legs:
+            return False
+        return self.legs_per_particle is None or len(particle.legs) < self.legs_per_particle
+
+    def target(self, particle: Steered, field_um: tuple[float, float],
+               legs: Sequence[Segment], others_um: Sequence[np.ndarray]) -> np.ndarray | None:
+        """The particle's next target, or None when none fits now (it waits, blanked)."""
+        if not particle.legs and particle.index < len(self.fixed_um):
+            return self.fixed_um[particle.index]
+        return next_target(particle.r_um, particle.p, self.distance_um, field_um,
+                           self.many.margin_um, self.many.clearance_um, legs, others_um)
+
+
+class _EndOfRun(Exception):  # noqa: N818 (control flow)
+    def __init__(self, state: RunState, reason: str) -> None:
+        super().__init__(reason)
+        self.state, self.reason = state, reason
+
+
+class ManyLoop:
+    """One run steering several particles on an open rig in spot mode; see the module
+    docstring. Call :meth:`run` once."""
+
+    def __init__(self, rig: Rig, strategy: Strategy | Policy, params: StrategyParams,
+                 calibration: PropulsionCalibration, imaging: ImagingSettings,
+                 loop: LoopConfig, target: TargetConfig, many: ManyConfig,
+                 planner: LegPlanner, hub: Hub | None = None,
+                 control: LiveControl | None = None,
+                 perf_counter: Callable[[], float] = time.perf_counter) -> None:
+        assert rig.camera is not None and rig.illumination is not None, "an open rig"
+        self.rig = rig
+        self.camera, self.illumination = rig.camera, rig.illumination
+        self.clock, self.wait = rig.clock, rig.wait
+        self.pixel_size_um = rig.pixel_size_um
+        self.strategy, self.params, self.calibration = strategy, params, calibration
+        self.config, self.target_config, self.many = loop, target, many
+        self.planner = planner
+        self.hub = hub if hub is not None else Hub()
+        self.control = control
+        self.perf = perf_counter
+        self.devices = rig.device_list()
+        self.notes: dict[str, str] = {}
+        # a track is kept as long as its particle may be unseen before its leg is lost
+        keep = max(1, math.ceil(loop.lost_timeout_s / loop.period_s) + 1)
+        self.tracker = MultiTracker(imaging, keep_frames=keep)
+        self.steered: list[Steered] = []
+        self.state = RunState.IDLE
+        self.steps = 0
+        self.frame_shape: tuple[int, int] | None = None
+        self.latencies_ms: list[float] = []
+        self.schedule = Schedule(self.clock, self.wait, loop.period_s, self._check_stop)
+        self.frames = FreshFrames(self.camera, self.clock, loop.period_s,
+                                  rig.config.camera.timeout_s)
+        self._prev: tuple[float, dict[int, float]] | None = None  # grab time, intensity by id
+        self._t0 = 0.0
+        self._elapsed = 0.0
+        self.blanked_by_rule = 0  # particle-ticks the proximity rule blanked
+        self.scaled_ticks = 0  # ticks whose spot set did not fit and was scaled down
+
+    # -- the run -----------------------------------------------------------------------------
+
+    def run(self) -> RunResult:
+        """Run to an outcome and return it (the rig's teardown switches the light off)."""
+        outcome, reason, usage = RunState.FAULT, "not started", None
+        aborted: int | None = None
+        try:
+            self._acquire()
+            self.illumination.arm()
+            self._set_state(RunState.RUNNING)
+            log.info("running: %s, %d particles: %s", self.strategy.name, len(self.steered),
+                     ", ".join(f"{s.id}: {leg.r0_um.round(1).tolist()} -> "
+                               f"{leg.target_um.round(1).tolist()} µm"
+                               for s in self.steered if (leg := s.leg) is not None))
+            self._run_ticks()
+        except _EndOfRun as end:
+            outcome, reason = end.state, end.reason
+        except RunAborted as exc:
+            outcome, reason, aborted = RunState.ABORTED, f"stopped by {exc}", exc.signum
+        except KeyboardInterrupt:
+            outcome, reason, aborted = RunState.ABORTED, "stopped by SIGINT", signal.SIGINT
+        except ConfigError as exc:
+            outcome, reason, usage = RunState.FAULT, str(exc), str(exc)
+        except HardwareError as exc:
+            log.error("device error: %s", exc)
+            outcome, reason = RunState.FAULT, f"device error: {exc}"
+        except SubscriberFailed as exc:
+            log.error("the recording failed: %s", exc, exc_info=exc.__cause__)
+            outcome, reason = RunState.FAULT, f"recording failed: {exc}"
+        except Exception as exc:
+            log.exception("the run failed: %s: %s", type(exc).__name__, exc)
+            outcome, reason = RunState.FAULT, f"{type(exc).__name__}: {exc}"
+        self._set_state(outcome)
+        return self._result(outcome, reason, usage, aborted)
+
+    def _set_state(self, state: RunState) -> None:
+        self.state = state
+        try:
+            self.hub.state(state.value, self.info())
+        except SubscriberFailed as exc:
+            if state is RunState.RUNNING:
+                raise
+            log.error("the recording failed: %s", exc, exc_info=exc.__cause__)
+
+    def info(self) -> RunInfo:
+        """What the view shows beside the frame (no single start: the particles' legs are in
+        the steps)."""
+        return RunInfo(
+            strategy=self.strategy.name if not isinstance(self.strategy, Policy)
+            else f"policy {self.strategy.table.name}",
+            alpha0_deg=math.degrees(float(self.params.alpha0_rad))
+            if self.strategy.uses_alpha0 else None,
+            pixel_size_um=self.pixel_size_um,
+            target_diameter_um=self.target_config.diameter_um,
+            field_um=self.field_um() if self.frame_shape is not None else None,
+            frame_shape=self.frame_shape, devices=tuple(self.devices), notes=dict(self.notes))
+
+    def particles_summary(self) -> list[dict[str, Any]]:
+        """Per steered particle: its id, how its last leg ended, and every leg's figures."""
+        out = []
+        for s in self.steered:
+            legs = [leg.as_dict() for leg in s.legs]
+            last = s.legs[-1].outcome if s.legs else None
+            out.append({"id": s.id, "outcome": last or "no leg", "legs": legs})
+        return out
+
+    def _result(self, outcome: RunState, reason: str, usage: str | None,
+                aborted: int | None) -> RunResult:
+        legs = [leg for s in self.steered for leg in s.legs]
+        done = [leg for leg in legs if leg.outcome is not None]
+        lat = np.asarray(self.latencies_ms) if self.latencies_ms else np.zeros(1)
+        arrived = [leg for leg in done if leg.outcome == "reached"]
+        def mean(values: list[Any]) -> float:
+            return float(np.mean(values)) if values else math.nan
+
+        return RunResult(
+            outcome, reason, step_count=self.steps, overruns=self.schedule.overruns,
+            stale_frames=self.frames.stale, dropped_frames=self.camera.dropped_frames,
+            elapsed_s=self._elapsed,
+            time_to_target_s=mean([leg.as_dict()["T_s"] for leg in arrived]) if arrived
+            and len(arrived) == len(legs) else None,
+            deviation_um=mean([leg.as_dict()["D_um"] for leg in done]),
+            energy_j_mm2=float(sum(leg.energy_j_mm2 for leg in legs)),
+            path_um=float(sum(leg.as_dict()["S_um"] for leg in legs)),
+            latency_ms={"p50": float(np.percentile(lat, 50)),
+                        "p99": float(np.percentile(lat, 99)), "max": float(lat.max())},
+            usage_error=usage, signal=aborted, devices=self.devices,
+            particles=self.particles_summary())
+
+    # -- start ---------------------------------------------------------------------------------
+
+    def _check_stop(self) -> None:
+        signals.check()
+        if self.control is not None and (why := self.control.stop_reason) is not None:
+            raise RunAborted(signal.SIGINT, why)
+
+    def field_um(self) -> tuple[float, float]:
+        assert self.frame_shape is not None
+        height, width = self.frame_shape
+        return (width - 1) * self.pixel_size_um, (height - 1) * self.pixel_size_um
+
+    def _acquire(self) -> None:
+        """Find the particles (as many as asked, or every one with ``all``, within
+        ``lost_timeout_s``) and start each one's first leg."""
+        wanted = self.many.particles
+        deadline = self.clock() + self.config.lost_timeout_s
+        found: list[tuple[int, Detection]] = []
+        while True:
+            self._check_stop()
+            frame = self.frames.grab()
+            if frame is not None:
+                self.frame_shape = frame.image.shape[:2]
+                tracked = self.tracker.update(frame.image)
+                found = [(t.id, t.detection) for t in tracked if t.detection.found]
+                if found and (wanted == "all" or len(found) >= wanted):
+                    break
+            if self.clock() >= deadline:
+                if found:
+                    log.warning("%d of %s particles found at the start; steering those",
+                                len(found), wanted)
+                    break
+                raise _EndOfRun(RunState.LOST, "no particle at the start within "
+                                          f"{self.config.lost_timeout_s:g} s")
+            self.wait(self.config.period_s, self._check_stop)
+        chosen = sorted(found)[: None if wanted == "all" else int(wanted)]
+        now = self.clock()
+        for index, (track_id, d) in enumerate(chosen):
+            r, p = self._position(d)
+            self.steered.append(Steered(track_id, index, now, r, p))
+        fixed = self.planner.fixed_um
+        if fixed:
+            if len(fixed) < len(self.steered):
+                raise ConfigError(f"target.per_particle_um gives {len(fixed)} targets for "
+                                  f"{len(self.steered)} particles; give one each")
+            for s in self.steered:
+                check_targets([fixed[s.index]], s.r_um, self.field_um(),
+                              self.target_config.diameter_um / 2)
+        for s in self.steered:
+            self._start_leg(s, 0.0)
+        if not any(s.leg for s in self.steered):
+            raise _EndOfRun(RunState.TIMEOUT, "no leg fits in the field for any particle "
+                                         f"(distance {self.planner.distance_um:g} µm)")
+
+    def _position(self, d: Detection) -> tuple[np.ndarray, np.ndarray]:
+        r = np.array([d.x_px, d.y_px]) * self.pixel_size_um
+        p = np.array([d.px_px, d.py_px]) / self.config.in_plane_p_px
+        return r, p
+
+    def _start_leg(self, s: Steered, now_s: float) -> None:
+        """Give ``s`` its next leg if the planner has one that fits."""
+        if not self.planner.may_start(s):
+            return
+        others = [o for o in self.steered if o is not s and not o.dropped]
+        legs = [leg.segment for o in others if (leg := o.leg) is not None]
+        target = self.planner.target(s, self.field_um(), legs, [o.r_um for o in others])
+        if target is None:
+            return
+        r0 = s.r_um.copy()
+        decider = Decider(self.strategy, self.params, r0, target, self.pixel_size_um,
+                          self.config.in_plane_p_px, self.config.orientation_min_fraction,
+                          self.target_config.diameter_um)
+        number = self.planner.started
+        self.planner.started += 1
+        s.legs.append(Leg(s.id, number, r0, np.asarray(target, float), now_s, decider,
+                          MeritAccumulator(r0, target, self.config.period_s)))
+        s.prev_r = r0
+
+    def _end_leg(self, s: Steered, outcome: str, now_s: float, reason: str) -> None:
+        leg = s.leg
+        assert leg is not None
+        leg.outcome, leg.ended_s, leg.reason = outcome, now_s, reason
+        log.info("particle %d, leg %d: %s (%s)", s.id, leg.number, outcome, reason)
+        if outcome == "lost":
+            s.dropped = True
+        if self.planner.on_leg_end is not None:
+            self.planner.on_leg_end(s, leg)
+
+    # -- ticks ---------------------------------------------------------------------------------
+
+    def _run_ticks(self) -> None:
+        for k, deadline in self.schedule.ticks():
+            self._t0 = self.schedule.t0
+            ended = self._tick(k, deadline)
+            if ended is not None:
+                raise _EndOfRun(*ended)
+
+    def _tick(self, k: int, deadline: float) -> tuple[RunState, str] | None:
+        start = self.perf()
+        t_start = self.clock()
+        frame = self.frames.grab()
+        t_grab = self.clock()
+        p_grab = self.perf()
+        now_s = t_grab - self._t0
+        if self._prev is not None:  # each particle's light of the last tick shone until now
+            dt = t_grab - self._prev[0]
+            for s in self.steered:
+                if (leg := s.leg) is not None:
+                    leg.energy_j_mm2 += self._prev[1].get(s.id, 0.0) * dt
+        if frame is not None:
+            seen = {t.id: t.detection for t in self.tracker.update(frame.image)}
+        else:
+            self.tracker.skip()
+            seen = {}
+        t_analysis = self.clock()
+        p_analysis = self.perf()
+
+        rows: list[tuple[Steered, Detection | None, float, str]] = []
+        for s in self.steered:
+            d = seen.get(s.id)
+            leg = s.leg
+            if d is not None and d.found:
+                s.r_um, s.p = self._position(d)
+                s.last_seen_s = t_grab
+            if leg is None:  # between legs (a campaign's), or dropped, or done
+                if not s.dropped and d is not None and d.found:
+                    self._start_leg(s, now_s)
+                rows.append((s, d, 0.0, "lost" if s.dropped else "no leg"))
+                continue
+            decision = leg.decider.decide(d)
+            note = decision.note
+            if decision.found:
+                assert decision.r_um is not None
+                if s.prev_r is not None:
+                    leg.merit.add_step(s.prev_r, decision.r_um, 0.0)
+                s.prev_r = decision.r_um
+            speed = decision.speed_um_s
+            if decision.reached:
+                self._end_leg(s, "reached", now_s, "inside the target circle")
+            elif t_grab - s.last_seen_s >= self.config.lost_timeout_s:
+                self._end_leg(s, "lost", now_s, f"not seen for {t_grab - s.last_seen_s:.1f} s")
+                speed, note = 0.0, "lost"
+            elif now_s - leg.started_s >= self.config.max_duration_s:
+                self._end_leg(s, "timeout", now_s,
+                              f"time limit of {self.config.max_duration_s:g} s")
+                speed, note = 0.0, "timeout"
+            rows.append((s, d, speed, note))
+
+        ids = [s.id for s, *_ in rows]
+        speeds, blanked = blank_converging(
+            ids, [s.r_um for s, *_ in rows], [s.p for s, *_ in rows],
+            [speed for *_, speed, _ in rows], self.many.min_separation_um)
+        self.blanked_by_rule += len(blanked)
+        intensities = self.calibration.intensity_w_mm2(speeds)  # refuses NaN / negative
+        spots = [SpotTarget(float(d.x_px), float(d.y_px), float(i))
+                 for (s, d, *_), i in zip(rows, intensities, strict=True)
+                 if d is not None and d.found and i > 0]
+        at = [s.id for (s, d, *_), i in zip(rows, intensities, strict=True)
+              if d is not None and d.found and i > 0]
+        t_decision = self.clock()
+        p_decision = self.perf()
+        plan = self.illumination.set_spots(spots)
+        self.illumination.check()
+        t_actuation = self.clock()
+        p_actuation = self.perf()
+        if plan.scale < 1.0:
+            self.scaled_ticks += 1
+            log.warning("tick %d: the spot set did not fit; every spot scaled by %.3f", k,
+                        plan.scale)
+        got = dict(zip(at, (float(v) for v in plan.achieved_w_mm2), strict=True))
+        self._prev = (t_grab, got)
+        self.latencies_ms.append((p_actuation - start) * 1e3)
+        self.steps += 1
+        self._elapsed = now_s
+
+        particles = tuple(
+            _particle_step(s, d, float(v), note + (" (proximity rule)" if s.id in blanked
+                                                    else ""), got.get(s.id, 0.0))
+            for (s, d, _, note), v in zip(rows, speeds, strict=True))
+        stage_ms = {name: round((b - a) * 1e3, 4) for name, a, b in (
+            ("grab", start, p_grab), ("analysis", p_grab, p_analysis),
+            ("decision", p_analysis, p_decision), ("actuation", p_decision, p_actuation))}
+        step = Step(tick=k, t_s=now_s, particles=particles,
+                    intensity_w_mm2=max(got.values(), default=0.0),
+                    times={"t_deadline": deadline, "t_start": t_start, "t_grab": t_grab,
+                           "t_analysis": t_analysis, "t_decision": t_decision,
+                           "t_actuation": t_actuation},
+                    frame_index=frame.index if frame is not None else None,
+                    compute_ms=self.latencies_ms[-1], stage_ms=stage_ms,
+                    overruns=self.schedule.overruns, light=self.illumination.light(),
+                    spots=plan.as_dict())
+        self.hub.step(step, frame.image if frame is not None else None)
+        return self._ended()
+
+    def _ended(self) -> tuple[RunState, str] | None:
+        """How the run ends, once no leg is in progress and none can start."""
+        if any(s.leg is not None for s in self.steered):
+            return None
+        if any(self.planner.may_start(s) for s in self.steered):
+            return None  # a particle waits for a leg that fits
+        outcomes = [leg.outcome for s in self.steered for leg in s.legs]
+        n = len(outcomes)
+        if "lost" in outcomes:
+            lost = outcomes.count("lost")
+            return RunState.LOST, f"{lost} of {n} legs lost (particle not seen for " \
+                                  f"{self.config.lost_timeout_s:g} s)"
+        if "timeout" in outcomes:
+            return RunState.TIMEOUT, f"{outcomes.count('timeout')} of {n} legs reached the " \
+                                     f"time limit of {self.config.max_duration_s:g} s"
+        return RunState.REACHED, f"all {n} legs inside their target circles"
+
+
+def _particle_step(s: Steered, d: Detection | None, speed: float, note: str,
+                   intensity: float) -> ParticleStep:
+    """One steered particle's part of a tick's step."""
+    leg = s.legs[-1] if s.legs else None
+    seen: dict[str, Any] = {}
+    if d is not None and d.found and leg is not None:
+        r, p = s.r_um, s.p
+        seen = {"target_um": (float(leg.target_um[0]), float(leg.target_um[1])),
+                "r0_um": (float(leg.r0_um[0]), float(leg.r0_um[1])),
+                "x_um": float(r[0]), "y_um": float(r[1]), "p_x": float(p[0]),
+                "p_y": float(p[1]), "distance_um": float(np.hypot(*(r - leg.target_um))),
+                "deviation_um": float(leg.merit.deviation_um(r))}
+    return ParticleStep(
+        id=s.id, status=d.status.value if d is not None else "no_frame",
+        x_px=d.x_px if d is not None and d.found else None,
+        y_px=d.y_px if d is not None and d.found else None,
+        px_px=d.px_px if d is not None and d.found else None,
+        py_px=d.py_px if d is not None and d.found else None,
+        v_um_s=speed, note=note, leg=leg.number if leg is not None else 0,
+        intensity_w_mm2=intensity, **seen)

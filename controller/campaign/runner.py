@@ -1,0 +1,187 @@
+"""A campaign: legs at one distance, each particle's next target after each arrival or leg
+timeout, session after session, until R legs are complete; and the legs set beside the
+ensemble's prediction for the same physics.
+
+A session is one run of the many-particle loop (:class:`~navctl.controller.campaign.loop.
+ManyLoop`, with a :class:`~navctl.controller.campaign.loop.LegPlanner` that gives each
+particle leg after leg), recorded as ``session-NNN/`` in the campaign directory
+(:mod:`navctl.controller.campaign.record`). Every leg is appended to legs.jsonl the moment it
+ends. A session ends when the legs still wanted are complete, or when none of its particles
+can go on (each lost: on the simulated rig the next session places new ones, at the rig the
+operator brings new ones into the field); a session that completes no leg ends the campaign
+(it cannot get on). A signal, the view's Stop or a device fault ends the session (safe-off as
+every run) and the campaign with it: ``--resume DIR`` later runs new sessions until R legs are
+complete, and counts each leg once.
+
+Session k runs with seed ``seed + k``: a resumed campaign's new sessions are new particles,
+not a replay of the first.
+
+The prediction: the ensemble (``navctl simulate``) for the campaign's strategy, alpha0,
+distance and physics ([sim], the calibration, v_max, the target, dt = the period, the leg
+time limit = loop.max_duration_s), ``PREDICTION_RUNS`` runs (or as many as the legs, if
+more), and for T and D the difference in standard errors, z. The ensemble's runs start in
+the plane, pointing at the target; a campaign's leg starts where its particle points, at
+whatever tilt it has then: the tilt is the one physical difference, and it makes a leg a
+little slower on average (a tilted particle swims less in the plane).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from navctl.controller.campaign.loop import Leg as LoopLeg
+from navctl.controller.campaign.loop import LegPlanner, Steered
+from navctl.controller.campaign.record import (
+    Leg,
+    LegLog,
+    figures,
+    read_header,
+    read_legs,
+    rig_seconds,
+    sessions,
+    write_header,
+    z_score,
+)
+from navctl.controller.config import RigConfig
+from navctl.controller.live.events import Subscriber
+from navctl.controller.live.loop import RunResult, RunState
+from navctl.controller.live.recording import write_atomic
+from navctl.controller.live.session import LiveRun
+from navctl.controller.output import json_safe
+from navctl.controller.signals import SignalGuard
+from navctl.hardware.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+#: The ensemble's runs for the prediction (more when the campaign has more legs).
+PREDICTION_RUNS = 400
+
+
+@dataclass
+class CampaignOutcome:
+    """What :func:`run_campaign` did: the result object (``campaign --json``), the last
+    session's run result (how it ended: its signal, its safe-off), and whether R legs are
+    complete."""
+
+    result: dict[str, Any]
+    last_run: RunResult | None
+    complete: bool
+
+
+def start(directory: Path, config: RigConfig, runs: int) -> None:
+    """A new campaign in ``directory`` (created; ConfigError if it holds one already)."""
+    if (directory / "campaign.json").exists():
+        raise ConfigError(f"{directory} holds a campaign already; continue it with --resume "
+                          f"{directory}")
+    if runs < 1:
+        raise ConfigError(f"--runs {runs}: a campaign needs at least 1 leg")
+    directory.mkdir(parents=True, exist_ok=True)
+    write_header(directory, {
+        "strategy": config.strategy.name, "alpha0_deg": config.strategy.alpha0_deg,
+        "distance_um": config.target.distance_um, "runs": runs,
+        "particles": config.many.particles, "seed": config.seed,
+        "config": config.model_dump(mode="json")})
+
+
+def resume(directory: Path) -> tuple[RigConfig, int]:
+    """The configuration and the legs R of the campaign in ``directory`` (InputFileError or
+    ConfigError naming what is wrong: exit 2)."""
+    header = read_header(directory)
+    try:
+        config = RigConfig.model_validate(header.get("config"))
+        runs = int(header["runs"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ConfigError(f"{directory / 'campaign.json'}: not a campaign's header "
+                          f"({str(exc).splitlines()[0]})") from None
+    return config, runs
+
+
+def run_campaign(directory: Path, config: RigConfig, runs: int, *,
+                 guard: SignalGuard | None = None, subscribers: Sequence[Subscriber] = (),
+                 console: Any = None, header: dict[str, Any] | None = None
+                 ) -> CampaignOutcome:
+    """Run sessions until ``runs`` legs are in ``directory``'s legs.jsonl (or a session ends
+    the campaign: a signal, a fault, no leg completed), then write result.json."""
+    last: RunResult | None = None
+    while (done := len(read_legs(directory))) < runs:
+        index = len(sessions(directory))
+        session_config = config.model_copy(update={"seed": config.seed + index})
+        leg_log = LegLog(directory)
+        completed = [0]
+
+        def ended(particle: Steered, leg: LoopLeg, session: int = index,
+                  log_: LegLog = leg_log, count: list[int] = completed) -> None:
+            figures_ = leg.as_dict()
+            log_.append(Leg(session, leg.number, particle.id, str(leg.outcome),
+                            float(leg.started_s), float(leg.ended_s or 0.0),
+                            (float(leg.r0_um[0]), float(leg.r0_um[1])),
+                            (float(leg.target_um[0]), float(leg.target_um[1])),
+                            figures_["T_s"], figures_["D_um"], figures_["E_J_mm2"],
+                            figures_["S_um"]))
+            count[0] += 1
+
+        planner = LegPlanner(config.target.distance_um, config.many, legs_per_particle=None,
+                             total_legs=runs - done, on_leg_end=ended)
+        log.info("campaign %s: session %d, %d of %d legs complete", directory, index, done,
+                 runs)
+        try:
+            last = LiveRun(session_config, guard=guard, record_root=directory,
+                           subscribers=subscribers, console=console, planner=planner,
+                           folder=f"session-{index:03d}",
+                           header=(header or {}) | {"campaign": str(directory),
+                                                    "session": index}).execute()
+        finally:
+            leg_log.close()
+        if last.usage_error is not None or last.signal is not None or \
+                last.outcome is RunState.FAULT:
+            break
+        if completed[0] == 0:
+            log.warning("session %d completed no leg: the campaign stops", index)
+            break
+    legs = read_legs(directory)
+    result = campaign_result(directory, config, legs)
+    complete = len(legs) >= runs
+    if complete:
+        write_atomic(directory / "result.json", _dumps(result))
+    return CampaignOutcome(result, last, complete)
+
+
+def campaign_result(directory: Path, config: RigConfig, legs: Sequence[Leg]) -> dict[str, Any]:
+    """The contract's campaign object: a ``simulate --json`` row over the legs, the particles,
+    rig time, legs per rig hour, and the prediction with z."""
+    row = figures(legs)
+    hours = rig_seconds(directory) / 3600.0
+    predicted = prediction(config, max(PREDICTION_RUNS, len(legs)))
+    ours_n = sum(leg.outcome == "reached" for leg in legs)
+    theirs_n = round(predicted["arrived_fraction"] * predicted["runs"])
+    z = {key: z_score(row[key], ours_n, predicted[key], theirs_n) for key in ("T_s", "D_um")}
+    return {"strategy": config.strategy.name, "alpha0_deg": config.strategy.alpha0_deg,
+            "distance_um": config.target.distance_um} | row | {
+        "particles": config.many.particles, "sessions": len(sessions(directory)),
+        "rig_hours": hours,
+        "legs_per_rig_hour": len(legs) / hours if hours > 0 else None,
+        "record_dir": str(directory),
+        "predicted": {k: predicted[k] for k in ("runs", "arrived_fraction", "T_s", "D_um",
+                                                "E_J_mm2", "S_um")} | {"z": z}}
+
+
+def prediction(config: RigConfig, runs: int) -> dict[str, Any]:
+    """The ensemble's row for the campaign's condition and physics (seeded by the config)."""
+    from navctl.controller.policy_files import table_of
+    from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
+
+    settings = EnsembleSettings.from_config(config, runs)
+    condition = Condition(config.strategy.name, config.strategy.alpha0_deg,
+                          config.target.distance_um, policy=table_of(config.strategy.name))
+    return simulate([condition], settings, seed=config.seed)[0].summary()
+
+
+def _dumps(result: dict[str, Any]) -> str:
+    import json
+
+    return json.dumps(json_safe(result), indent=1)
+
