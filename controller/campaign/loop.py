@@ -219,6 +219,8 @@ class ManyLoop:
         """Run to an outcome and return it (the rig's teardown switches the light off)."""
         outcome, reason, usage = RunState.FAULT, "not started", None
         aborted: int | None = None
+        self.frames = FreshFrames(self.camera, self.clock, self.config.period_s,
+                                  self.rig.config.camera.timeout_s)  # the camera as it is now
         try:
             self._acquire()
             self.illumination.arm()

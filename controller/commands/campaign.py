@@ -49,6 +49,9 @@ def main(args: argparse.Namespace) -> int:
         directory = root / f"campaign-{stamp}-{config.strategy.name.replace(':', '-')}"
         if args.record:  # --record DIR: the campaign is DIR itself when it is new or empty
             asked = Path(args.record)
+            if (asked / "campaign.json").exists():
+                raise ConfigError(f"{asked} holds a campaign already; continue it with "
+                                  f"--resume {asked}")
             if not asked.exists() or (asked.is_dir() and not any(asked.iterdir())):
                 directory = asked
         start(directory, config, runs)

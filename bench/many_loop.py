@@ -1,0 +1,112 @@
+"""The many-particle loop on the simulated rig: the compute of a tick for N = 1, 5, 10, 20
+steered particles against the one-particle loop's, and a campaign's legs per rig hour for
+N = 1 and N = 10, in the same run.
+
+    python bench/many_loop.py [--ticks 200] [--legs 40] [--out bench/results/many_loop.json]
+
+Tick compute: the wall-clock time of a tick's own work, what the rig would spend: the analysis
+(every particle detected and linked), the decisions and the spot set (the simulated rig's
+rendering of the frame, its "grab", is left out: at the rig a grab is a frame read). Full frames
+of 1280 x 1024 px, the particles placed by the seed, OnOff at l = 30 µm; each N's median and
+99th percentile over ``--ticks`` ticks after a warm-up, and the ratio of each p99 to the
+one-particle loop's (the baseline, measured here) and to the 500 ms deadline. The goal
+(issue #25): p99 <= 20 ms at N = 20.
+
+Throughput: a campaign of ``--legs`` legs at l = 10 µm (virtual time, so rig time is what
+the rig would take), N = 1 and N = 10: legs per rig hour and their ratio. The goal: >= 8x at
+N = 10.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from navctl.controller.campaign.record import read_legs, rig_seconds  # noqa: E402
+from navctl.controller.campaign.runner import run_campaign, start  # noqa: E402
+from navctl.controller.config import load_config  # noqa: E402
+from navctl.controller.live.events import StepCallback  # noqa: E402
+from navctl.controller.live.session import LiveRun  # noqa: E402
+
+GOAL_P99_MS = 20.0
+GOAL_THROUGHPUT = 8.0
+
+
+def tick_compute(n: int, ticks: int) -> dict[str, float]:
+    """Median and p99 (ms) of a tick's analysis + decision + actuation with n particles."""
+    config = load_config(None, {"many": {"particles": n}, "seed": 7,
+                                "target": {"distance_um": 30.0},
+                                "loop": {"max_duration_s": 0.5 * (ticks + 20)}})
+    spent: list[float] = []
+
+    def keep(step: Any) -> None:
+        if step.tick >= 10:  # after the warm-up
+            stage = step.stage_ms
+            spent.append(stage["analysis"] + stage["decision"] + stage["actuation"])
+    LiveRun(config, subscribers=[StepCallback(keep, "bench")]).execute()
+    values = np.asarray(spent)
+    return {"ticks": len(values), "median_ms": float(np.median(values)),
+            "p99_ms": float(np.percentile(values, 99))}
+
+
+def throughput(n: int, legs: int) -> dict[str, float]:
+    """A campaign's legs per rig hour with n particles (virtual time)."""
+    config = load_config(None, {"many": {"particles": n}, "seed": 11,
+                                "target": {"distance_um": 10.0},
+                                "loop": {"max_duration_s": 1800.0}})
+    with tempfile.TemporaryDirectory() as tmp:
+        directory = Path(tmp) / "campaign"
+        start(directory, config, legs)
+        began = time.perf_counter()
+        run_campaign(directory, config, legs)
+        wall = time.perf_counter() - began
+        done = len(read_legs(directory))
+        hours = rig_seconds(directory) / 3600.0
+    return {"legs": done, "rig_hours": hours, "legs_per_rig_hour": done / hours,
+            "wall_s": wall}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ticks", type=int, default=200)
+    parser.add_argument("--legs", type=int, default=40)
+    parser.add_argument("--out", type=Path, default=ROOT / "bench/results/many_loop.json")
+    args = parser.parse_args()
+    ticks = {n: tick_compute(n, args.ticks) for n in (1, 5, 10, 20)}
+    base = ticks[1]["p99_ms"]
+    for row in ticks.values():
+        row["p99_vs_one"] = row["p99_ms"] / base
+        row["p99_of_deadline"] = row["p99_ms"] / 500.0
+    legs = {n: throughput(n, args.legs) for n in (1, 10)}
+    ratio = legs[10]["legs_per_rig_hour"] / legs[1]["legs_per_rig_hour"]
+    result = {"machine": platform.platform(), "python": platform.python_version(),
+              "tick_compute": ticks, "campaign": legs, "throughput_ratio_10_vs_1": ratio,
+              "goals": {"p99_at_20_ms": GOAL_P99_MS, "throughput_ratio": GOAL_THROUGHPUT},
+              "met": {"p99_at_20": ticks[20]["p99_ms"] <= GOAL_P99_MS,
+                      "throughput": ratio >= GOAL_THROUGHPUT}}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=1))
+    for n, row in ticks.items():
+        print(f"N = {n:2d}: tick compute median {row['median_ms']:.2f} ms, p99 "
+              f"{row['p99_ms']:.2f} ms ({row['p99_vs_one']:.2f}x the one-particle loop's, "
+              f"{100 * row['p99_of_deadline']:.1f} % of the deadline)")
+    for n, row in legs.items():
+        print(f"campaign N = {n:2d}: {row['legs']} legs in {row['rig_hours']:.2f} rig h: "
+              f"{row['legs_per_rig_hour']:.1f} legs per rig hour ({row['wall_s']:.0f} s wall)")
+    print(f"throughput N = 10 vs N = 1: {ratio:.1f}x (goal >= {GOAL_THROUGHPUT:g}x)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

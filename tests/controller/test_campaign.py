@@ -1,0 +1,94 @@
+"""Campaigns on the simulated rig: legs until R are complete, every leg kept the moment it ends,
+a stop or a kill resumed without a leg counted twice, and the result beside the prediction."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+
+import pytest
+
+from navctl.controller.campaign.record import read_legs, sessions
+from navctl.controller.campaign.runner import run_campaign, start
+from navctl.controller.commands.cli import main
+from navctl.controller.live.events import StepCallback
+from navctl.controller.signals import SignalGuard
+from tests.controller.helpers import small_config
+
+
+def config(**extra):
+    return small_config(sim={"width_px": 320, "height_px": 256, "start_px": None},
+                        many={"particles": 2}, target={"distance_um": 6.0}, seed=3,
+                        **extra)
+
+
+def test_a_campaign_collects_its_legs_and_sets_them_beside_the_prediction(tmp_path):
+    directory = tmp_path / "c"
+    cfg = config()
+    start(directory, cfg, 5)
+    outcome = run_campaign(directory, cfg, 5)
+    assert outcome.complete
+    result = outcome.result
+    legs = read_legs(directory)
+    assert result["runs"] == len(legs) == 5  # exactly R: no leg begun beyond them
+    assert {leg.outcome for leg in legs} <= {"reached", "timeout", "lost"}
+    assert result["particles"] == 2 and result["rig_hours"] > 0
+    assert result["legs_per_rig_hour"] == pytest.approx(5 / result["rig_hours"])
+    assert set(result["predicted"]) >= {"T_s", "D_um", "z"}
+    for leg in legs:  # each leg l = 6 µm from where it began
+        dx, dy = leg.target_um[0] - leg.r0_um[0], leg.target_um[1] - leg.r0_um[1]
+        assert (dx * dx + dy * dy) ** 0.5 == pytest.approx(6.0)
+    assert json.loads((directory / "result.json").read_text())["runs"] == 5
+    # resumed when complete: nothing runs again
+    again = run_campaign(directory, cfg, 5)
+    assert again.last_run is None and again.result["runs"] == 5
+    assert len(sessions(directory)) == 1
+
+
+def test_a_campaign_stopped_by_a_signal_resumes_and_counts_each_leg_once(tmp_path):
+    directory = tmp_path / "c"
+    cfg = config()
+    start(directory, cfg, 6)
+    legs_seen = []
+
+    def stop_after_two_legs(step):
+        legs_seen[:] = read_legs(directory)
+        if len(legs_seen) >= 2:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with SignalGuard():
+        first = run_campaign(directory, cfg, 6, subscribers=[
+            StepCallback(stop_after_two_legs, "the test's stop")])
+    assert not first.complete and first.last_run.signal == signal.SIGINT
+    assert first.last_run.safe_off.confirmed
+    done = len(read_legs(directory))
+    assert 2 <= done < 6
+    # a torn last line, as a SIGKILL mid-write leaves it
+    with open(directory / "legs.jsonl", "ab") as fh:
+        fh.write(b'{"session": 0, "leg": 99, "partic')
+    second = run_campaign(directory, cfg, 6)
+    assert second.complete
+    legs = read_legs(directory)
+    assert len(legs) == 6 and len({leg.key for leg in legs}) == 6
+    assert [p.name for p in sessions(directory)] == ["session-000", "session-001"]
+    assert {leg.session for leg in legs} == {0, 1}
+
+
+def test_the_campaign_command_resumes_and_refuses_changed_settings(tmp_path, capsys):
+    directory = tmp_path / "c"
+    base = ["campaign", "--strategy", "onoff", "--distance", "6", "--runs", "2",
+            "--particles", "2", "--seed", "1", "--record", str(directory), "--json"]
+    rig = tmp_path / "rig.toml"
+    rig.write_text('[sim]\nwidth_px = 320\nheight_px = 256\n')
+    assert main([*base, "--config", str(rig)]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["runs"] == 2 and out["distance_um"] == 6.0
+    assert main(["campaign", "--resume", str(directory), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["runs"] == 2
+    assert main(["campaign", "--resume", str(directory), "--distance", "9"]) == 2
+    err = capsys.readouterr().err
+    assert "--distance" in err and "Traceback" not in err
+    assert main([*base, "--config", str(rig)]) == 2  # a campaign is there: resume it
+    assert "--resume" in capsys.readouterr().err
+    assert main(["campaign", "--resume", str(tmp_path / "nothing")]) == 2

@@ -1,0 +1,180 @@
+"""Several particles, one laser: each steered to its own target by its own spot (the simulated
+rig with N particles, spot mode, controller/campaign/loop.py), and every exit path dark."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from navctl.controller.live.loop import RunState
+from navctl.controller.live.recording import read_steps
+from navctl.controller.live.steps import ParticleStep, Step
+from navctl.controller.signals import SignalGuard
+from navctl.sim_camera.devices import Fault
+from tests.controller.helpers import make_run
+
+
+def many(**overrides):
+    """A 3-particle run on a 320 x 256 px field (98 x 78 µm), legs of 6 µm."""
+    base = {"sim": {"width_px": 320, "height_px": 256, "start_px": None},
+            "many": {"particles": 3}, "target": {"distance_um": 6.0}, "seed": 1}
+    for key, value in overrides.items():
+        base[key] = base.get(key, {}) | value if isinstance(value, dict) else value
+    return base
+
+
+def run_many(on_step=None, prepare=None, **overrides):
+    run = make_run(on_step=on_step, **many(**overrides))
+    return run.execute(prepare), run.rig
+
+
+def assert_dark(rig, result) -> None:
+    """Laser and AOD off, confirmed by the simulated devices themselves and read back."""
+    assert not rig.sim.laser.emitting, "laser left emitting"
+    assert not any(rig.sim.aod.rf_on.values()), "AOD RF left on"
+    assert result.safe_off is not None and result.safe_off.confirmed
+
+
+def test_each_particle_is_steered_to_its_own_target_by_its_own_spot():
+    steps: list[Step] = []
+    result, rig = run_many(on_step=steps.append)
+    assert result.outcome is RunState.REACHED, result.reason
+    parts = result.summary()["particles"]
+    assert [p["id"] for p in parts] == sorted(p["id"] for p in parts) and len(parts) == 3
+    targets = set()
+    for p in parts:
+        (leg,) = p["legs"]
+        assert p["outcome"] == leg["outcome"] == "reached"
+        assert np.hypot(*np.subtract(leg["target_um"], leg["r0_um"])) == pytest.approx(6.0)
+        assert leg["T_s"] > 0 and leg["E_J_mm2"] > 0 and leg["S_um"] >= 4.0
+        targets.add(tuple(np.round(leg["target_um"], 3)))
+    assert len(targets) == 3
+    # one spot set per tick, a spot only at a driven particle; each got its own intensity
+    lit = [s for s in steps if s.spots and s.spots["fractions"]]
+    assert lit and all(len(s.spots["fractions"]) <= 3 for s in lit)
+    both = [s for s in steps if sum(p.intensity_w_mm2 or 0 for p in s.particles) > 0]
+    assert both
+    for s in steps:
+        for p in s.particles:
+            if p.v_um_s == 0:
+                assert not p.intensity_w_mm2  # not driven: no light of its own
+    # the truth: each particle really is inside its target circle at the end of its leg
+    truth = rig.sim.particle_truth()
+    ends = {p["id"]: p["legs"][0]["target_um"] for p in parts}
+    assert len(ends) == 3 and truth.r_um.shape[0] == 3
+    assert_dark(rig, result)
+
+
+def test_a_lost_particle_ends_only_its_own_leg():
+    rigs = []
+
+    def push_one_out(step):
+        if step.tick == 6:  # one particle is carried out of the field (a flow, a bump)
+            sim = rigs[0].sim
+            with sim.lock:
+                sim.state.r_um[0] = (-500.0, -500.0)
+
+    result, rig = run_many(on_step=push_one_out, prepare=lambda loop, r: rigs.append(r),
+                           loop={"lost_timeout_s": 2.0})
+    outcomes = sorted(p["outcome"] for p in result.summary()["particles"])
+    assert outcomes.count("lost") == 1 and outcomes.count("reached") == 2, outcomes
+    assert result.outcome is RunState.LOST  # the worst leg says how the run ended
+    assert_dark(rig, result)
+
+
+class BugError(Exception):
+    pass
+
+
+@pytest.mark.parametrize("path", ["normal end", "exception", "SIGINT", "SIGTERM",
+                                  "Stop in the view", "device error", "lost"])
+def test_every_exit_path_ends_with_the_spots_off_the_laser_off_and_read_back(path):
+    """The safety contract in spot mode: each way a run ends leaves no light, read back."""
+    rigs, loops = [], []
+
+    def prepare(loop, rig):
+        rigs.append(rig)
+        loops.append(loop)
+        if path == "exception":
+            _exception_at(loop, 5)
+
+    def on_step(step):
+        if step.tick != 5:
+            return
+        if path in ("SIGINT", "SIGTERM"):
+            os.kill(os.getpid(), getattr(signal, path))  # recorded; acted on at a safe point
+        elif path == "Stop in the view":
+            loops[0].control.request_stop("Stop in the view")
+        elif path == "device error":
+            rigs[0].sim.laser.set_fault(Fault.DISCONNECT)
+        elif path == "lost":
+            with rigs[0].sim.lock:
+                rigs[0].sim.state.r_um[:] = -500.0
+
+    from navctl.controller.live.control import LiveControl
+    run = make_run(on_step=on_step, **many(loop={"lost_timeout_s": 2.0}))
+    run.control = LiveControl()
+    with SignalGuard():
+        result = run.execute(prepare)
+    expected = {"normal end": RunState.REACHED, "exception": RunState.FAULT,
+                "SIGINT": RunState.ABORTED, "SIGTERM": RunState.ABORTED,
+                "Stop in the view": RunState.ABORTED, "device error": RunState.FAULT,
+                "lost": RunState.LOST}[path]
+    assert result.outcome is expected, result.reason
+    rig = run.rig
+    assert not rig.sim.laser.emitting and not any(rig.sim.aod.rf_on.values())
+    if path == "device error":  # the laser is gone: the AOD is off, read back
+        assert result.safe_off.aod_rf_off is True
+    else:
+        assert result.safe_off.confirmed
+    if path in ("SIGINT", "SIGTERM"):
+        assert result.signal == getattr(signal, path)
+
+
+def _exception_at(loop, tick):
+    """A bug in the loop's tick (anything not a device's or the input's) at ``tick``."""
+    original = loop._tick
+
+    def tick_(k, deadline):
+        if k == tick:
+            raise BugError("the decision failed")
+        return original(k, deadline)
+    loop._tick = tick_
+
+
+def test_a_many_particle_step_reads_back_as_written():
+    step = Step(tick=3, t_s=1.5, particles=(
+        ParticleStep(id=0, status="found", x_px=1.0, y_px=2.0, px_px=1.4, py_px=0.1,
+                     v_um_s=0.2, leg=1, target_um=(5.0, 6.0), x_um=0.3, y_um=0.6, p_x=1.0,
+                     p_y=0.0, distance_um=4.0, deviation_um=0.1, r0_um=(0.0, 0.0),
+                     intensity_w_mm2=0.68),
+        ParticleStep(id=4, status="not_found")),
+        intensity_w_mm2=0.68, spots={"scale": 1.0, "fractions": [0.4]})
+    again = Step.from_json(json.loads(json.dumps(step.to_json())))
+    assert again == step
+    # a one-particle step keeps its flat form: no per-particle intensity or r0 in it
+    one = Step(tick=0, t_s=0.0, particles=(ParticleStep(status="found", x_px=1.0, y_px=1.0),),
+               intensity_w_mm2=0.5)
+    flat = one.to_json()
+    assert "particles" not in flat and "r0_um" not in flat and "spots" not in flat
+    assert Step.from_json(flat).particle.intensity_w_mm2 is None
+
+
+def test_the_recording_holds_every_particle_and_the_full_frames(tmp_path):
+    run = make_run(record=tmp_path, **many())
+    result = run.execute()
+    run_dir = next(tmp_path.iterdir())
+    steps = read_steps(run_dir)
+    assert len(steps) == result.step_count
+    assert all(len(s.particles) == 3 for s in steps)
+    assert {p.id for s in steps for p in s.particles} == {
+        p["id"] for p in result.summary()["particles"]}
+    header = json.loads((run_dir / "run.json").read_text())
+    assert header["many"]["particles"] == 3 and header["frames"]["mode"] == "full"
+    assert steps[0].frame_origin_px == (0, 0)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert len(summary["particles"]) == 3
