@@ -27,7 +27,7 @@ from navctl.hardware.errors import ConfigError, InputFileError
 from navctl.hardware.illumination import OpticalCalibration
 from navctl.hardware.serial_port import SerialSettings
 from navctl.imaging import ImagingSettings
-from navctl.sim_camera.physics import PARTICLE_DIAMETER_UM
+from navctl.sim_camera.physics import PARTICLE_DIAMETER_UM, placement_fits
 from navctl.sim_camera.settings import SimRigSettings
 
 #: Every model: frozen, no unknown keys, no NaN or infinity in any float (each field also has a
@@ -233,6 +233,11 @@ class RigConfig(BaseModel):
         if "pixel_size_um" in self.sim.model_fields_set and \
                 self.sim.pixel_size_um != self.camera.pixel_size_um:
             raise ValueError("set the pixel size as camera.pixel_size_um, not sim.pixel_size_um")
+        sim = self.sim_settings()  # the field at the camera's pixel size
+        problem = placement_fits(sim.particles, sim.field_um, sim.diameter_um, sim.diameter_um)
+        if problem is not None:
+            raise ValueError(f"sim.particles = {sim.particles} at camera.pixel_size_um = "
+                             f"{self.camera.pixel_size_um:g}: {problem}")
         return self
 
     @property

@@ -162,9 +162,10 @@ def simulate(strategy: str, config: str | Path | None = None, **settings: Any
     config : path, optional
         A rig.toml whose physics the study takes.
     **settings
-        ``alpha0_deg`` and ``distance_um`` (a number or a list: a sweep), ``runs``, ``seed``,
-        ``dt_s``, ``epsilon``, ``max_duration_s``, ``d_t_um2_s``, ``d_r_1_s``,
-        ``v_max_um_s``, ``diameter_um``, ``scheduler``.
+        ``alpha0_deg`` and ``distance_um`` (a number or a list: a sweep), ``runs``,
+        ``particles`` (interacting particles a run: the statistics are over runs x particles
+        legs), ``seed``, ``dt_s``, ``epsilon``, ``max_duration_s``, ``d_t_um2_s``,
+        ``d_r_1_s``, ``v_max_um_s``, ``diameter_um``, ``scheduler``.
 
     Examples
     --------

@@ -72,7 +72,7 @@ class SimMMCamera(CameraDevice):
                 time.sleep(pause)
             with self.rig.lock:
                 self.rig.sync()
-                image = self.rig.renderer.render([self.rig.view()])
+                image = self.rig.renderer.render(self.rig.views())
             get_buffer(shape, dtype)[:] = image
             k += 1
             yield {"navctl-sim": "1"}

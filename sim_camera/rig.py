@@ -1,12 +1,24 @@
-"""The simulated rig: one Janus particle, a camera that renders it, and the simulated laser and
-AOD whose light drives it.
+"""The simulated rig: Janus particles (one by default, ``[sim] particles``), a camera that
+renders them, and the simulated laser and AOD whose light drives them.
 
-The particle follows :mod:`navctl.sim_camera.physics` with its *own* propulsion response
-(defaults: threshold 0.28 W/mm², 0.5 µm/s per W/mm²), driven by the intensity that actually
-reaches the sample: the simulated laser's output while every AOD channel is on, times the
-optics' transmission, over the field's area. In the mixed mode (simulated camera, real serial
-laser and AOD, for commissioning) it is driven by the commanded intensity instead, given as a
-callable.
+The particles follow :mod:`navctl.sim_camera.physics` with their *own* propulsion response
+(defaults: threshold 0.28 W/mm², 0.5 µm/s per W/mm²), each driven by the intensity that
+reaches it. That is :attr:`SimRig.intensity_of` of the particles' positions, by default
+homogeneous: the intensity that actually reaches the sample, the simulated laser's output while
+every AOD channel is on, times the optics' transmission, over the field's area, the same for
+every particle. In the mixed mode (simulated camera, real serial laser and AOD, for
+commissioning) it is the commanded intensity instead, given as a callable. A spot pattern (one
+spot per particle) plugs in as another ``intensity_of``.
+
+Several particles (``particles`` > 1) have the hard core of
+:func:`~navctl.sim_camera.physics.separate` (no two centres closer than ``diameter_um``) and
+are placed by the seed (:func:`~navctl.sim_camera.physics.place`: uniformly in the field one
+diameter from its edges, without overlap, each with a uniform random azimuth, in the plane);
+the field has no walls, so a particle may leave it as the single one may. Each frame renders
+every particle (the renderer takes the list of :meth:`SimRig.views`). The truth, for tests and
+for the loop's checks: :meth:`SimRig.particle_truth` (ids, positions, orientations). One
+particle is exactly the rig of before: the same draws, the same arithmetic, the same frames
+from the same seed.
 
 Time: the rig reads the injected clock (a :class:`~navctl.sim_camera.clock.VirtualClock` by
 default, so a run takes no wall-clock time; or ``time.monotonic`` for real time). Before any
@@ -22,19 +34,44 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
+from numpy.typing import NDArray
 
 from navctl.hardware.calibration import PropulsionCalibration
 from navctl.hardware.errors import CameraError, CameraTimeoutError
 from navctl.hardware.protocols import Frame, OpensOnEnter
 from navctl.sim_camera.devices import Fault, SimCobolt, SimMPDS, SimSerial
-from navctl.sim_camera.physics import DiffusionParams, ParticleState, advance
+from navctl.sim_camera.physics import DiffusionParams, ParticleState, advance, place, step
 from navctl.sim_camera.render import ParticleView, Renderer
 from navctl.sim_camera.settings import SimRigSettings
 
-__all__ = ["CameraFault", "SimCamera", "SimRig", "SimRigSettings"]
+__all__ = ["CameraFault", "IntensityOf", "ParticleTruth", "SimCamera", "SimRig",
+           "SimRigSettings"]
+
+IntensityOf = Callable[[NDArray[np.float64]], NDArray[np.float64]]
+"""intensity_of(positions_um) -> intensities_w_mm2: the light reaching each particle (W/mm²,
+shape (N,)) at positions (N, 2) in world µm (image axes)."""
+
+
+@dataclass(frozen=True)
+class ParticleTruth:
+    """Where the rig's particles really are (copies, at the time of the call).
+
+    ``ids[i]`` names particle i for the rig's whole life (0 .. N-1; a particle never vanishes,
+    even outside the field); ``r_um`` (N, 2) world µm and ``r_px`` (N, 2) pixels, image axes
+    (x = column, y = row down); ``phi_rad``, ``psi_rad`` (N,) the axis angles; ``p`` (N, 2) the
+    in-plane orientation (cos phi, sin phi) cos psi, the direction each one swims.
+    """
+
+    ids: tuple[int, ...]
+    r_um: NDArray[np.float64]
+    r_px: NDArray[np.float64]
+    phi_rad: NDArray[np.float64]
+    psi_rad: NDArray[np.float64]
+    p: NDArray[np.float64]
 
 
 class SimRig:
@@ -49,19 +86,28 @@ class SimRig:
         commanded_intensity: Callable[[], float] | None = None,
         laser_fault: Fault | str = Fault.NONE,
         aod_fault: Fault | str = Fault.NONE,
+        intensity_of: IntensityOf | None = None,
     ) -> None:
         self.settings = s = settings or SimRigSettings()
         self.clock, self.sleep = clock, sleep
-        physics_seed, render_seed = np.random.SeedSequence(seed).spawn(2)
+        # the first two streams are those of the one-particle rig (SeedSequence children are
+        # fixed by their index), the third places several particles
+        physics_seed, render_seed, place_seed = np.random.SeedSequence(seed).spawn(3)
         self.rng = np.random.default_rng(physics_seed)
         self.truth = PropulsionCalibration(
             threshold_w_mm2=s.threshold_w_mm2, slope_um_s_per_w_mm2=s.slope_um_s_per_w_mm2,
             max_intensity_w_mm2=max(10.0, s.threshold_w_mm2 * 2))
         self.diffusion = DiffusionParams(s.d_t_um2_s, s.d_r_1_s, s.epsilon)
-        start = s.start_px or (0.25 * s.width_px, 0.5 * s.height_px)
-        self.state = ParticleState.create(np.array(start) * s.pixel_size_um,
-                                          math.radians(s.start_phi_deg),
-                                          math.radians(s.start_psi_deg))
+        if s.particles == 1:
+            start = s.start_px or (0.25 * s.width_px, 0.5 * s.height_px)
+            self.state = ParticleState.create(np.array(start) * s.pixel_size_um,
+                                              math.radians(s.start_phi_deg),
+                                              math.radians(s.start_psi_deg))
+        else:
+            r_um, phi = place(np.random.default_rng(place_seed), s.particles, s.field_um,
+                              s.diameter_um, s.diameter_um)
+            self.state = ParticleState.create(r_um, phi, 0.0)
+        self._intensity_of = intensity_of
         self.renderer = Renderer(s.camera_model(), s.appearance(),
                                  np.random.default_rng(render_seed))
         self.laser = SimCobolt(clock, laser_fault, sim_max_power_w=s.laser_max_power_w)
@@ -69,9 +115,10 @@ class SimRig:
         self.laser.on_change = self.aod.on_change = self.sync
         self.commanded_intensity = commanded_intensity
         self.time_s = clock()
+        #: how long light above the threshold has reached a particle (any, with several)
         self.light_s = 0.0
         #: held while the physics advances (a Micro-Manager camera renders from its own thread)
-        self.lock = threading.RLock()  # how long light above the threshold has reached the particle
+        self.lock = threading.RLock()
 
     # -- the light and the physics -------------------------------------------------------------
 
@@ -83,9 +130,44 @@ class SimRig:
             return 0.0
         return self.settings.optics.intensity_w_mm2(self.laser.output_w)
 
+    @property
+    def intensity_of(self) -> IntensityOf:
+        """The light reaching each particle (W/mm², shape (N,)) at positions (N, 2) in µm.
+
+        Default (and after ``rig.intensity_of = None``): :meth:`homogeneous_intensity`.
+        Settable: the AOD's spot mode (one spot per particle, a dwell each) plugs its function
+        in here, and the rig then calls it at every physics step with the positions at the
+        step's start. Bound per call, so the rig holds no reference cycle to itself.
+        """
+        return self._intensity_of or self.homogeneous_intensity
+
+    @intensity_of.setter
+    def intensity_of(self, function: IntensityOf | None) -> None:
+        with self.lock:
+            self.sync()  # the light of until now acts until now
+            self._intensity_of = function
+
+    def homogeneous_intensity(self, r_um: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The default :attr:`intensity_of`: :meth:`intensity_w_mm2` for every particle."""
+        return np.full(len(r_um), self.intensity_w_mm2())
+
     def speed_um_s(self) -> float:
-        """The particle's propulsion speed under the present light (µm/s)."""
-        return float(self.truth.speed_um_s(self.intensity_w_mm2()))
+        """Particle 0's propulsion speed under the present light (µm/s)."""
+        if self._homogeneous:
+            return float(self.truth.speed_um_s(self.intensity_w_mm2()))
+        return float(self.speeds_um_s()[0])
+
+    def speeds_um_s(self) -> NDArray[np.float64]:
+        """Every particle's propulsion speed under the present light (µm/s), shape (N,)."""
+        intensity = np.asarray(self.intensity_of(self.state.r_um.copy()), dtype=np.float64)
+        if intensity.shape != (len(self.state),):
+            raise ValueError(f"intensity_of gave shape {intensity.shape} for "
+                             f"{len(self.state)} particles; one intensity (W/mm²) a particle")
+        return self.truth.speed_um_s(intensity)
+
+    @property
+    def _homogeneous(self) -> bool:
+        return self._intensity_of is None
 
     def sync(self) -> None:
         """Advance the particle to the clock's present with the light on until now."""
@@ -95,6 +177,9 @@ class SimRig:
     def _sync(self) -> None:
         now = self.clock()
         if self.time_s >= now - 1e-12:
+            return
+        if len(self.state) > 1 or not self._homogeneous:
+            self._sync_many(now)
             return
         speed = self.speed_um_s()
         d = self.diffusion
@@ -113,15 +198,45 @@ class SimRig:
         self.state.r_um[0] = (x, y)
         self.state.phi_rad[0], self.state.psi_rad[0] = phi, psi
 
+    def _sync_many(self, now: float) -> None:
+        """The vectorised step (:func:`~navctl.sim_camera.physics.step` with the hard core):
+        several particles, or light that depends on where each one is (evaluated at every
+        step, with the positions at its start)."""
+        core = self.settings.diameter_um
+        while self.time_s < now - 1e-12:
+            dt = min(self.settings.max_step_s, now - self.time_s)
+            speeds = self.speeds_um_s()
+            step(self.state, speeds, dt, self.diffusion, self.rng, diameter_um=core)
+            if np.any(speeds > 0):
+                self.light_s += dt
+            self.time_s += dt
+
     @property
     def position_px(self) -> tuple[float, float]:
+        """Particle 0's position in pixels (image axes)."""
         x, y = self.state.r_um[0] / self.settings.pixel_size_um
         return float(x), float(y)
 
     def view(self) -> ParticleView:
-        x, y = self.position_px
-        return ParticleView(x, y, float(self.state.phi_rad[0]), float(self.state.psi_rad[0]),
-                            self.settings.diameter_um)
+        """Particle 0 as the renderer draws it."""
+        return self.views()[0]
+
+    def views(self) -> list[ParticleView]:
+        """Every particle as the renderer draws it, in the order of their ids (what a frame
+        shows: :meth:`~navctl.sim_camera.render.Renderer.render` takes the list)."""
+        r_px = self.state.r_um / self.settings.pixel_size_um
+        return [ParticleView(float(x), float(y), float(phi), float(psi), self.settings.diameter_um)
+                for (x, y), phi, psi in zip(r_px, self.state.phi_rad, self.state.psi_rad,
+                                            strict=True)]
+
+    def particle_truth(self) -> ParticleTruth:
+        """Where every particle is now, by id (:class:`ParticleTruth`); advances nothing (call
+        :meth:`sync` first for the clock's present)."""
+        with self.lock:
+            r_um = self.state.r_um.copy()
+            return ParticleTruth(tuple(range(len(r_um))), r_um,
+                                 r_um / self.settings.pixel_size_um, self.state.phi_rad.copy(),
+                                 self.state.psi_rad.copy(), self.state.orientation())
 
     # -- devices -----------------------------------------------------------------------------
 
@@ -140,6 +255,7 @@ class SimRig:
         soon as it is dropped, not at some later garbage collection."""
         self.laser.on_change = self.aod.on_change = None
         self.commanded_intensity = None
+        self._intensity_of = None
 
 
 class CameraFault(StrEnum):
@@ -193,7 +309,7 @@ class SimCamera(OpensOnEnter):
             raise CameraTimeoutError(f"simulated camera: no new frame within {wait} s")
         self.rig.sync()
         self._index += 1
-        views = [self.rig.view()]
+        views = self.rig.views()
         if self.fault is CameraFault.BLANK:
             views = []
         if self.fault is CameraFault.SECOND_PARTICLE and self._intruder is not None:

@@ -12,7 +12,12 @@ from typing import TYPE_CHECKING, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from navctl.hardware.illumination import OpticalCalibration
-from navctl.sim_camera.physics import PAPER_D_R_1_S, PAPER_D_T_UM2_S, PARTICLE_DIAMETER_UM
+from navctl.sim_camera.physics import (
+    PAPER_D_R_1_S,
+    PAPER_D_T_UM2_S,
+    PARTICLE_DIAMETER_UM,
+    placement_fits,
+)
 
 if TYPE_CHECKING:
     from navctl.sim_camera.render import Appearance, CameraModel
@@ -29,12 +34,15 @@ class SimRigSettings(BaseModel):
     bit_depth: Literal[8, 16] = Field(8, description="8 or 16")
     noise_dn: float = Field(5.0, ge=0.0, le=100.0,
                             description="noise sigma on the background (8-bit DN)")
+    particles: int = Field(1, ge=1, le=500, description="particles in the sample, with a hard "
+                           "core; more than one: placed by the seed, each its own azimuth")
     start_px: tuple[float, float] | None = Field(
-        None, description="where the particle starts; default: a quarter in from the left")
+        None, description="where the particle starts (one particle); default: a quarter in "
+        "from the left")
     start_phi_deg: float = Field(0.0, ge=-360.0, le=360.0,
-                                 description="initial azimuth of p (0 = +x)")
+                                 description="initial azimuth of p (0 = +x; one particle)")
     start_psi_deg: float = Field(0.0, ge=-360.0, le=360.0,
-                                 description="initial tilt of the cap axis")
+                                 description="initial tilt of the cap axis (one particle)")
     threshold_w_mm2: float = Field(0.28, ge=0.0, le=100.0,
                                    description="the particle's true threshold")
     slope_um_s_per_w_mm2: float = Field(0.5, gt=0.0, le=1000.0, description="its true slope")
@@ -58,7 +66,21 @@ class SimRigSettings(BaseModel):
                                               0 <= self.start_px[1] <= self.height_px - 1):
             raise ValueError(f"start_px {list(self.start_px)} is outside the "
                              f"{self.width_px} x {self.height_px} px frame")
+        if self.particles > 1 and self.start_px is not None:
+            raise ValueError(f"start_px places the one particle; the seed places all "
+                             f"{self.particles} (particles = {self.particles}): leave it out")
+        problem = placement_fits(self.particles, self.field_um, self.diameter_um,
+                                 self.diameter_um)
+        if problem is not None:
+            raise ValueError(f"particles = {self.particles}: {problem}")
         return self
+
+    @property
+    def field_um(self) -> tuple[float, float]:
+        """The camera's field, W x H in µm (the frame's px times the pixel size): the rig's
+        particles are placed in [0, W] x [0, H] (world µm, image axes), one diameter in from
+        each edge, and so are the ensemble's (:mod:`navctl.controller.studies.ensemble`)."""
+        return (self.width_px * self.pixel_size_um, self.height_px * self.pixel_size_um)
 
     def camera_model(self) -> CameraModel:
         from navctl.sim_camera.render import CameraModel

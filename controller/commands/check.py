@@ -126,6 +126,8 @@ def warm_up_all() -> dict[str, float]:
 
     simulate([Condition("onoff", 63.0, 30.0)], EnsembleSettings(runs=1, max_duration_s=1.0),
              seed=0)
+    simulate([Condition("onoff", 63.0, 30.0)],  # the kernel of runs of several particles
+             EnsembleSettings(runs=1, max_duration_s=1.0, particles=2), seed=0)
     timings["ensemble"] = time.perf_counter() - start
     start = time.perf_counter()
     from navctl.imaging import warm_up

@@ -72,6 +72,7 @@ def _add_simulate(sub: Any) -> None:
     add(p, "--alpha0s", option="--alpha0", dest="alpha0", default=[63.0])
     add(p, "--distances", option="--distance", dest="distance", default=[30.0])
     add(p, "--runs", default=600)
+    add(p, "--particles")
     _add_study_flags(p)
     p.add_argument("--json", action="store_true", help="print one JSON line per condition")
     p.set_defaults(command="navctl.controller.commands.studies:simulate")

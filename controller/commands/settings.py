@@ -122,6 +122,9 @@ FLAGS: dict[str, Flag] = {f.name: f for f in [
     Flag("--v-max", "the speed at full propulsion in µm/s", "strategy.v_max_um_s", "UM_S"),
     Flag("--target-diameter", "diameter of the target circle in µm", "target.diameter_um",
          "UM"),
+    Flag("--particles", "interacting particles (hard core) in the field per run, each steered "
+         "to its own target l ahead of it; the statistics are over the runs x N legs",
+         "sim.particles", "N"),
     Flag("--alpha0s", "OnOff/LinScl cone half-angles in degrees: one condition each",
          "strategy.alpha0_deg", "DEG", many=True),
     Flag("--distances", "start-to-target distances l in µm: one condition each",
@@ -159,6 +162,8 @@ STEERING = ("--strategy", "--alpha0", "--distance", "--max-duration")
 STUDY = ("--seed", "--dt", "--epsilon", "--max-duration", "--d-t", "--d-r", "--v-max",
          "--target-diameter")
 IMAGING = ("--threshold", "--fixed-threshold", "--diameter-px")
+#: What only ``navctl simulate`` adds to a study's flags (config keys).
+SIMULATE = ("--particles",)
 
 
 def field(key: str) -> Any:
@@ -330,12 +335,14 @@ def resolve(args: argparse.Namespace, base: RigConfig | None = None) -> RigConfi
 
 def resolve_study(args: argparse.Namespace) -> RigConfig:
     """The configuration of a study (simulate, optimize): defaults, --config, the study
-    flags."""
+    flags (and simulate's own: a command without one has no such attribute, which sets
+    nothing)."""
     from navctl.controller.config import load_config
 
     config = getattr(args, "config", None)
-    return load_config(Path(config) if config else None, overrides(args, STUDY),
-                       keyed(STUDY))
+    names = STUDY + SIMULATE
+    return load_config(Path(config) if config else None, overrides(args, names),
+                       keyed(names))
 
 
 def show_config(args: argparse.Namespace) -> int:

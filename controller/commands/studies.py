@@ -62,7 +62,7 @@ def study(args: argparse.Namespace, progress: bool = True) -> tuple[list[Conditi
     config = resolve_study(args)
     table = table_of(args.strategy)
     try:
-        settings = EnsembleSettings.from_config(config, args.runs)
+        settings = EnsembleSettings.from_config(config, args.runs, config.sim.particles)
         conditions = [Condition(args.strategy, a, d, policy=table)
                       for a, d in itertools.product(args.alpha0, args.distance)]
         with where(args) as run:
@@ -89,14 +89,18 @@ def _cell(stat: dict[str, float | None], digits: int) -> str:
 
 def format_table(results: list[ConditionResult]) -> str:
     """A plain-text table of the conditions' figures of merit: mean ± SD (the standard
-    deviation, as the JSON's ``std``) over the runs that arrived, said in its first line."""
-    header = ("strategy", "alpha0 (°)", "distance l (µm)", "runs", "arrived", "T (s)",
-              "D (µm)", "E (J/mm²)", "S (µm)")
+    deviation, as the JSON's ``std``) over the runs that arrived, said in its first line
+    (over the legs, runs x particles, with several particles a run)."""
+    many = any(r.settings.particles > 1 for r in results)
+    header = ("strategy", "alpha0 (°)", "distance l (µm)",
+              "runs x particles" if many else "runs", "arrived", "T (s)", "D (µm)",
+              "E (J/mm²)", "S (µm)")
     rows = [header]
     for r in results:
         s = r.summary()
+        runs = f"{s['runs']} x {s['particles']}" if many else str(s["runs"])
         rows.append((
-            s["strategy"], f"{s['alpha0_deg']:g}", f"{s['distance_um']:g}", str(s["runs"]),
+            s["strategy"], f"{s['alpha0_deg']:g}", f"{s['distance_um']:g}", runs,
             f"{100 * s['arrived_fraction']:.1f} %", _cell(s["T_s"], 0), _cell(s["D_um"], 2),
             _cell(s["E_J_mm2"], 1), _cell(s["S_um"], 0),
         ))
@@ -107,7 +111,9 @@ def format_table(results: list[ConditionResult]) -> str:
         for row in rows
     ]
     lines.insert(1, "-" * len(lines[0]))
-    return "\n".join([TABLE_SPREAD, *lines])
+    spread = TABLE_SPREAD.replace("over the runs", "over the legs (runs x particles)").replace(
+        "runs arrived", "legs arrived") if many else TABLE_SPREAD
+    return "\n".join([spread, *lines])
 
 
 

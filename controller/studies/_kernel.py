@@ -4,7 +4,8 @@ It calls the *same* component-form functions as the rest of navctl, compiled wit
 strategy laws (:mod:`navctl.strategies.laws`), the physics step
 (:func:`navctl.sim_camera.physics.advance`), the speed-to-intensity model
 (:func:`navctl.hardware.calibration.intensity_for_speed`) and the merit terms
-(:func:`navctl.controller.merit.step_terms`). Nothing here restates a formula.
+(:func:`navctl.controller.merit.step_terms`), and for many particles the hard core
+(:func:`navctl.sim_camera.physics.separate`). Nothing here restates a formula.
 
 Parallelism and determinism: runs are grouped in blocks, each block owns one random stream
 (xoshiro256** seeded with four 64-bit words from a ``numpy.random.SeedSequence``, normal
@@ -14,6 +15,11 @@ place in the block, never on the number of threads. The generator lives in the k
 ``numpy.random.Generator`` passed in, because handing numba a list of Generators costs about
 0.65 s of compilation in every process (``numba.typed.List`` is not cached), ten times the
 work of a 600-run condition.
+
+Two kernels: :func:`run_blocks`, one particle per run (the paper's study), and
+:func:`run_blocks_many`, N interacting particles per run, each on its own leg. They draw the
+same normals in the same order for a particle's step, so the second with N = 1 and a start at
+the origin gives the first's numbers (a test); ``simulate`` uses the first for N = 1.
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ import navctl.strategies.laws
 import navctl.strategies.policy
 from navctl.controller.merit import step_terms
 from navctl.hardware.calibration import intensity_for_speed
-from navctl.sim_camera.physics import advance
+from navctl.sim_camera.physics import advance, compiled_separate
 from navctl.strategies import STRATEGIES
 from navctl.strategies.policy import POLICY_CODE, CompiledPolicy
 
@@ -62,6 +68,7 @@ _policy = _jit_module(navctl.strategies.policy)[navctl.strategies.policy.policy_
 _advance = _jit(advance)
 _intensity = _jit(intensity_for_speed)
 _step_terms = _jit(step_terms)
+_separate = compiled_separate()  # the very dispatcher the simulated rig's step calls
 
 if [s.code for s in STRATEGIES.values()] != [0, 1, 2, 3, 4] or POLICY_CODE != 5:
     raise ImportError("navctl.controller.studies._kernel dispatches on strategy codes 0..4 and the "
@@ -107,21 +114,32 @@ def _normal_pair(s):  # type: ignore[no-untyped-def]
 
 
 @_jit
+def _speed_at(  # type: ignore[no-untyped-def]
+    code, x, y, px, py, x0, y0, xt, yt, v_max, alpha0, sigma_t, features, edges, offsets,
+    strides, values,
+):
+    """The strategy's speed for a particle at (x, y) with orientation (px, py), on the leg from
+    (x0, y0) to its target (xt, yt)."""
+    if code == 5:
+        return _policy(x, y, px, py, x0, y0, xt, yt, v_max, features, edges, offsets,
+                       strides, values)
+    if code == 0:
+        return _onoff(x, y, px, py, x0, y0, xt, yt, v_max, alpha0, sigma_t)
+    if code == 1:
+        return _linscl(x, y, px, py, x0, y0, xt, yt, v_max, alpha0, sigma_t)
+    if code == 2:
+        return _mindev(x, y, px, py, x0, y0, xt, yt, v_max, alpha0, sigma_t)
+    if code == 3:
+        return _always_on(x, y, px, py, x0, y0, xt, yt, v_max, alpha0, sigma_t)
+    return _off(x, y, px, py, x0, y0, xt, yt, v_max, alpha0, sigma_t)
+
+
+@_jit
 def _speed(  # type: ignore[no-untyped-def]
     code, x, y, px, py, xt, yt, v_max, alpha0, sigma_t, features, edges, offsets, strides, values,
 ):
-    if code == 5:
-        return _policy(x, y, px, py, 0.0, 0.0, xt, yt, v_max, features, edges, offsets,
-                       strides, values)
-    if code == 0:
-        return _onoff(x, y, px, py, 0.0, 0.0, xt, yt, v_max, alpha0, sigma_t)
-    if code == 1:
-        return _linscl(x, y, px, py, 0.0, 0.0, xt, yt, v_max, alpha0, sigma_t)
-    if code == 2:
-        return _mindev(x, y, px, py, 0.0, 0.0, xt, yt, v_max, alpha0, sigma_t)
-    if code == 3:
-        return _always_on(x, y, px, py, 0.0, 0.0, xt, yt, v_max, alpha0, sigma_t)
-    return _off(x, y, px, py, 0.0, 0.0, xt, yt, v_max, alpha0, sigma_t)
+    return _speed_at(code, x, y, px, py, 0.0, 0.0, xt, yt, v_max, alpha0, sigma_t, features,
+                     edges, offsets, strides, values)
 
 
 @_jit
@@ -185,6 +203,91 @@ def run_blocks(  # type: ignore[no-untyped-def]
                    offsets, strides, values, xt, yt, alpha0, v_max, sigma_t, dt, d_t, d_r,
                    epsilon, threshold, slope, max_intensity, max_steps,
                    steps, arrived, sum_y2, energy, path, stop)
+
+
+@_jit
+def _run_block_many(  # type: ignore[no-untyped-def]
+    seed, lo, hi, n, code, features, edges, offsets, strides, values, x0, y0, xt, yt, alpha0,
+    v_max, sigma_t, diameter, dt, d_t, d_r, epsilon, threshold, slope, max_intensity,
+    max_steps, steps, arrived, sum_y2, energy, path, stop,
+):
+    """Runs lo:hi of N = ``n`` particles each; particle j of run i is leg i n + j."""
+    radius2 = 0.25 * sigma_t * sigma_t
+    state = seed.copy()
+    x, y, phi, psi = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    xb, yb, nx, ny, light = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    done = np.zeros(n, np.bool_)
+    for i in range(lo, hi):
+        first = i * n
+        for j in range(n):
+            leg = first + j
+            ex, ey = xt[leg] - x0[leg], yt[leg] - y0[leg]
+            length = math.hypot(ex, ey)
+            nx[j], ny[j] = -ey / length, ex / length
+            x[j], y[j], phi[j], psi[j] = x0[leg], y0[leg], math.atan2(ey, ex), 0.0
+            done[j] = False
+            steps[leg], arrived[leg] = 0, False
+            sum_y2[leg], energy[leg], path[leg] = 0.0, 0.0, 0.0
+        k, left = 0, n
+        while k < max_steps and left > 0:
+            if stop[0]:  # asked to stop (a signal): leave at once (a step of N particles
+                return   # costs N single steps, so every step, not every 4096)
+            for j in range(n):  # the strategy, then the free step, particle by particle
+                leg = first + j
+                c = math.cos(psi[j])
+                px, py = math.cos(phi[j]) * c, math.sin(phi[j]) * c
+                v = 0.0  # a particle at its target is left dark: it only diffuses
+                if not done[j]:
+                    v = _speed_at(code, x[j], y[j], px, py, x0[leg], y0[leg], xt[leg], yt[leg],
+                                  v_max, alpha0[leg], sigma_t, features, edges, offsets,
+                                  strides, values)
+                light[j] = _intensity(v, threshold, slope, max_intensity)
+                zx, zy = _normal_pair(state)
+                zphi, zpsi = _normal_pair(state)
+                xb[j], yb[j] = x[j], y[j]
+                x[j], y[j], phi[j], psi[j] = _advance(x[j], y[j], phi[j], psi[j], px, py, v,
+                                                      zx, zy, zphi, zpsi, dt, d_t, d_r, epsilon)
+            _separate(x, y, xb, yb, diameter)  # the hard core, after everyone's free step
+            k += 1
+            for j in range(n):  # the legs' sums and arrivals, on the positions after it
+                if done[j]:
+                    continue
+                leg = first + j
+                t_y2, t_e, t_path = _step_terms(xb[j], yb[j], x[j], y[j], x0[leg], y0[leg],
+                                                nx[j], ny[j], light[j], dt)
+                sum_y2[leg] += t_y2
+                energy[leg] += t_e
+                path[leg] += t_path
+                steps[leg] = k
+                if (x[j] - xt[leg]) ** 2 + (y[j] - yt[leg]) ** 2 <= radius2:
+                    done[j], arrived[leg] = True, True
+                    left -= 1
+
+
+@numba.njit(parallel=True, cache=True, error_model="numpy", nogil=True)
+def run_blocks_many(  # type: ignore[no-untyped-def]
+    seeds, bounds, n, code, features, edges, offsets, strides, values, x0, y0, xt, yt, alpha0,
+    v_max, sigma_t, diameter, dt, d_t, d_r, epsilon, threshold, slope, max_intensity,
+    max_steps, steps, arrived, sum_y2, energy, path, stop,
+):
+    """:func:`run_blocks` for runs of ``n`` interacting particles: the runs
+    bounds[b]:bounds[b+1] of block b with the stream seeded by seeds[b], in parallel.
+
+    Per *leg* (particle j of run i is leg i n + j; every array below has one value a leg):
+    the start (x0, y0) and the target (xt, yt) in µm, alpha0 in rad, and the outputs. Every
+    particle starts in the plane pointing at its target. Each step, in the particles' order:
+    the strategy's speed (0 for a particle that has arrived: it stays, dark, and diffuses, an
+    obstacle for the others), the intensity, the free step (the same four normals a particle as
+    in :func:`run_blocks`); then the hard core of ``diameter`` µm for all of them together;
+    then each leg's merit terms and arrival. A run ends when every leg has arrived or at
+    ``max_steps``; a leg's steps count to its arrival. ``stop`` as for :func:`run_blocks`.
+    """
+    for b in numba.prange(bounds.shape[0] - 1):
+        block = np.int64(b)
+        _run_block_many(seeds[block], bounds[block], bounds[block + 1], n, code, features,
+                        edges, offsets, strides, values, x0, y0, xt, yt, alpha0, v_max,
+                        sigma_t, diameter, dt, d_t, d_r, epsilon, threshold, slope,
+                        max_intensity, max_steps, steps, arrived, sum_y2, energy, path, stop)
 
 
 def empty_outputs(n: int) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.float64],

@@ -63,6 +63,10 @@ def test_without_json_a_table_is_printed(capsys):
     (["--strategy", "onoff", "--dt", "nan"], "finite"),
     (["--strategy", "onoff", "--seed", "x"], "seed"),
     (["--alpha0", "63"], "--strategy"),
+    (["--strategy", "onoff", "--particles", "0"], "--particles '0': must be greater than"),
+    (["--strategy", "onoff", "--particles", "2.5"], "--particles"),
+    (["--strategy", "onoff", "--particles", "501"], "--particles '501'"),
+    (["--strategy", "onoff", "--particles", "2", "--distance", "600"], "a shorter distance"),
 ])
 def test_bad_values_exit_2_with_one_line(capsys, argv, named):
     code, out, err = run(capsys, "simulate", *argv)
@@ -70,3 +74,22 @@ def test_bad_values_exit_2_with_one_line(capsys, argv, named):
     assert out == ""
     assert len(err.strip().splitlines()) == 1 and named in err
     assert "Traceback" not in err
+
+
+def test_particles_reach_the_ensemble(capsys):
+    code, out, _ = run(capsys, "simulate", "--strategy", "onoff", "--runs", "3", "--particles",
+                       "4", "--distance", "10", "--json")
+    row = json.loads(out)
+    assert code == 0 and (row["runs"], row["particles"], row["legs"]) == (3, 4, 12)
+    code, out, _ = run(capsys, "simulate", "--strategy", "onoff", "--runs", "3", "--particles",
+                       "4", "--distance", "10")
+    assert code == 0 and "3 x 4" in out and "legs" in out.splitlines()[0]
+
+
+def test_too_many_particles_for_the_field_exit_2_with_one_line(capsys, tmp_path):
+    small = tmp_path / "small.toml"
+    small.write_text("[sim]\nwidth_px = 64\nheight_px = 64\n")  # 19.5 µm: room for 2
+    code, out, err = run(capsys, "simulate", "--strategy", "onoff", "--runs", "2",
+                         "--particles", "3", "--config", str(small))
+    assert code == 2 and out == ""
+    assert len(err.strip().splitlines()) == 1 and "do not fit" in err and "at most 2" in err

@@ -4,15 +4,29 @@ from __future__ import annotations
 
 import math
 import random
+from dataclasses import replace
 
 import numba
 import numpy as np
 import pytest
 
 from navctl.controller.studies import _kernel
-from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
+from navctl.controller.studies.ensemble import (
+    Condition,
+    EnsembleSettings,
+    make_tasks,
+    placements,
+    run_task,
+    simulate,
+)
 from navctl.hardware.calibration import PropulsionCalibration
-from navctl.sim_camera.physics import DiffusionParams
+from navctl.sim_camera.physics import (
+    DiffusionParams,
+    compiled_separate,
+    min_separation_um,
+    place,
+    separate,
+)
 from navctl.strategies import STRATEGIES, StrategyParams
 from tests.reference_model import run_once
 
@@ -147,3 +161,133 @@ def test_bad_settings_are_refused():
         EnsembleSettings(dt_s=0.0)
     with pytest.raises(ValueError, match="exceeds"):
         EnsembleSettings(v_max_um_s=0.3, calibration=PropulsionCalibration())
+
+
+# -- N interacting particles a run ----------------------------------------------------------
+
+def _many_kernel(task, x0, y0, settings, particles=1):
+    """run_blocks_many on a task's legs with the given starts."""
+    s = settings
+    out = _kernel.empty_outputs(len(task.xt))
+    _kernel.run_blocks_many(
+        task.seeds, task.bounds, particles, task.code, *task.policy, x0, y0, task.xt, task.yt,
+        task.alpha0, s.v_max_um_s, s.target_diameter_um, s.particle_diameter_um, s.dt_s,
+        s.diffusion.translational_um2_s, s.diffusion.rotational_1_s, s.diffusion.epsilon,
+        s.calibration.threshold_w_mm2, s.calibration.slope_um_s_per_w_mm2,
+        s.calibration.max_intensity_w_mm2, s.max_steps, *out, np.zeros(1, np.uint8))
+    return out
+
+
+@pytest.mark.parametrize("strategy", ["onoff", "mindev"])
+def test_the_many_particle_kernel_with_one_particle_is_the_single_particle_kernel(strategy):
+    """Same draws in the same order, the same functions: N = 1 from the origin gives the
+    single-particle kernel's numbers (steps exactly, sums to rounding)."""
+    settings = EnsembleSettings(runs=48, max_duration_s=3600)
+    tasks, _ = make_tasks([Condition(strategy, 63, 20)], settings, seed=6)
+    single = run_task(tasks[0])
+    zeros = np.zeros(len(tasks[0].xt))
+    many = _many_kernel(tasks[0], zeros, zeros, settings)
+    np.testing.assert_array_equal(many[0], single[0])
+    np.testing.assert_array_equal(many[1], single[1])
+    for a, b in zip(many[2:], single[2:], strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=0)
+
+
+def test_the_kernel_applies_the_hard_core():
+    """Two particles swimming head-on along one line, without noise: without a core they pass
+    through each other and arrive at l / (sqrt(2) v) on the line; with the 4.2 µm core they
+    cannot, and (the head-on contact being unstable, as for real spheres) slide round each
+    other: both arrive later and off the line."""
+    quiet = dict(runs=1, max_duration_s=600, diffusion=DiffusionParams(0.0, 0.0))
+    tasks, _ = make_tasks([Condition("always-on", 63, 30)], EnsembleSettings(**quiet), seed=1)
+    task = replace(tasks[0], xt=np.array([30.0, 0.0]), yt=np.array([0.0, 0.0]),
+                   alpha0=np.full(2, 1.0), particles=2)
+    x0, y0 = np.array([0.0, 30.0]), np.array([0.0, 0.0])
+    free = _many_kernel(task, x0, y0, EnsembleSettings(**quiet, particles=2,
+                                                       particle_diameter_um=1e-6), particles=2)
+    cored = _many_kernel(task, x0, y0, EnsembleSettings(**quiet, particles=2), particles=2)
+    free_steps = math.ceil((30.0 - 2.1) / (math.sqrt(2) * 0.2 * 0.5) - 1e-9)
+    assert free[1].all() and cored[1].all()
+    np.testing.assert_array_equal(free[0], [free_steps, free_steps])
+    assert np.all(free[2] / free[0] < 1e-20)  # D^2: on the line
+    assert np.all(cored[0] > free_steps + 10)
+    assert np.all(cored[2] / cored[0] > 0.1)  # D > 0.3 µm: round the other one
+
+
+def test_the_ensemble_runs_the_rigs_hard_core_and_it_is_the_models_source(rng):
+    """One core for both: the kernel calls the very dispatcher physics.step calls, and that
+    compiled code does what the Python source of separate does."""
+    assert _kernel._separate is compiled_separate()
+    for _ in range(120):
+        n = int(rng.integers(2, 16))
+        r, _ = place(rng, n, (40.0, 40.0), 4.2, 0.0)
+        x = r[:, 0] + rng.normal(0, 1.0, n)
+        y = r[:, 1] + rng.normal(0, 1.0, n)
+        ours, theirs = (x.copy(), y.copy()), (x.copy(), y.copy())
+        a = separate(*ours, r[:, 0].copy(), r[:, 1].copy(), 4.2)
+        b = _kernel._separate(*theirs, r[:, 0].copy(), r[:, 1].copy(), 4.2)
+        assert a == b
+        np.testing.assert_allclose(theirs, ours, rtol=0, atol=1e-12)
+
+
+def test_ten_particles_in_the_papers_field_give_a_single_runs_statistics():
+    """At N = 10 in the 390 x 312 µm field the particles rarely meet: a leg's T and D agree
+    with the single-particle runs' within 4 combined standard errors (what the campaign's goal
+    of 10 % needs)."""
+    condition = Condition("onoff", 63, 30)
+    one = simulate([condition], EnsembleSettings(runs=1000), seed=12)[0]
+    ten = simulate([condition], EnsembleSettings(runs=100, particles=10), seed=12)[0]
+    assert len(ten.arrived) == 1000 and ten.arrived.all() and one.arrived.all()
+    _close(ten.merit.time_s, one.merit.time_s, "T, 10 particles against 1")
+    _close(ten.merit.deviation_um, one.merit.deviation_um, "D, 10 particles against 1")
+    row = ten.summary()
+    assert (row["runs"], row["particles"], row["legs"]) == (100, 10, 1000)
+    assert (one.summary()["particles"], one.summary()["legs"]) == (1, 1000)
+
+
+def test_many_particle_legs_start_in_the_field_pointing_at_targets_l_ahead():
+    settings = EnsembleSettings(runs=40, particles=8)
+    starts, phi = placements(Condition("onoff", 63, 50), settings, seed=3)
+    targets = starts + 50.0 * np.stack([np.cos(phi), np.sin(phi)], axis=-1)
+    width, height = settings.field_um
+    for run in range(40):
+        assert min_separation_um(starts[run]) >= settings.particle_diameter_um
+        assert min_separation_um(targets[run]) >= settings.particle_diameter_um
+    for points in (starts, targets):
+        assert points.min() >= settings.margin_um - 1e-9
+        assert np.all(points[..., 0] <= width - settings.margin_um + 1e-9)
+        assert np.all(points[..., 1] <= height - settings.margin_um + 1e-9)
+    # every strategy and cone at one distance starts from the same placement (common random
+    # numbers); another distance, another placement
+    again, _ = placements(Condition("mindev", 32, 50), settings, seed=3)
+    np.testing.assert_array_equal(again, starts)
+    other, _ = placements(Condition("onoff", 63, 40), settings, seed=3)
+    assert not np.array_equal(other, starts)
+
+
+def test_many_particles_same_seed_same_numbers_whatever_the_threads():
+    settings = EnsembleSettings(runs=40, particles=4, max_duration_s=3600)
+    alone = simulate([Condition("onoff", 63, 30)], settings, seed=4)[0]
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        single = simulate([Condition("onoff", 63, 30)], settings, seed=4)[0]
+    finally:
+        numba.set_num_threads(threads)
+    in_sweep = simulate([Condition("onoff", 32, 30), Condition("onoff", 63, 30)], settings,
+                        seed=4)[1]
+    for twin in (single, in_sweep):
+        np.testing.assert_array_equal(twin.merit.steps, alone.merit.steps)
+        np.testing.assert_array_equal(twin.arrived, alone.arrived)
+        np.testing.assert_allclose(twin.merit.path_um, alone.merit.path_um, rtol=1e-9)
+    other = simulate([Condition("onoff", 63, 30)], settings, seed=5)[0]
+    assert not np.array_equal(other.merit.steps, alone.merit.steps)
+
+
+def test_bad_particle_settings_are_refused():
+    with pytest.raises(ValueError, match="particles must be"):
+        EnsembleSettings(particles=0)
+    with pytest.raises(ValueError, match="do not fit"):
+        EnsembleSettings(particles=20, field_um=(40.0, 40.0))
+    with pytest.raises(ValueError, match="a shorter distance"):
+        simulate([Condition("onoff", 63, 600)], EnsembleSettings(runs=2, particles=2), seed=0)

@@ -23,6 +23,7 @@ from navctl.controller.commands.settings import (
     FLAGS,
     IMAGING,
     RUN,
+    SIMULATE,
     STUDY,
     field,
     resolve,
@@ -37,7 +38,7 @@ KEYED = [f for f in FLAGS.values() if f.key is not None and not f.switch and not
 def command_of(name: str) -> tuple[list[str], Any]:
     if name in RUN:
         return ["run"], resolve
-    if name in STUDY:
+    if name in STUDY or name in SIMULATE:
         return ["simulate", "--strategy", "off"], resolve_study
     if name == "--pixel-size-um":  # replay's, for a foreign recording: the flag's check alone
         return ["replay", "x.tif"], lambda args: None
