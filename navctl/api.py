@@ -48,7 +48,7 @@ def settings_of(command: str) -> dict[str, str]:
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     options = {o for a in sub.choices[command]._actions for o in a.option_strings}
-    names = {flag.api_name: flag.name for flag in FLAGS.values() if flag.name in options}
+    names = {flag.api_name: flag.spelled for flag in FLAGS.values() if flag.spelled in options}
     return names | _EXTRA.get(command, {})
 
 
@@ -202,13 +202,14 @@ def replay(path: str | Path, **settings: Any) -> dict[str, Any]:
 
 def analyze(path: str | Path, **settings: Any) -> list[dict[str, Any]]:
     """The particle in every frame of an image, a stack or a video: ``navctl analyze``; one
-    dict per frame (its ``--json`` row). ``settings``: ``track``, ``relative_threshold``,
-    ``fixed_threshold``, ``particle_diameter_px``."""
-    from navctl.controller.commands.analyze import detections
+    dict per frame (its ``--json`` row), or with ``particles="all"`` (or N) one per particle
+    per frame, with its ``id``. ``settings``: ``track``, ``particles``,
+    ``relative_threshold``, ``fixed_threshold``, ``particle_diameter_px``."""
+    from navctl.controller.commands.analyze import rows
 
     args = _parse([*_argv("analyze", settings), str(path)])
     with _guarded():
-        return [row for _, row in detections(args)]
+        return list(rows(args))
 
 
 def load_config(path: str | Path | None = None, **settings: Any) -> RigConfig:

@@ -30,6 +30,7 @@ from navctl.controller.output import (
     EXIT_USAGE,
     OneLineParser,
     add_figure_flags,
+    one_line,
 )
 from navctl.controller.signals import RunAborted, SignalGuard
 from navctl.hardware.errors import (
@@ -120,15 +121,20 @@ def _add_analyze(sub: Any) -> None:
     p = sub.add_parser(
         "analyze", help="detect the particle in every frame of an image, TIFF, folder or video",
         description="Find the particle and its orientation in every frame of PATH (an image, "
-        "a multi-page TIFF, a folder of images, or a video OpenCV can read). Axes: x = column, "
-        "y = row, origin at the centre of pixel (0, 0); phi = atan2(py, px) in degrees.",
+        "a multi-page TIFF, a folder of images, a video OpenCV can read, or a navctl run), or "
+        "with --particles every particle, each with an id kept from frame to frame. Axes: "
+        "x = column, y = row, origin at the centre of pixel (0, 0); phi = atan2(py, px) in "
+        "degrees.",
     )
     p.add_argument("path", metavar="PATH")
     _add_imaging_flags(p)
     p.add_argument("--track", action="store_true",
                    help="follow one particle from frame to frame (a window around the last "
                    "position; the nearest particle when there are several)")
-    p.add_argument("--json", action="store_true", help="print one JSON line per frame")
+    add(p, "analyze --particles")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON line per frame (per particle per frame with "
+                   "--particles)")
     p.set_defaults(command="navctl.controller.commands.analyze:main")
 
 
@@ -437,6 +443,6 @@ def _main(args_list: list[str], guard: SignalGuard) -> int:
 def _fail(exc: BaseException, code: int, debug: bool = False) -> int:
     if debug:
         log.error("%s", exc, exc_info=exc)
-    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    text = one_line(str(exc)) if str(exc) else type(exc).__name__
     print(text if text.startswith("navctl") else f"navctl: error: {text}", file=sys.stderr)
     return code

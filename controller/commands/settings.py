@@ -41,10 +41,19 @@ class Flag:
     switch: bool = False
     check: Callable[[str], Any] | None = None
     api: str = ""
+    #: How the command line spells it, when not as ``name``: one spelling with two meanings
+    #: in two commands needs two entries here (``--particles``: simulate's N, the key
+    #: sim.particles; ``analyze --particles``: analyze's all|N, the tracks it prints).
+    option: str = ""
+
+    @property
+    def spelled(self) -> str:
+        """The flag on the command line."""
+        return self.option or self.name
 
     @property
     def dest(self) -> str:
-        return self.name.removeprefix("--").replace("-", "_")
+        return self.spelled.removeprefix("--").replace("-", "_")
 
     @property
     def api_name(self) -> str:
@@ -92,11 +101,38 @@ def _strategy(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _particles(text: str) -> int | str:
+    """``all``, or a whole number of particles >= 1 (``--particles``)."""
+    if text.strip().lower() == "all":
+        return "all"
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be all or a whole number >= 1")
+    return value
+
+
+_particles.rule = "all or N >= 1"  # type: ignore[attr-defined]
+
+
 STRATEGY_HELP = ("one of: onoff, linscl, mindev, always-on, off, or policy:NAME (shipped) | "
                  "policy:FILE.json")
 
+def _table(flags: list[Flag]) -> dict[str, Flag]:
+    """{name: flag}, refusing a name given twice (a dict would keep the last one silently,
+    and the command of the first would get the other's rule)."""
+    names = [f.name for f in flags]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ImportError(f"flags named twice in the flag table: {', '.join(twice)} (give one "
+                          "a name of its own and its spelling as option=...)")
+    return {f.name: f for f in flags}
+
+
 #: Every flag that sets a value. Commands pick theirs by name (:func:`add`).
-FLAGS: dict[str, Flag] = {f.name: f for f in [
+FLAGS: dict[str, Flag] = _table([
     # a run's (and a calibration's) flags: config keys
     Flag("--strategy", STRATEGY_HELP, "strategy.name", api="strategy"),
     Flag("--alpha0", "cone half-angle in degrees; MinDev uses it for its OnOff case, off and "
@@ -152,7 +188,11 @@ FLAGS: dict[str, Flag] = {f.name: f for f in [
          many=True),
     Flag("--dwell", "time at each level in s, after 5 s to settle",
          check=_real(0, 86_400.0, low_open=True), metavar="S"),
-]}
+    Flag("analyze --particles", "every particle (all), or the N seen in the most frames "
+         "(ties: the first seen), each with an id kept from frame to frame: one row per "
+         "particle per frame; implies --track", check=_particles, metavar="all|N",
+         option="--particles"),
+])
 
 
 #: The flags of a run (config keys), those only a steered run has, a study's, imaging's.
@@ -283,7 +323,7 @@ def add(parser: argparse.ArgumentParser, name: str, *, dest: str | None = None,
         text += f" ({'; '.join(said)})" if said else ""
     kwargs: dict[str, Any] = {"help": text, "dest": dest or FLAGS[name].dest}
     if flag.switch:
-        parser.add_argument(option or name, action="store_true", **kwargs)
+        parser.add_argument(option or flag.spelled, action="store_true", **kwargs)
         return
     kwargs |= {"type": key_checker(flag) if flag.key else flag.check,
                "metavar": flag.metavar, "required": required}
@@ -291,7 +331,7 @@ def add(parser: argparse.ArgumentParser, name: str, *, dest: str | None = None,
         kwargs["nargs"] = "+"
     if default is not None:
         kwargs["default"] = default
-    parser.add_argument(option or name, **kwargs)
+    parser.add_argument(option or flag.spelled, **kwargs)
 
 
 def keyed(names: Iterable[str]) -> dict[str, str]:
