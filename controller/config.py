@@ -27,7 +27,7 @@ from navctl.hardware.errors import ConfigError, InputFileError
 from navctl.hardware.illumination import OpticalCalibration
 from navctl.hardware.serial_port import SerialSettings
 from navctl.imaging import ImagingSettings
-from navctl.sim_camera.physics import PARTICLE_DIAMETER_UM
+from navctl.sim_camera.physics import PARTICLE_DIAMETER_UM, placement_fits
 from navctl.sim_camera.settings import SimRigSettings
 
 #: Every model: frozen, no unknown keys, no NaN or infinity in any float (each field also has a
@@ -259,6 +259,15 @@ class RigConfig(BaseModel):
         if "pixel_size_um" in self.sim.model_fields_set and \
                 self.sim.pixel_size_um != self.camera.pixel_size_um:
             raise ValueError("set the pixel size as camera.pixel_size_um, not sim.pixel_size_um")
+        sim = self.sim_settings()  # the field at the camera's pixel size
+        if sim.particles > 1 and sim.start_px is not None:
+            raise ValueError(f"sim.start_px places one particle; the seed places all "
+                             f"{sim.particles} (many.particles / sim.particles = "
+                             f"{sim.particles}): leave sim.start_px out")
+        problem = placement_fits(sim.particles, sim.field_um, sim.diameter_um, sim.diameter_um)
+        if problem is not None:
+            raise ValueError(f"sim.particles = {sim.particles} at camera.pixel_size_um = "
+                             f"{self.camera.pixel_size_um:g}: {problem}")
         return self
 
     @property
@@ -291,7 +300,12 @@ class RigConfig(BaseModel):
         return None if many == "all" else many
 
     def sim_settings(self) -> SimRigSettings:
-        return self.sim.model_copy(update={"pixel_size_um": self.camera.pixel_size_um})
+        """The simulated rig's settings: the camera's pixel size, and as many particles as
+        the loop steers ([many] particles) unless [sim] particles says otherwise."""
+        update: dict[str, Any] = {"pixel_size_um": self.camera.pixel_size_um}
+        if "particles" not in self.sim.model_fields_set and self.steered_particles is not None:
+            update["particles"] = self.steered_particles
+        return self.sim.model_copy(update=update)
 
 
 # -- loading -------------------------------------------------------------------------------------

@@ -41,10 +41,19 @@ class Flag:
     switch: bool = False
     check: Callable[[str], Any] | None = None
     api: str = ""
+    #: How the command line spells it, when not as ``name``: one spelling with two meanings
+    #: in two commands needs two entries here (``--particles``: the particles steered, the
+    #: key many.particles; ``analyze --particles``: analyze's all|N, the tracks it prints).
+    option: str = ""
+
+    @property
+    def spelled(self) -> str:
+        """The flag on the command line."""
+        return self.option or self.name
 
     @property
     def dest(self) -> str:
-        return self.name.removeprefix("--").replace("-", "_")
+        return self.spelled.removeprefix("--").replace("-", "_")
 
     @property
     def api_name(self) -> str:
@@ -111,8 +120,19 @@ _particles.rule = "all or N >= 1"  # type: ignore[attr-defined]
 STRATEGY_HELP = ("one of: onoff, linscl, mindev, always-on, off, or policy:NAME (shipped) | "
                  "policy:FILE.json")
 
+def _table(flags: list[Flag]) -> dict[str, Flag]:
+    """{name: flag}, refusing a name given twice (a dict would keep the last one silently,
+    and the command of the first would get the other's rule)."""
+    names = [f.name for f in flags]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ImportError(f"flags named twice in the flag table: {', '.join(twice)} (give one "
+                          "a name of its own and its spelling as option=...)")
+    return {f.name: f for f in flags}
+
+
 #: Every flag that sets a value. Commands pick theirs by name (:func:`add`).
-FLAGS: dict[str, Flag] = {f.name: f for f in [
+FLAGS: dict[str, Flag] = _table([
     # a run's (and a calibration's) flags: config keys
     Flag("--strategy", STRATEGY_HELP, "strategy.name", api="strategy"),
     Flag("--alpha0", "cone half-angle in degrees; MinDev uses it for its OnOff case, off and "
@@ -126,9 +146,6 @@ FLAGS: dict[str, Flag] = {f.name: f for f in [
          "it runs the Python code its #py lines name) | a recording to play as if live",
          "camera.source", "SOURCE", api="camera"),
     Flag("--max-duration", "time limit of a run in s", "loop.max_duration_s", "S"),
-    Flag("--particles", "particles steered at once, each to its own target l ahead of where "
-         "it points, by spots of light: 1 to 500, or all (every one found at the start); the "
-         "simulated rig places as many", "many.particles", "N|all"),
     Flag("--period", "sampling period in s", "loop.period_s", "S"),
     Flag("--seed", "random seed (the simulated rig; a study's noise)", "seed", "N"),
     Flag("--realtime", "pace the simulated rig at the period (default: virtual time)",
@@ -141,6 +158,11 @@ FLAGS: dict[str, Flag] = {f.name: f for f in [
     Flag("--v-max", "the speed at full propulsion in µm/s", "strategy.v_max_um_s", "UM_S"),
     Flag("--target-diameter", "diameter of the target circle in µm", "target.diameter_um",
          "UM"),
+    Flag("--particles", "particles steered at once, each to its own target l ahead of where "
+         "it points (a run, a campaign: by spots of light; simulate: N interacting particles "
+         "per run, the statistics over the runs x N legs): 1 to 500, or all in a run (every "
+         "one found at the start); the simulated rig places as many", "many.particles",
+         "N|all"),
     Flag("--alpha0s", "OnOff/LinScl cone half-angles in degrees: one condition each",
          "strategy.alpha0_deg", "DEG", many=True),
     Flag("--distances", "start-to-target distances l in µm: one condition each",
@@ -168,11 +190,11 @@ FLAGS: dict[str, Flag] = {f.name: f for f in [
          many=True),
     Flag("--dwell", "time at each level in s, after 5 s to settle",
          check=_real(0, 86_400.0, low_open=True), metavar="S"),
-    # analyze's --particles (spelled so; the name here keeps it apart from the run's)
-    Flag("--track-particles", "every particle (all), or the N seen in the most frames (ties: the "
-         "first seen), each with an id kept from frame to frame: one row per particle per "
-         "frame; implies --track", check=_particles, metavar="all|N"),
-]}
+    Flag("analyze --particles", "every particle (all), or the N seen in the most frames "
+         "(ties: the first seen), each with an id kept from frame to frame: one row per "
+         "particle per frame; implies --track", check=_particles, metavar="all|N",
+         option="--particles"),
+])
 
 
 #: The flags of a run (config keys), those only a steered run has, a study's, imaging's.
@@ -182,6 +204,8 @@ STEERING = ("--strategy", "--alpha0", "--distance", "--max-duration")
 STUDY = ("--seed", "--dt", "--epsilon", "--max-duration", "--d-t", "--d-r", "--v-max",
          "--target-diameter")
 IMAGING = ("--threshold", "--fixed-threshold", "--diameter-px")
+#: What only ``navctl simulate`` adds to a study's flags (config keys).
+SIMULATE = ("--particles",)
 
 
 def field(key: str) -> Any:
@@ -301,7 +325,7 @@ def add(parser: argparse.ArgumentParser, name: str, *, dest: str | None = None,
         text += f" ({'; '.join(said)})" if said else ""
     kwargs: dict[str, Any] = {"help": text, "dest": dest or FLAGS[name].dest}
     if flag.switch:
-        parser.add_argument(option or name, action="store_true", **kwargs)
+        parser.add_argument(option or flag.spelled, action="store_true", **kwargs)
         return
     kwargs |= {"type": key_checker(flag) if flag.key else flag.check,
                "metavar": flag.metavar, "required": required}
@@ -309,7 +333,7 @@ def add(parser: argparse.ArgumentParser, name: str, *, dest: str | None = None,
         kwargs["nargs"] = "+"
     if default is not None:
         kwargs["default"] = default
-    parser.add_argument(option or name, **kwargs)
+    parser.add_argument(option or flag.spelled, **kwargs)
 
 
 def keyed(names: Iterable[str]) -> dict[str, str]:
@@ -353,12 +377,14 @@ def resolve(args: argparse.Namespace, base: RigConfig | None = None) -> RigConfi
 
 def resolve_study(args: argparse.Namespace) -> RigConfig:
     """The configuration of a study (simulate, optimize): defaults, --config, the study
-    flags."""
+    flags (and simulate's own: a command without one has no such attribute, which sets
+    nothing)."""
     from navctl.controller.config import load_config
 
     config = getattr(args, "config", None)
-    return load_config(Path(config) if config else None, overrides(args, STUDY),
-                       keyed(STUDY))
+    names = STUDY + SIMULATE
+    return load_config(Path(config) if config else None, overrides(args, names),
+                       keyed(names))
 
 
 def show_config(args: argparse.Namespace) -> int:
