@@ -16,18 +16,21 @@ complete, and counts each leg once.
 Session k runs with seed ``seed + k``: a resumed campaign's new sessions are new particles,
 not a replay of the first.
 
-The prediction: the ensemble (``navctl simulate``) for the campaign's strategy, alpha0,
-distance and physics ([sim], the calibration, v_max, the target, dt = the period, the leg
-time limit = loop.max_duration_s), ``PREDICTION_RUNS`` runs (or as many as the legs, if
-more), and for T and D the difference in standard errors, z. The ensemble's runs start in
-the plane, pointing at the target; a campaign's leg starts where its particle points, at
-whatever tilt it has then: the tilt is the one physical difference, and it makes a leg a
-little slower on average (a tilted particle swims less in the plane).
+The prediction: the ensemble (``navctl simulate --particles N``) for the campaign's strategy,
+alpha0, distance and physics ([sim], the calibration, v_max, the target, dt = the period, the
+leg time limit = loop.max_duration_s; N particles with the same hard core in the simulated
+rig's field), ``PREDICTION_LEGS`` legs (or as many as the campaign's, if more), and for T and
+D the difference in standard errors, z. Two differences remain, both small where particles
+rarely meet: an ensemble's particle that has arrived waits, dark, while a campaign's starts
+its next leg at once; and an ensemble's leg starts in the plane, pointing at its target,
+while a campaign's starts where its particle points, at whatever tilt it has then, which
+makes a leg a little slower on average (a tilted particle swims less in the plane).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,8 +60,8 @@ from navctl.hardware.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
-#: The ensemble's runs for the prediction (more when the campaign has more legs).
-PREDICTION_RUNS = 400
+#: The ensemble's legs for the prediction (more when the campaign has more).
+PREDICTION_LEGS = 400
 
 
 @dataclass
@@ -155,9 +158,9 @@ def campaign_result(directory: Path, config: RigConfig, legs: Sequence[Leg]) -> 
     rig time, legs per rig hour, and the prediction with z."""
     row = figures(legs)
     hours = rig_seconds(directory) / 3600.0
-    predicted = prediction(config, max(PREDICTION_RUNS, len(legs)))
+    predicted = prediction(config, max(PREDICTION_LEGS, len(legs)))
     ours_n = sum(leg.outcome == "reached" for leg in legs)
-    theirs_n = round(predicted["arrived_fraction"] * predicted["runs"])
+    theirs_n = round(predicted["arrived_fraction"] * predicted["legs"])
     z = {key: z_score(row[key], ours_n, predicted[key], theirs_n) for key in ("T_s", "D_um")}
     return {"strategy": config.strategy.name, "alpha0_deg": config.strategy.alpha0_deg,
             "distance_um": config.target.distance_um} | row | {
@@ -165,16 +168,19 @@ def campaign_result(directory: Path, config: RigConfig, legs: Sequence[Leg]) -> 
         "rig_hours": hours,
         "legs_per_rig_hour": len(legs) / hours if hours > 0 else None,
         "record_dir": str(directory),
-        "predicted": {k: predicted[k] for k in ("runs", "arrived_fraction", "T_s", "D_um",
-                                                "E_J_mm2", "S_um")} | {"z": z}}
+        "predicted": {k: predicted[k] for k in ("runs", "particles", "legs",
+                                                "arrived_fraction", "T_s", "D_um", "E_J_mm2",
+                                                "S_um")} | {"z": z}}
 
 
-def prediction(config: RigConfig, runs: int) -> dict[str, Any]:
-    """The ensemble's row for the campaign's condition and physics (seeded by the config)."""
+def prediction(config: RigConfig, legs: int) -> dict[str, Any]:
+    """The ensemble's row for the campaign's condition and physics (seeded by the config):
+    with N particles, runs of N interacting particles, about ``legs`` legs in all."""
     from navctl.controller.policy_files import table_of
     from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
 
-    settings = EnsembleSettings.from_config(config, runs)
+    particles = config.steered_particles or 1  # "all": as many as the rig shows, one here
+    settings = EnsembleSettings.from_config(config, math.ceil(legs / particles), particles)
     condition = Condition(config.strategy.name, config.strategy.alpha0_deg,
                           config.target.distance_um, policy=table_of(config.strategy.name))
     return simulate([condition], settings, seed=config.seed)[0].summary()

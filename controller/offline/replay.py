@@ -117,8 +117,9 @@ def is_run_dir(path: Path) -> bool:
 
 def _write_trajectory(path: Path, rows: list[dict[str, Any]]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fields: list[str] = ["frame", "t_s", "found", "status", "x_px", "y_px", "x_um", "y_um",
-                         "px_px", "py_px", "p_len_px", "phi_deg"]
+    fields: list[str] = ["frame", *(["id"] if rows and "id" in rows[0] else []), "t_s",
+                         "found", "status", "x_px", "y_px", "x_um", "y_um", "px_px", "py_px",
+                         "p_len_px", "phi_deg"]
     extra: list[str] = [k for k in ("v_recorded_um_s", "v_replayed_um_s", "intensity_w_mm2")
                         if rows and k in rows[0]]
     with open(path, "w", newline="") as fh:
@@ -149,6 +150,13 @@ def _figures(points_um: list[NDArray[np.float64]], r0: NDArray[np.float64],
 def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) -> ReplayResult:
     """Replay a navctl run directory (see the module docstring)."""
     header = read_json_object(run_dir / "run.json")
+    if header.get("many"):  # several particles steered: their own replay
+        from navctl.controller.offline.replay_many import replay_many
+
+        result, rows = replay_many(run_dir, imaging, out_dir)
+        result.trajectory = _write_trajectory(out_dir / "trajectory.csv", rows)
+        _write_summary(out_dir, result)
+        return result
     if "start" not in header:
         raise InputFileError(f"{run_dir}: the run never started (no start in run.json)")
     try:

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import time
+
 import cv2
 import numpy as np
 import pytest
 import tifffile
 
+from navctl.hardware import cameras
 from navctl.hardware.cameras import FileCamera, OpenCVCamera
 from navctl.hardware.errors import CameraTimeoutError, EndOfStreamError
 from navctl.sim_camera.clock import VirtualClock
@@ -26,14 +29,34 @@ def write_video(path, n: int = 6):
     writer.release()
 
 
+VIDEO_CAPTURE = cv2.VideoCapture
+
+
+class LiveCapture:
+    """OpenCV's capture of a video file, paced like a live camera (a frame every 20 ms):
+    read unpaced, a file is over before the first grab on a loaded machine, and the next grab
+    rightly finds the end of the stream."""
+
+    def __init__(self, source):
+        self.inner = VIDEO_CAPTURE(source)
+
+    def read(self):
+        time.sleep(0.02)
+        return self.inner.read()
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
 @pytest.fixture(params=["file", "opencv", "sim"])
-def camera(request, tmp_path):
+def camera(request, tmp_path, monkeypatch):
     if request.param == "file":
         write_stack(tmp_path / "s.tif")
         clock = VirtualClock()
         return FileCamera(tmp_path / "s.tif", 0.5, clock, clock.sleep)
     if request.param == "opencv":
-        write_video(tmp_path / "v.avi")
+        write_video(tmp_path / "v.avi", n=500)
+        monkeypatch.setattr(cameras.cv2, "VideoCapture", LiveCapture)
         return OpenCVCamera(str(tmp_path / "v.avi"))
     clock = VirtualClock()
     return SimRig(SimRigSettings(width_px=128, height_px=96), clock=clock,
