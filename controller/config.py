@@ -24,7 +24,7 @@ from pydantic import (
 from navctl.controller.policy_files import check_strategy_name
 from navctl.hardware.calibration import PropulsionCalibration
 from navctl.hardware.errors import ConfigError, InputFileError
-from navctl.hardware.illumination import OpticalCalibration
+from navctl.hardware.illumination import OpticalCalibration, SpotOptics
 from navctl.hardware.serial_port import SerialSettings
 from navctl.imaging import ImagingSettings
 from navctl.sim_camera.physics import PARTICLE_DIAMETER_UM
@@ -129,8 +129,8 @@ class TargetConfig(BaseModel):
     @model_validator(mode="after")
     def _reachable(self) -> TargetConfig:
         if self.position_um is None and self.distance_um <= self.diameter_um / 2:
-            raise ValueError(f"distance_um must exceed the target radius "
-                             f"({self.diameter_um / 2:g} µm), got {self.distance_um!r}")
+            raise ValueError(f"distance_um must exceed the target radius (diameter_um / 2 "
+                             f"= {self.diameter_um / 2:g} µm), got {self.distance_um!r}")
         return self
 
 
@@ -198,6 +198,8 @@ class RigConfig(BaseModel):
         None, description="a file from navctl calibrate propulsion; replaces [calibration]")
     orientation_calibration: str | None = Field(
         None, description="a file from navctl calibrate orientation; sets loop.in_plane_p_px")
+    aod_calibration: str | None = Field(
+        None, description="a file from navctl calibrate aod: the AOD map spot mode uses")
     laser: LaserConfig = Field(default_factory=LaserConfig)
     aod: AodConfig = Field(default_factory=AodConfig)
     camera: CameraConfig = Field(default_factory=CameraConfig)
@@ -207,6 +209,7 @@ class RigConfig(BaseModel):
     imaging: ImagingSettings = Field(default_factory=ImagingSettings)
     optics: OpticalCalibration = Field(default_factory=OpticalCalibration)
     calibration: PropulsionCalibration = Field(default_factory=PropulsionCalibration)
+    spots: SpotOptics = Field(default_factory=SpotOptics)
     recording: RecordingConfig = Field(default_factory=RecordingConfig)
     record: RecordConfig = Field(default_factory=RecordConfig)
     watchdog: WatchdogConfig = Field(default_factory=WatchdogConfig)
@@ -352,10 +355,14 @@ def _with_calibration_files(data: dict[str, Any], config_path: Path | None) -> d
     from navctl.controller.calibration_files import read_calibration
 
     base = config_path.parent if config_path is not None else Path.cwd()
-    for kind in ("propulsion", "orientation"):
+    for kind in ("propulsion", "orientation", "aod"):
         if data.get(f"{kind}_calibration"):  # from here on, an absolute path
             data = data | {f"{kind}_calibration": str(
                 (base / data[f"{kind}_calibration"]).resolve())}
+    if data.get("aod_calibration"):  # read when spot mode is enabled; checked now
+        from navctl.controller.calibration_files import read_aod_calibration
+
+        read_aod_calibration(Path(data["aod_calibration"]))
     if data.get("propulsion_calibration"):
         fit = read_calibration(Path(data["propulsion_calibration"]), "propulsion")
         data = _merge(data, {"calibration": {k: fit[k] for k in (

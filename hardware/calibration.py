@@ -83,3 +83,48 @@ class PropulsionCalibration(BaseModel):
         return np.asarray(intensity_for_speed(
             speed, self.threshold_w_mm2, self.slope_um_s_per_w_mm2, self.max_intensity_w_mm2
         ), dtype=np.float64)
+
+
+class AODCalibration(BaseModel):
+    """The AOD's frequency -> image position map, affine (``navctl calibrate aod``)::
+
+        x_px = x_px[0] + x_px[1] f_x + x_px[2] f_y
+        y_px = y_px[0] + y_px[1] f_x + y_px[2] f_y
+
+    f_x is channel 1's frequency (the x deflector), f_y channel 2's (the y deflector), in MHz;
+    positions in image axes (x = column, y = row, y down, origin at the centre of pixel
+    (0, 0)). Cross terms carry a rotation or shear of the deflectors against the camera.
+    ``residual_px``: the fit's rms distance between the measured and the mapped spots.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+    x_px: tuple[float, float, float]
+    y_px: tuple[float, float, float]
+    residual_px: float = Field(0.0, ge=0.0)
+
+    @model_validator(mode="after")
+    def _invertible(self) -> AODCalibration:
+        det = self.x_px[1] * self.y_px[2] - self.x_px[2] * self.y_px[1]
+        if not abs(det) > 1e-9:
+            raise ValueError(f"the AOD map is singular (x_px {list(self.x_px)}, y_px "
+                             f"{list(self.y_px)}): the two channels do not span the image")
+        return self
+
+    def position_px(self, f_x_mhz: ArrayLike, f_y_mhz: ArrayLike
+                    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Where the beam lands for the frequencies (MHz): (x_px, y_px), as arrays."""
+        fx = np.asarray(f_x_mhz, dtype=np.float64)
+        fy = np.asarray(f_y_mhz, dtype=np.float64)
+        (a0, a1, a2), (b0, b1, b2) = self.x_px, self.y_px
+        return a0 + a1 * fx + a2 * fy, b0 + b1 * fx + b2 * fy
+
+    def frequencies_mhz(self, x_px: ArrayLike, y_px: ArrayLike
+                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The frequencies (f_x, f_y) in MHz that put the beam at (x_px, y_px): the inverse."""
+        x = np.asarray(x_px, dtype=np.float64)
+        y = np.asarray(y_px, dtype=np.float64)
+        (a0, a1, a2), (b0, b1, b2) = self.x_px, self.y_px
+        det = a1 * b2 - a2 * b1
+        dx, dy = x - a0, y - b0
+        return (b2 * dx - a2 * dy) / det, (a1 * dy - b1 * dx) / det

@@ -31,6 +31,9 @@ from navctl.hardware.serial_port import Port, SerialSettings, SerialTransport, o
 
 log = logging.getLogger(__name__)
 
+#: The Cobolt driver's power resolution: ``p`` is sent with 4 decimals (W).
+POWER_STEP_W = 1e-4
+
 
 class LaserBase(ABC):
     """Shared checks of every laser driver; subclasses implement the ``_do_`` hooks."""
@@ -75,6 +78,11 @@ class LaserBase(ABC):
         """The power set point the laser reports (W)."""
         self._check_open()
         return self._do_power_w()
+
+    @property
+    def power_step_w(self) -> float:
+        """The resolution of a power setting (W); 0 for a driver that sets any value."""
+        return 0.0
 
     def close(self) -> None:
         """Emission off (guarded), then release the device. Idempotent."""
@@ -213,6 +221,11 @@ class CoboltLaser(LaserBase):
                                    f"got {reply!r}") from None
 
     # -- hooks --------------------------------------------------------------------------------
+
+    @property
+    def power_step_w(self) -> float:
+        """``p`` is sent with 4 decimals: 0.1 mW."""
+        return POWER_STEP_W
 
     def _do_set_power_w(self, power_w: float) -> None:
         self._ok(f"p {power_w:.4f}")

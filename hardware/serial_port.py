@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Protocol, TypeVar
 
 import serial
@@ -137,6 +137,15 @@ class SerialTransport:
 
     def write(self, command: str) -> None:
         self._io(lambda: self.port.write(command.encode("ascii") + self.eol_out))
+
+    def send(self, commands: Sequence[str]) -> None:
+        """Send ``commands`` in one write, reading nothing (settings whose answer nobody
+        waits for: the AOD's hops). Under the lock, after clearing the input buffer, so the
+        answers of earlier ones do not pile up; the next transaction clears what arrives."""
+        data = b"".join(c.encode("ascii") + self.eol_out for c in commands)
+        with self.lock:
+            self._io(self.port.reset_input_buffer)
+            self._io(lambda: self.port.write(data))
 
     def read_line(self, command: str) -> str:
         """One reply line (terminator removed), or DeviceTimeoutError naming the bytes."""

@@ -221,7 +221,9 @@ class SimCobolt(LineDevice):
 
 class SimMPDS(LineDevice):
     """An MPDS-compatible multi-channel RF driver; ``sim_reply`` is the firmware flavour's
-    answer to a setting: ``none``, ``empty`` (an empty line) or ``echo``."""
+    answer to a setting: ``none``, ``empty`` (an empty line) or ``echo``. ``L{ch}F{MHz}``
+    sets a channel's frequency (channel 1 deflects the beam in x, 2 in y: spot mode's hops;
+    where that puts the beam is :mod:`navctl.sim_camera.spots`'s)."""
 
     eol_in = b"\r"
     eol_out = b"\n\r"
@@ -273,7 +275,8 @@ class SimMPDS(LineDevice):
         elif what == "D" and 0.0 <= value <= 22.0:
             self.changing()
             self.power_dbm[channel] = value
-        elif what == "F" and 0.0 < value <= 1000.0:
+        elif what == "F" and 0.0 < value <= 1000.0:  # where the beam goes: spot mode's hops
+            self.changing()
             self.frequency_mhz[channel] = value
         else:
             return self.refusal()

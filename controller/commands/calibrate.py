@@ -1,4 +1,5 @@
-"""``navctl calibrate propulsion`` and ``navctl calibrate orientation``."""
+"""``navctl calibrate propulsion``, ``navctl calibrate orientation`` and ``navctl calibrate
+aod``."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import contextlib
 import logging
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -16,31 +18,41 @@ from navctl.controller import logs, signals
 from navctl.controller.calibration_files import is_calibration_file
 from navctl.controller.commands.run import Live, StatusLine
 from navctl.controller.commands.settings import resolve
+from navctl.controller.config import RigConfig
 from navctl.controller.live.calibration import (
     MIN_STEPS,
     PROCEDURE,
+    GridPoint,
     StepPublisher,
+    aod_grid,
+    measure_aod_grid,
     measure_levels,
 )
 from navctl.controller.live.events import Hub, RunInfo
 from navctl.controller.live.loop import RunState
 from navctl.controller.live.recording import Recorder, prepare_root
-from navctl.controller.live.rig import StartFailed, open_rig
+from navctl.controller.live.rig import Rig, StartFailed, open_rig
 from navctl.controller.offline.calibrate import (
     MIN_LEVELS,
+    fit_aod_map,
     fit_levels,
     orientation_from_frames,
     orientation_from_run,
+    write_aod,
     write_orientation,
     write_propulsion,
 )
 from navctl.controller.offline.replay import is_run_dir
-from navctl.controller.output import EXIT_OK, check_output_file, print_json
+from navctl.controller.output import EXIT_OK, UsageError, check_output_file, print_json
 from navctl.controller.progress import Progress
-from navctl.controller.signals import RunAborted
+from navctl.controller.signals import RunAborted, SignalGuard
+from navctl.hardware.aod import FREQUENCY_RANGE_MHZ
 from navctl.hardware.errors import InputFileError
 from navctl.hardware.files import iter_frames, video_fps
+from navctl.hardware.illumination import SafeOffReport
+from navctl.hardware.protocols import Camera
 from navctl.imaging import Tracker
+from navctl.sim_camera.spots import SimAOD, SpotCamera
 
 
 def propulsion(args: argparse.Namespace) -> int:
@@ -203,3 +215,93 @@ def _orientation_of(path: Path, args: argparse.Namespace) -> dict[str, Any]:
                     else (math.nan,) * 4)
     x, y, px, py = (np.array(c, float) for c in zip(*rows, strict=True))
     return orientation_from_frames(x, y, px, py, dt)
+
+
+def aod(args: argparse.Namespace) -> int:
+    """``navctl calibrate aod``: the beam spot imaged at a grid of frequencies, the affine
+    frequency -> px map fitted, ``aod-calibration.json`` written."""
+    config = resolve(args)
+    out = Path(args.out)  # checked before any device is opened
+    check_output_file(out, "--out", is_calibration_file, "navctl calibration file",
+                      args.force)
+    ranges = [_frequency_range(args.fx, "--fx"), _frequency_range(args.fy, "--fy")]
+    power_w = args.power_w
+    if power_w > config.laser.max_power_w:
+        raise UsageError(f"--power-w {power_w:g}: more than laser.max_power_w "
+                         f"({config.laser.max_power_w:g} W)")
+    intensity = config.optics.intensity_w_mm2(power_w)  # what the Illumination sets it by
+    if intensity > config.calibration.max_intensity_w_mm2:
+        raise UsageError(f"--power-w {power_w:g}: gives {intensity:.3f} W/mm² over the field, "
+                         f"more than calibration.max_intensity_w_mm2 "
+                         f"({config.calibration.max_intensity_w_mm2:g}); a lower power will do")
+    grid = aod_grid(ranges[0], ranges[1], args.grid)
+    points, report = run_aod_calibration(config, grid, power_w, args.settle,
+                                         getattr(args, "guard", None))
+    missed = [p for p in points if not p.found]
+    if missed:
+        print(f"navctl: warning: no spot found at {len(missed)} of {len(points)} grid points "
+              f"(first at f_x {missed[0].f_x_mhz:g}, f_y {missed[0].f_y_mhz:g} MHz); they are "
+              "not used", file=sys.stderr)
+    fit = fit_aod_map(points)  # CalibrationError (exit 1) with too few
+    rig = "simulated" if config.all_simulated_devices else "rig"
+    grid_info = {"f_x_mhz": list(ranges[0]), "f_y_mhz": list(ranges[1]), "points_per_axis":
+                 args.grid, "settle_s": args.settle}
+    out = write_aod(fit, out, rig, power_w, grid_info)
+    cal = fit.calibration
+    summary: dict[str, Any] = {
+        "x_px": list(cal.x_px), "y_px": list(cal.y_px), "residual_px": cal.residual_px,
+        "file": str(out), "rig": rig, "power_w": power_w,
+        "rests_on": {"points": sum(fit.used), "of_points": len(points),
+                     "found": len(points) - len(missed)},
+        "safe_off": report.as_dict()}
+    if args.json:
+        print_json(summary)
+    else:
+        (a0, a1, a2), (b0, b1, b2) = cal.x_px, cal.y_px
+        print(f"x = {a0:.2f} + {a1:.4f} f_x + {a2:.4f} f_y px, y = {b0:.2f} + {b1:.4f} f_x + "
+              f"{b2:.4f} f_y px (f in MHz; channel 1 x, channel 2 y); residual "
+              f"{cal.residual_px:.3f} px rms from {sum(fit.used)} of {len(points)} points; "
+              f"written to {out}")
+        print("laser and AOD off, read back" if report.confirmed else
+              f"NOT CONFIRMED OFF: {'; '.join(report.errors)}")
+    return EXIT_OK
+
+
+def run_aod_calibration(config: RigConfig, grid: list[tuple[float, float]], power_w: float,
+                        settle_s: float, guard: SignalGuard | None = None,
+                        sim_aod: SimAOD | None = None,
+                        prepare: Callable[[Rig], None] | None = None
+                        ) -> tuple[list[GridPoint], SafeOffReport]:
+    """The grid measured on the rig of ``config`` (the rig's one teardown switches the light
+    off, whatever happens); the points and what the teardown read back. On the simulated rig
+    the camera shows the beam spot where ``sim_aod`` (default :class:`SimAOD`) puts it.
+    ``prepare`` sees the open rig first (tests: faults, signals)."""
+    rig = open_rig(config, guard)
+    try:
+        with rig:
+            assert rig.camera is not None and rig.illumination is not None
+            assert rig.aod is not None
+            if prepare is not None:
+                prepare(rig)
+            camera: Camera = rig.camera
+            if rig.sim is not None and config.all_simulated_devices:
+                camera = SpotCamera(rig.camera, rig.sim.laser, rig.sim.aod, sim_aod)
+            points = measure_aod_grid(
+                camera, rig.illumination, rig.aod, grid, config.optics.intensity_w_mm2(power_w),
+                rig.clock, rig.wait, settle_s, config.camera.timeout_s,
+                progress=Progress("calibrate aod: points"))
+    except StartFailed as failed:  # every device opened was switched off and released
+        raise failed.cause from None
+    assert rig.safe_off is not None
+    return points, rig.safe_off
+
+
+def _frequency_range(values: list[float], flag: str) -> tuple[float, float]:
+    lo, hi = FREQUENCY_RANGE_MHZ
+    if len(values) != 2 or not values[0] < values[1]:
+        raise UsageError(f"{flag} {' '.join(f'{v:g}' for v in values)}: give two frequencies, "
+                         "the low and the high end of the grid in MHz")
+    if values[0] < lo or values[1] > hi:
+        raise UsageError(f"{flag} {values[0]:g} {values[1]:g}: outside the AOD's range "
+                         f"[{lo:g}, {hi:g}] MHz")
+    return float(values[0]), float(values[1])

@@ -229,9 +229,16 @@ def _add_plot(sub: Any) -> None:
 
 
 def _add_calibrate(sub: Any) -> None:
-    from navctl.controller.calibration_files import DEFAULT_DWELL_S, DEFAULT_INTENSITIES
+    from navctl.controller.calibration_files import (
+        DEFAULT_AOD_POINTS,
+        DEFAULT_AOD_POWER_W,
+        DEFAULT_AOD_RANGE_MHZ,
+        DEFAULT_DWELL_S,
+        DEFAULT_INTENSITIES,
+    )
 
-    p = sub.add_parser("calibrate", help="measure the rig's propulsion v(I) or orientation |p|",
+    p = sub.add_parser("calibrate", help="measure the rig's propulsion v(I), orientation |p| "
+                       "or AOD map",
                        description="Calibration workflows whose results navctl run uses.")
     kinds = p.add_subparsers(title="what", metavar="WHAT", parser_class=OneLineParser)
     prop = kinds.add_parser(
@@ -270,6 +277,26 @@ def _add_calibrate(sub: Any) -> None:
                         help="replace --out even if it is not a navctl calibration file")
     orient.add_argument("--json", action="store_true", help="print one JSON object")
     orient.set_defaults(command="navctl.controller.commands.calibrate:orientation")
+    aod = kinds.add_parser(
+        "aod", help="image the beam spot at a grid of frequencies, fit frequency -> px",
+        description="Images the beam spot at a grid of AOD frequencies (channel 1 deflects in "
+        "x, channel 2 in y), the laser at a low power: at each point a dark frame and a lit "
+        "one, the spot the bright blob of their difference. Fits the affine map from the two "
+        "frequencies to image px and writes it with its residual (px rms), for spot mode. On "
+        "the simulated rig the camera shows the spot. Ends with RF and the laser off, read "
+        "back.")
+    add(aod, "--fx", default=list(DEFAULT_AOD_RANGE_MHZ))
+    add(aod, "--fy", default=list(DEFAULT_AOD_RANGE_MHZ))
+    add(aod, "--grid", default=DEFAULT_AOD_POINTS)
+    add(aod, "--power-w", default=DEFAULT_AOD_POWER_W)
+    add(aod, "--settle", default=0.2)
+    aod.add_argument("--out", metavar="FILE", default="aod-calibration.json",
+                     help="the calibration file to write (default ./aod-calibration.json)")
+    aod.add_argument("--force", action="store_true",
+                     help="replace --out even if it is not a navctl calibration file")
+    _add_run_flags(aod, for_run=False, steering=False)
+    aod.add_argument("--json", action="store_true", help="print one JSON object")
+    aod.set_defaults(command="navctl.controller.commands.calibrate:aod")
 
 
 def _add_view(sub: Any) -> None:

@@ -149,6 +149,15 @@ FLAGS: dict[str, Flag] = {f.name: f for f in [
          many=True),
     Flag("--dwell", "time at each level in s, after 5 s to settle",
          check=_real(0, 86_400.0, low_open=True), metavar="S"),
+    Flag("--fx", "the grid's low and high frequency of channel 1 (the x deflector) in MHz",
+         check=_real(0, 1000.0, low_open=True), metavar="MHZ", many=True),
+    Flag("--fy", "likewise for channel 2 (the y deflector)",
+         check=_real(0, 1000.0, low_open=True), metavar="MHZ", many=True),
+    Flag("--grid", "grid points on each axis", check=_whole(3, 21), metavar="N"),
+    Flag("--power-w", "the laser's power while the spot is imaged, in W (low: the spot is "
+         "focused)", check=_real(0, 1.0, low_open=True), metavar="W"),
+    Flag("--settle", "wait after each change before a frame is taken, in s",
+         check=_real(0, 60.0), metavar="S"),
 ]}
 
 

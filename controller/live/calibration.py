@@ -13,13 +13,22 @@ diffusion bias (the paper's speed-versus-|p| relation, its Fig. 2d). A mean-squa
 fit, MSD(tau) = 4 D_T tau + v^2 tau^2 over short lags, is reported beside it as a cross-check
 that does not use the orientation at all. The fit of v = k (I - I_th) to the levels is
 :mod:`navctl.controller.offline.calibrate`'s.
+
+The AOD's frequency -> image position map (``navctl calibrate aod``, :func:`measure_aod_grid`):
+the beam spot imaged at a grid of frequencies, at a low laser power, on the same borrowed rig.
+At each point the beam is put there while blanked, a dark frame is taken, RF is switched on and
+a lit frame is taken; the spot is the bright blob of lit - dark (:func:`bright_spot_px`), so
+that the particle and the background cancel. The affine fit is
+:mod:`navctl.controller.offline.calibrate`'s.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,11 +36,14 @@ from numpy.typing import NDArray
 from navctl.controller.live.events import Hub, RunInfo
 from navctl.controller.live.steps import ParticleStep, Step
 from navctl.controller.live.ticks import FreshFrames, Schedule
+from navctl.hardware.aod import FREQUENCY_RANGE_MHZ, MPDSDeflector
+from navctl.hardware.errors import CameraTimeoutError
 from navctl.hardware.illumination import Illumination
 from navctl.hardware.protocols import Camera, Frame
 from navctl.imaging import Detection, Tracker
 from navctl.strategies.laws import onoff_law
 
+log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 Wait = Callable[[float, Callable[[], None] | None], None]
 #: ``publish(frame, detection, intensity, note)``: each tick, to whoever records or shows it
@@ -179,8 +191,6 @@ class Level:
 
 #: Fewest steps (particle found in two successive frames) for a level's speed to count.
 MIN_STEPS = 60
-#: Fewest steps (particle found in two successive frames) for a level's speed to count.
-MIN_STEPS = 60
 
 
 @dataclass(frozen=True)
@@ -314,3 +324,156 @@ def steer_home(frames: FreshFrames, illumination: Illumination, tracker: Tracker
         illumination.set_intensity_w_mm2(intensity if on else 0.0)
     illumination.set_intensity_w_mm2(0.0)
     return clock() - start if ticks > 1 else 0.0
+
+
+# -- the AOD map: the beam spot at a grid of frequencies ---------------------------------------
+
+#: The least signal-to-noise ratio of a spot (its smoothed peak over the robust noise of the
+#: smoothed difference image) for it to count as found.
+MIN_SPOT_SNR = 8.0
+
+
+@dataclass(frozen=True)
+class GridPoint:
+    """One point of the AOD grid: the frequencies (channel 1 x, channel 2 y; MHz), where the
+    spot was found (image px; NaN when it was not) and its signal-to-noise ratio."""
+
+    f_x_mhz: float
+    f_y_mhz: float
+    x_px: float
+    y_px: float
+    snr: float
+
+    @property
+    def found(self) -> bool:
+        return math.isfinite(self.x_px)
+
+
+def bright_spot_px(diff: NDArray[Any], sigma_px: float = 1.5, min_snr: float = MIN_SPOT_SNR,
+                   exclude: NDArray[np.bool_] | None = None
+                   ) -> tuple[float, float, float] | None:
+    """The centroid (x_px, y_px) and signal-to-noise ratio of the brightest blob of a
+    difference image (lit - dark), or None when nothing stands out of the noise by
+    ``min_snr``. The image is smoothed with a Gaussian of ``sigma_px``; the noise is the
+    smoothed image's median absolute deviation (x 1.4826). Pixels of ``exclude`` (the
+    particles, see :func:`objects_mask`) are never the spot. A blob with a dark lobe beside it
+    as deep as half its peak is an object that moved between the frames (a particle's edge),
+    not the beam: it is passed over for the next brightest (three at most). The centroid
+    weighs the smoothed values above half the peak within 4 sigma + 4 px of the peak
+    (symmetric, so a round spot's centre is unbiased)."""
+    import cv2
+
+    blurred = cv2.GaussianBlur(np.asarray(diff, dtype=np.float32), (0, 0), sigma_px)
+    smooth: NDArray[np.float32] = np.asarray(blurred, dtype=np.float32)
+    smooth = smooth - np.float32(np.median(smooth))
+    noise = 1.4826 * float(np.median(np.abs(smooth)))
+    if exclude is not None:
+        smooth[exclude] = 0.0
+    reach = math.ceil(4 * sigma_px) + 4
+    for _ in range(3):
+        row, col = (int(v) for v in np.unravel_index(int(np.argmax(smooth)), smooth.shape))
+        peak = float(smooth[row, col])
+        snr = peak / noise if noise > 0 else (math.inf if peak > 0 else 0.0)
+        if not snr >= min_snr:
+            return None
+        r0, c0 = max(row - reach, 0), max(col - reach, 0)
+        window = smooth[r0:row + reach + 1, c0:col + reach + 1]
+        if float(window.min()) < -0.5 * peak:  # moved, not lit: look elsewhere
+            window[...] = 0.0
+            continue
+        weight = np.clip(window - 0.5 * peak, 0.0, None)
+        yy, xx = np.mgrid[r0:r0 + window.shape[0], c0:c0 + window.shape[1]]
+        total = float(weight.sum())
+        return float((weight * xx).sum() / total), float((weight * yy).sum() / total), snr
+    return None
+
+
+def objects_mask(dark: NDArray[Any], margin_px: int = 6,
+                 relative: float = 0.8) -> NDArray[np.bool_]:
+    """Where the sample has something of its own (bright field: darker than ``relative`` x
+    the median background), grown by ``margin_px``: a particle that moves or turns between two
+    frames changes the pixels there as much as the beam does."""
+    import cv2
+
+    image = np.asarray(dark, dtype=np.float32)
+    dark_px = (image < relative * float(np.median(image))).astype(np.uint8)
+    size = 2 * margin_px + 1
+    grown = cv2.dilate(dark_px, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size)))
+    return np.asarray(grown > 0)
+
+
+def aod_grid(f_x_mhz: tuple[float, float], f_y_mhz: tuple[float, float],
+             points: int) -> list[tuple[float, float]]:
+    """A ``points`` x ``points`` grid over the ranges (MHz), row by row (y outer)."""
+    xs = np.linspace(f_x_mhz[0], f_x_mhz[1], points)
+    ys = np.linspace(f_y_mhz[0], f_y_mhz[1], points)
+    return [(round(float(x), 3), round(float(y), 3)) for y in ys for x in xs]
+
+
+def measure_aod_grid(
+    camera: Camera, illumination: Illumination, deflector: MPDSDeflector,
+    grid: Sequence[tuple[float, float]], intensity_w_mm2: float,
+    clock: Callable[[], float], wait: Wait, settle_s: float = 0.2, timeout_s: float = 1.0,
+    x_channel: int = 1, y_channel: int = 2,
+    limits_mhz: tuple[float, float] = FREQUENCY_RANGE_MHZ,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[GridPoint]:
+    """Image the beam spot at each grid point (see the module docstring): arms the
+    illumination, and at each point, blanked, moves the beam there (confirmed from the
+    status), takes a dark frame ``settle_s`` later, switches RF on at ``intensity_w_mm2``
+    (the laser at its power for that intensity, as the scanned field's optics have it),
+    takes the lit frame ``settle_s`` later and confirms both devices (one check). The spot
+    is found in the smaller of lit - the dark frame before it and lit - the one after it (the
+    next point's, or one more at the end), away from the particles (:func:`objects_mask`):
+    the beam is in both, while what moved in the sample between the frames (a particle
+    diffusing, turning) changes only its own pixels. A spot on a particle is therefore not
+    found (that point is left out). The beam ends
+    blanked at the frequencies it started at. ``wait`` is the rig's (it polls for signals);
+    frames are only taken after the change they must show (``timeout_s`` the camera's)."""
+    illumination.arm()
+    start = deflector.status()
+    points = []
+    darks: list[Frame | None] = []
+    lits: list[Frame | None] = []
+    for n, (f_x, f_y) in enumerate(grid):
+        illumination.set_intensity_w_mm2(0.0)
+        deflector.set_frequencies_mhz({x_channel: f_x, y_channel: f_y}, limits_mhz)
+        darks.append(_frame_after(camera, clock, wait, settle_s, timeout_s))
+        illumination.set_intensity_w_mm2(intensity_w_mm2)
+        lits.append(_frame_after(camera, clock, wait, settle_s, timeout_s))
+        illumination.check()
+        if progress is not None:
+            progress(n + 1, len(grid))
+    illumination.set_intensity_w_mm2(0.0)
+    darks.append(_frame_after(camera, clock, wait, settle_s, timeout_s))
+    deflector.set_frequencies_mhz({c: start[c].frequency_mhz for c in (x_channel, y_channel)},
+                                  (0.0, math.inf))
+    for k, (f_x, f_y) in enumerate(grid):
+        before, lit, after = darks[k], lits[k], darks[k + 1]
+        spot = None
+        if lit is not None and (before is not None or after is not None):
+            image = lit.image.astype(np.float32)
+            used = [d.image for d in (before, after) if d is not None]
+            diffs = [image - d.astype(np.float32) for d in used]
+            spot = bright_spot_px(np.minimum.reduce(diffs),
+                                  exclude=np.logical_or.reduce([objects_mask(d) for d in used]))
+        points.append(GridPoint(f_x, f_y, *(spot if spot is not None else
+                                            (math.nan, math.nan, 0.0))))
+    return points
+
+
+def _frame_after(camera: Camera, clock: Callable[[], float], wait: Wait, settle_s: float,
+                 timeout_s: float, tries: int = 5) -> Frame | None:
+    """The first frame taken at least ``settle_s`` after now, or None (logged)."""
+    after = clock() + settle_s
+    wait(settle_s, None)
+    for _ in range(tries):
+        try:
+            frame = camera.grab(timeout_s)
+        except CameraTimeoutError as exc:
+            log.warning("camera: %s", exc)
+            return None
+        if frame.timestamp_s >= after:
+            return frame
+    log.warning("camera: no frame taken after the beam moved (%d tries)", tries)
+    return None

@@ -38,19 +38,30 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
 
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from navctl.controller import signals
 from navctl.controller.config import LaserConfig, RigConfig
-from navctl.hardware.aod import MPDSDeflector
+from navctl.hardware.aod import MPDSDeflector, MPDSScanner
+from navctl.hardware.calibration import AODCalibration
 from navctl.hardware.cameras import FileCamera, OpenCVCamera
 from navctl.hardware.errors import ConfigError, HardwareError, WrongDeviceError
 from navctl.hardware.files import check_frame_source
-from navctl.hardware.illumination import Illumination, SafeOffReport, safe_off
+from navctl.hardware.illumination import (
+    Illumination,
+    SafeOffReport,
+    SpotMode,
+    SpotOptics,
+    safe_off,
+)
 from navctl.hardware.laser import CoboltLaser
 from navctl.hardware.protocols import Camera
 from navctl.hardware.watchdog import Heartbeat
 from navctl.sim_camera.clock import VirtualClock
 from navctl.sim_camera.devices import SimCobolt, SimMPDS, SimSerial
 from navctl.sim_camera.rig import SimRig
+from navctl.sim_camera.spots import SimAOD, SpotLight, spot_intensities
 
 log = logging.getLogger(__name__)
 
@@ -237,6 +248,76 @@ class Rig:
             str(c): {"frequency_mhz": s.frequency_mhz, "power_dbm": s.power_dbm}
             for c, s in self.aod.status().items()}}
 
+    def spot_mode(self, aod_map: AODCalibration | None = None,
+                  optics: SpotOptics | None = None,
+                  sim_aod: SimAOD | None = None) -> MPDSScanner:
+        """Enable spot mode on the open rig: :meth:`Illumination.set_spots` then drives the
+        AOD driver's hop cycle (channel 1 x, channel 2 y). Call it once, before the first
+        spot set; returns the scanner (its ``hop_s`` and ``confirm_s`` bound what fits, see
+        :func:`navctl.hardware.illumination.max_spots`).
+
+        ``aod_map`` (image px -> frequencies): given, it is used; else the file of
+        ``aod_calibration`` in the config (``navctl calibrate aod``); else, on a simulated
+        AOD, the simulated AOD's true map (``sim_aod``, default :class:`SimAOD`); a real AOD
+        with neither is a ConfigError (its map is unknown: calibrate it first).
+        ``optics``: default the config's ``[spots]``. Each spot set starts a cycle (in its
+        park slot, where it is confirmed), so the loop's period must be a whole number of
+        ``optics.cycle_s`` (ConfigError otherwise); the park must map into the AOD's range.
+
+        A real AOD (a port) runs the cycle in a background thread, in real time; a simulated
+        one gets each spot set as one cycle at once (whatever the clock: the simulated light
+        is computed from the cycle, :class:`SpotLight`). On the simulated rig (simulated
+        laser and AOD) the particle is then driven by the light the cycle puts on it, where
+        ``sim_aod`` says the beam goes; in the mixed mode (simulated camera, real ports) by
+        what the last plan gives at its position (:func:`_drive_the_simulated_particles`).
+        The teardown halts the cycle before its safe-off."""
+        assert self.aod is not None and self.illumination is not None, "an open rig"
+        config = self.config
+        optics = optics or config.spots
+        period = config.loop.period_s
+        cycles = period / optics.cycle_s
+        if round(cycles) < 1 or abs(cycles - round(cycles)) > 1e-6:
+            raise ConfigError(f"spots.cycle_s ({optics.cycle_s:g} s) must divide the loop's "
+                              f"period ({period:g} s) a whole number of times: each spot set "
+                              "starts a cycle, and a tick must hold whole cycles")
+        truth = sim_aod or SimAOD()
+        real_aod = bool(config.aod.port)
+        if aod_map is None and config.aod_calibration:
+            from navctl.controller.calibration_files import read_aod_calibration
+
+            aod_map = read_aod_calibration(Path(config.aod_calibration))
+            log.info("spot mode: the AOD map of %s (residual %.3f px)", config.aod_calibration,
+                     aod_map.residual_px)
+        if aod_map is None:
+            if real_aod:
+                raise ConfigError("spot mode on a real AOD needs its map: run navctl calibrate "
+                                  "aod, then set aod_calibration = \"FILE\" in rig.toml")
+            aod_map = truth.calibration()
+            log.info("spot mode: the simulated AOD's true map (no aod_calibration given)")
+        scanner = MPDSScanner(self.aod, baudrate=config.aod.baudrate, threaded=real_aod,
+                              clock=self.clock)
+        park_mhz = [float(f) for f in aod_map.frequencies_mhz(*optics.park_px)]
+        try:
+            scanner.check_spots([(park_mhz[0], park_mhz[1])], [0.0])
+        except ValueError as exc:
+            raise ConfigError(f"spots.park_px {list(optics.park_px)}: the AOD map puts it out "
+                              f"of the AOD's range ({exc}); choose a park nearer the field"
+                              ) from None
+        sim = self.sim
+        if sim is not None:
+            light = self.illumination
+            if not (config.laser.port or config.aod.port):
+                spot_light = SpotLight(sim.laser, sim.aod, scanner, sim.settings.optics,
+                                       sim.settings.pixel_size_um, truth)
+                _drive_the_simulated_particles(sim, spot_light.intensity_of)
+            else:  # mixed (a real laser or AOD): the particle follows what was planned
+                radius_px = optics.spot_radius_um / sim.settings.pixel_size_um
+                _drive_the_simulated_particles(
+                    sim, lambda positions_px: planned_intensity_of(light, positions_px,
+                                                                   radius_px))
+        self.illumination.enable_spots(SpotMode(scanner, aod_map, optics))
+        return scanner
+
     # -- down --------------------------------------------------------------------------------
 
     def __exit__(self, t: type[BaseException] | None, e: BaseException | None,
@@ -316,6 +397,42 @@ def open_rig(config: RigConfig, guard: signals.SignalGuard | None = None,
     """The rig of ``config``, to be opened with ``with``: see the module docstring.
     ``warm_up``: compile (or load) the imaging kernels while entering."""
     return Rig(config, guard, warm_up)
+
+
+def planned_intensity_of(light: Illumination, positions_px: ArrayLike,
+                         radius_px: float) -> NDArray[np.float64]:
+    """What the last spot set promised at each position (mixed mode: the real AOD's light
+    is not simulated): each spot's planned time-averaged intensity within ``radius_px`` of
+    its target; out of spot mode, the commanded homogeneous intensity everywhere."""
+    positions = np.asarray(positions_px, dtype=np.float64).reshape(-1, 2)
+    plan = light.spot_plan
+    if not light.spots_on or plan is None:
+        return np.full(len(positions), float(light.intensity_w_mm2))
+    spots = [(t.x_px, t.y_px) for t in light.spot_targets]
+    return spot_intensities(positions, spots, plan.fractions, plan.peak_w_mm2, radius_px)
+
+
+def _drive_the_simulated_particles(sim: SimRig, intensity_of_px: Callable[[ArrayLike],
+                                                                          NDArray[np.float64]]
+                                   ) -> None:
+    """THE ADAPTER POINT between spot mode and the simulated rig's physics: from now on the
+    simulated particle(s) are driven by ``intensity_of_px(positions_px (N, 2)) -> (N,)``
+    (image px) instead of the homogeneous field.
+
+    A rig with the N-particle seam ``sim.intensity_of = f(positions_um (N, 2)) ->
+    intensities (N,)`` gets it in µm; the one-particle rig (until that seam exists) gets
+    it through ``sim.commanded_intensity``, at its one particle. When the seam has landed,
+    only this function changes (the ``else`` branch goes)."""
+    pixel_size_um = sim.settings.pixel_size_um
+
+    def of_um(positions_um: ArrayLike) -> NDArray[np.float64]:
+        positions = np.asarray(positions_um, dtype=np.float64).reshape(-1, 2)
+        return intensity_of_px(positions / pixel_size_um)
+
+    if hasattr(sim, "intensity_of"):  # the N-particle rig's seam (another change)
+        setattr(sim, "intensity_of", of_um)  # noqa: B010 (not declared on this SimRig yet)
+    else:
+        sim.commanded_intensity = lambda: float(intensity_of_px(sim.position_px)[0])
 
 
 def _camera(config: RigConfig, sim: SimRig | None, clock: Callable[[], float],

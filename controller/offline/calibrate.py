@@ -12,6 +12,13 @@ Orientation: from a run directory (or a recording): the in-plane |p| in px (a hi
 linear fit (Fig. 2d), and the distribution of the angle between p and the displacement, active
 (light on) versus passive (Fig. 2c).
 
+AOD map: the spot positions measured at a grid of frequencies
+(:func:`navctl.controller.live.calibration.measure_aod_grid`) are fitted with the affine map
+x = a0 + a1 f_x + a2 f_y, y = b0 + b1 f_x + b2 f_y by least squares; a point farther than
+max(2 px, 5 x the median distance) from the fit (a misdetection) is left out and the map
+refitted (twice at most). The residual is the rms distance of the used points from the map;
+a fit rests on at least :data:`MIN_AOD_POINTS` points that span both frequencies.
+
 Calibration files are JSON, versioned: ``format``, ``kind``, ``created_utc``, ``rig``,
 ``navctl_version``, the values and what they were measured from. ``navctl run`` reads them with
 ``propulsion_calibration = "FILE"`` / ``orientation_calibration = "FILE"`` in rig.toml and
@@ -33,10 +40,10 @@ from numpy.typing import NDArray
 
 from navctl.controller.calibration_files import FORMAT
 from navctl.controller.inputs import read_json_object
-from navctl.controller.live.calibration import Level
+from navctl.controller.live.calibration import GridPoint, Level
 from navctl.controller.live.recording import read_steps, versions
 from navctl.controller.output import json_safe, write_result
-from navctl.hardware.calibration import PropulsionCalibration
+from navctl.hardware.calibration import AODCalibration, PropulsionCalibration
 from navctl.hardware.errors import InputFileError, NavctlError
 from navctl.imaging import in_plane_p_len_px
 
@@ -119,6 +126,71 @@ def fit_levels(levels: Sequence[Level]) -> PropulsionFit:
         raise CalibrationError(f"every usable level is below the fitted threshold "
                                f"{threshold:.3f} W/mm²; use higher intensities")
     return PropulsionFit(threshold, k, threshold_se, k_se, top, list(levels))
+
+
+#: Fewest grid points with the spot found for an AOD map (6 parameters, and a residual).
+MIN_AOD_POINTS = 6
+
+
+@dataclass
+class AODFit:
+    """The AOD map fitted to a grid: the calibration (its residual in px rms), and for each
+    point whether it was used (found, and not left out as an outlier)."""
+
+    calibration: AODCalibration
+    points: list[GridPoint]
+    used: list[bool]
+
+    @property
+    def residual_px(self) -> float:
+        return self.calibration.residual_px
+
+
+def fit_aod_map(points: Sequence[GridPoint]) -> AODFit:
+    """The affine frequency -> px map of the found points (see the module docstring);
+    CalibrationError (exit 1) with too few, or with points that do not span both axes."""
+    found = [p for p in points if p.found]
+    if len(found) < MIN_AOD_POINTS:
+        raise CalibrationError(f"the spot was found at {len(found)} of {len(points)} grid "
+                               f"points, at least {MIN_AOD_POINTS} are needed (is the spot in "
+                               "the field at those frequencies, and bright enough?)")
+    use = np.ones(len(found), bool)
+    for _ in range(2):  # fit, leave out what is far from it, fit again
+        params, distance = _affine(found, use)
+        limit = max(2.0, 5.0 * float(np.median(distance[use])))
+        keep = distance <= limit
+        if keep.sum() < MIN_AOD_POINTS or np.array_equal(keep, use):
+            break
+        use = keep
+    params, distance = _affine(found, use)
+    residual = float(np.sqrt(np.mean(distance[use] ** 2)))
+    try:
+        calibration = AODCalibration(x_px=tuple(params[0]), y_px=tuple(params[1]),
+                                     residual_px=residual)
+    except ValueError as exc:
+        raise CalibrationError(f"the AOD map cannot be fitted: {exc}") from None
+    used_of = {id(p): bool(u) for p, u in zip(found, use, strict=True)}
+    return AODFit(calibration, list(points), [used_of.get(id(p), False) for p in points])
+
+
+def _affine(found: Sequence[GridPoint], use: NDArray[np.bool_]
+            ) -> tuple[list[list[float]], FloatArray]:
+    """The map's parameters, [[a0, a1, a2], [b0, b1, b2]], fitted to the used points, and
+    every found point's distance from it (px)."""
+    f = np.array([(p.f_x_mhz, p.f_y_mhz) for p in found])
+    xy = np.array([(p.x_px, p.y_px) for p in found])
+    mean = f[use].mean(axis=0)  # centred: well conditioned at 100 MHz
+    design = np.column_stack([np.ones(len(f)), f - mean])
+    if np.linalg.matrix_rank(design[use]) < 3:
+        raise CalibrationError("the grid points with the spot found do not span both "
+                               "frequencies (all on one line): widen --fx and --fy")
+    coef, *_ = np.linalg.lstsq(design[use], xy[use], rcond=None)  # (3, 2)
+    distance = np.hypot(*(design @ coef - xy).T)
+    params = []
+    for axis in (0, 1):
+        c0, c1, c2 = (float(v) for v in coef[:, axis])
+        params.append([c0 - c1 * float(mean[0]) - c2 * float(mean[1]), c1, c2])
+    return params, distance
 
 
 # -- files --------------------------------------------------------------------------------
@@ -254,3 +326,23 @@ def write_orientation(result: dict[str, Any], path: Path, rig: str, source: str)
 
 
 
+
+
+def write_aod(fit: AODFit, path: Path, rig: str, power_w: float,
+              grid: dict[str, Any]) -> Path:
+    """``aod-calibration.json``: the 6 parameters (``x_px``, ``y_px``: x = x_px[0] + x_px[1]
+    f_x + x_px[2] f_y, likewise y), the residual, the channels, the laser power, the grid
+    with every point (found, used) and what the fit rests on."""
+    cal = fit.calibration
+    data = _meta("aod", rig) | {
+        "x_px": list(cal.x_px), "y_px": list(cal.y_px), "residual_px": cal.residual_px,
+        "map": "x_px = x_px[0] + x_px[1] f_x + x_px[2] f_y, y_px likewise; f_x: channel 1 "
+               "(x deflector), f_y: channel 2 (y deflector), MHz; image px, y down",
+        "channels": {"x": 1, "y": 2}, "power_w": power_w,
+        "grid": grid | {"points": [
+            {"f_x_mhz": p.f_x_mhz, "f_y_mhz": p.f_y_mhz, "x_px": p.x_px, "y_px": p.y_px,
+             "snr": p.snr, "found": p.found, "used": used}
+            for p, used in zip(fit.points, fit.used, strict=True)]},
+        "rests_on": {"points": sum(fit.used), "of_points": len(fit.points),
+                     "at_least": MIN_AOD_POINTS}}
+    return write_result(path, json.dumps(json_safe(data), indent=2), "AOD calibration")

@@ -22,7 +22,7 @@ from navctl.controller.live.session import LiveRun
 from navctl.hardware.errors import ConfigError
 
 SKIPPED = {"laser.port", "aod.port", "camera.source", "propulsion_calibration",
-           "orientation_calibration", "realtime"}
+           "orientation_calibration", "aod_calibration", "realtime"}
 
 
 def keys_of(model: type[BaseModel], prefix: str = "") -> list[str]:

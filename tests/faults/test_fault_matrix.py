@@ -6,6 +6,10 @@ the run's clock. The bound: the fault is noticed within one tick (the laser and 
 back every tick), a failing exchange costs at most (retries + 1) x timeout = 1 s, and safe-off
 then makes at most four exchanges with a failing device: detection + teardown <= 6 s. Camera
 faults end as LOST after ``lost_timeout_s`` (3 s here) plus one tick.
+
+Spot mode: the device faults and a camera fault again, with the light in spot mode (one spot on
+the particle each tick, ``tests/faults/spot_mode.py``): the same outcomes, states and bounds,
+the AOD confirmed once a tick by its cycle's status read instead of the field's.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from navctl.controller.logs import Console
 from navctl.sim_camera.devices import Fault
 from navctl.sim_camera.rig import CameraFault
 from tests.controller.helpers import make_run, run_small
+from tests.faults.spot_mode import hops, moved_after_the_light_went_off, prepare_for
 
 INJECT_AT_TICK = 10
 SERIAL_BOUND_S = 6.0
@@ -76,7 +81,13 @@ CASES = [
 ]
 
 
-def run_with_fault(case: Case, tmp_path) -> tuple[Any, Any, list[Any], float]:
+#: spot mode: every device fault, and a camera that stops (the beam blanked from the cycle)
+SPOT_CASES = [c for c in CASES if c.device != "camera" or c.fault is CameraFault.TIMEOUT]
+MATRIX = [("homogeneous", c) for c in CASES] + [("spot", c) for c in SPOT_CASES]
+
+
+def run_with_fault(case: Case, tmp_path,
+                   mode: str = "homogeneous") -> tuple[Any, Any, list[Any], float]:
     injected: dict[str, float] = {}
 
     def inject(step) -> None:
@@ -95,7 +106,7 @@ def run_with_fault(case: Case, tmp_path) -> tuple[Any, Any, list[Any], float]:
     stderr = io.StringIO()
     console = Console(debug=False, stream=stderr)  # what the operator's terminal would show
     try:
-        result = run.execute()
+        result = run.execute(prepare_for(mode))
     finally:
         console.close()
     operator_sees = stderr.getvalue().splitlines()
@@ -104,9 +115,10 @@ def run_with_fault(case: Case, tmp_path) -> tuple[Any, Any, list[Any], float]:
     return result, rig, read_steps(next(tmp_path.iterdir())), rig.clock() - injected["t"]
 
 
-@pytest.mark.parametrize("case", CASES, ids=lambda c: c.id)
-def test_fault_matrix(case: Case, tmp_path):
-    result, rig, steps, to_safe_s = run_with_fault(case, tmp_path)
+@pytest.mark.parametrize("mode, case", MATRIX,
+                         ids=[f"{m}-{c.id}" if m == "spot" else c.id for m, c in MATRIX])
+def test_fault_matrix(mode: str, case: Case, tmp_path):
+    result, rig, steps, to_safe_s = run_with_fault(case, tmp_path, mode)
     assert result.outcome is case.outcome, result.reason
     assert exit_code(result) == 1
     laser_emitting = rig.sim.laser.emitting
@@ -129,6 +141,11 @@ def test_fault_matrix(case: Case, tmp_path):
     if case.device == "camera":  # blanked at once, the first tick without a usable frame
         after = [s for s in steps if s.tick > INJECT_AT_TICK]
         assert after and after[0].intensity_w_mm2 == 0.0
+    if mode == "spot":  # the light was in spot mode: a cycle every tick up to the fault
+        assert len(hops(rig.sim.aod)) >= 2 * INJECT_AT_TICK
+        assert rig.illumination.spots is not None and rig.illumination.spots.scanner.slots == ()
+        if case.aod_off:  # the driver took its commands: none moved the beam after RF off
+            assert not moved_after_the_light_went_off(rig.sim.aod)
 
 
 def test_out_of_order_frames_are_skipped_and_the_run_goes_on(tmp_path):

@@ -2,7 +2,8 @@
 
 A hypothesis state machine drives the real drivers and Illumination against the simulated
 instruments (virtual time) through arbitrary sequences of: arming, speeds (including NaN,
-infinities, negative and huge values), injected faults, cleared faults, reconnects and stops.
+infinities, negative and huge values), spot sets (spot mode: positions anywhere, NaN and
+infinite ones too, any intensities), injected faults, cleared faults, reconnects and stops.
 """
 
 from __future__ import annotations
@@ -13,13 +14,14 @@ from hypothesis import settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
 
-from navctl.hardware.aod import MPDSDeflector
+from navctl.hardware.aod import FREQUENCY_RANGE_MHZ, MPDSDeflector, MPDSScanner
 from navctl.hardware.calibration import PropulsionCalibration
 from navctl.hardware.errors import HardwareError
-from navctl.hardware.illumination import Illumination, OpticalCalibration
+from navctl.hardware.illumination import Illumination, OpticalCalibration, SpotMode, SpotTarget
 from navctl.hardware.laser import CoboltLaser
 from navctl.sim_camera.clock import VirtualClock
 from navctl.sim_camera.devices import Fault, SimCobolt, SimMPDS, SimSerial
+from navctl.sim_camera.spots import SimAOD
 
 MAX_POWER_W = 0.25
 CALIBRATION = PropulsionCalibration()
@@ -31,6 +33,14 @@ speeds = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.sampled_from([0.0, 0.05, 0.2, 0.2000001, 1e9, -0.0, -1e-12]),
 )
+#: a spot of a spot set: mostly sound (in or near the field, a speed the loop could ask for),
+#: sometimes anything at all
+sound_spot = st.tuples(st.floats(-200.0, 1500.0), st.floats(-200.0, 1300.0),
+                       st.one_of(st.just(0.0), st.floats(0.0, 0.3)))
+any_spot = st.tuples(st.floats(allow_nan=True, allow_infinity=True),
+                     st.floats(allow_nan=True, allow_infinity=True), speeds)
+spot_sets = st.one_of(st.lists(sound_spot, max_size=12),
+                      st.lists(st.one_of(sound_spot, any_spot), max_size=4))
 
 
 class IlluminationMachine(RuleBasedStateMachine):
@@ -61,6 +71,8 @@ class IlluminationMachine(RuleBasedStateMachine):
             return
         self.light = Illumination(laser, aod, OpticalCalibration(),
                                   CALIBRATION.max_intensity_w_mm2)
+        self.light.enable_spots(SpotMode(MPDSScanner(aod, threaded=False, clock=self.clock),
+                                         SimAOD().calibration()))
 
     def stop_safely(self) -> None:
         """What the loop does on any way out: safe-off (if navctl holds the devices at all;
@@ -95,6 +107,22 @@ class IlluminationMachine(RuleBasedStateMachine):
         except HardwareError:
             self.stop_safely()
 
+    @rule(spots=spot_sets)
+    def spot_tick(self, spots: list[tuple[float, float, float]]) -> None:
+        """A tick in spot mode (armed first when the run is not running): a spot set (speeds
+        become intensities, as the loop's do), then the once-a-tick check."""
+        self.start()
+        if not self.running:
+            return
+        assert self.light is not None
+        try:
+            targets = [SpotTarget(x, y, float(CALIBRATION.intensity_w_mm2(v)))
+                       for x, y, v in spots]
+            self.light.set_spots(targets)
+            self.light.check()
+        except (ValueError, HardwareError):  # refused before the wire, or a device: a FAULT
+            self.stop_safely()
+
     @rule(device=st.sampled_from(["laser", "aod"]), fault=st.sampled_from(INJECTABLE))
     def inject(self, device: str, fault: Fault) -> None:
         (self.laser if device == "laser" else self.aod).set_fault(fault, delay_s=1.0)
@@ -121,10 +149,14 @@ class IlluminationMachine(RuleBasedStateMachine):
             if match:
                 assert 0.0 <= float(match.group(1)) <= MAX_POWER_W, command
             assert command != "@cob1"
+        low, high = FREQUENCY_RANGE_MHZ
         for _, command in self.aod.commands:
             match = re.fullmatch(r"L\d+D(\S+)", command)
             if match:
                 assert 0.0 <= float(match.group(1)) <= 22.0, command
+            match = re.fullmatch(r"L\d+F(\S+)", command)
+            if match:  # a hop or a restored centre frequency: within the deflectors' band
+                assert low <= float(match.group(1)) <= high, command
 
     @invariant()
     def no_light_unless_running(self) -> None:
