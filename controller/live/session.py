@@ -137,7 +137,7 @@ class LiveRun:
             if self.pick_target:
                 raise ConfigError("--pick-target steers one particle; with --particles, "
                                   "give the targets as [target] per_particle_um")
-            rig.enable_spot_mode()
+            rig.spot_mode()
             planner = self.planner or LegPlanner(
                 config.target.distance_um, config.many, legs_per_particle=1,
                 fixed_um=config.target.per_particle_um)
