@@ -146,28 +146,34 @@ def run_campaign(directory: Path, config: RigConfig, runs: int, *,
             log.warning("session %d completed no leg: the campaign stops", index)
             break
     legs = read_legs(directory)
-    result = campaign_result(directory, config, legs)
+    stopped = last is not None and last.signal is not None  # Ctrl-C: say where it is, now
+    result = campaign_result(directory, config, legs, predict=not stopped)
     complete = len(legs) >= runs
     if complete:
         write_atomic(directory / "result.json", _dumps(result))
     return CampaignOutcome(result, last, complete)
 
 
-def campaign_result(directory: Path, config: RigConfig, legs: Sequence[Leg]) -> dict[str, Any]:
+def campaign_result(directory: Path, config: RigConfig, legs: Sequence[Leg],
+                    predict: bool = True) -> dict[str, Any]:
     """The contract's campaign object: a ``simulate --json`` row over the legs, the particles,
-    rig time, legs per rig hour, and the prediction with z."""
+    rig time, legs per rig hour, and the prediction with z (None when not ``predict``: a
+    campaign stopped by a signal says at once where it is)."""
     row = figures(legs)
     hours = rig_seconds(directory) / 3600.0
-    predicted = prediction(config, max(PREDICTION_LEGS, len(legs)))
-    ours_n = sum(leg.outcome == "reached" for leg in legs)
-    theirs_n = round(predicted["arrived_fraction"] * predicted["legs"])
-    z = {key: z_score(row[key], ours_n, predicted[key], theirs_n) for key in ("T_s", "D_um")}
-    return {"strategy": config.strategy.name, "alpha0_deg": config.strategy.alpha0_deg,
+    base = {"strategy": config.strategy.name, "alpha0_deg": config.strategy.alpha0_deg,
             "distance_um": config.target.distance_um} | row | {
         "particles": config.many.particles, "sessions": len(sessions(directory)),
         "rig_hours": hours,
         "legs_per_rig_hour": len(legs) / hours if hours > 0 else None,
-        "record_dir": str(directory),
+        "record_dir": str(directory)}
+    if not predict:
+        return base | {"predicted": None}
+    predicted = prediction(config, max(PREDICTION_LEGS, len(legs)))
+    ours_n = sum(leg.outcome == "reached" for leg in legs)
+    theirs_n = round(predicted["arrived_fraction"] * predicted["legs"])
+    z = {key: z_score(row[key], ours_n, predicted[key], theirs_n) for key in ("T_s", "D_um")}
+    return base | {
         "predicted": {k: predicted[k] for k in ("runs", "particles", "legs",
                                                 "arrived_fraction", "T_s", "D_um", "E_J_mm2",
                                                 "S_um")} | {"z": z}}

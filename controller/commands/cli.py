@@ -176,6 +176,30 @@ def _add_run(sub: Any) -> None:
     p.set_defaults(command="navctl.controller.commands.run:main")
 
 
+def _add_campaign(sub: Any) -> None:
+    p = sub.add_parser(
+        "campaign", help="collect a condition's statistics at the rig: legs until R are "
+        "complete, beside the simulation's prediction",
+        description="Steer particles leg after leg at one distance (each particle's next "
+        "target l ahead of where it points, clear of the others), session after session, "
+        "until --runs legs are complete; every leg is kept the moment it ends, so --resume "
+        "DIR continues after a stop or a crash. The result sets T and D beside the ensemble's "
+        "prediction for the same physics, in standard errors (z).")
+    p.add_argument("--config", metavar="FILE", help="a rig.toml (see rig.example.toml)")
+    for name in RUN:
+        add(p, name)
+    add(p, "--runs", help="legs to collect")
+    p.add_argument("--record", metavar="DIR", nargs="?", const="",
+                   help="the campaign's directory (new or empty; else a new campaign folder "
+                   "inside it; alone: inside [record] root)")
+    p.add_argument("--resume", metavar="DIR",
+                   help="continue the campaign in DIR (its settings are kept)")
+    p.add_argument("--note", type=_note, metavar="TEXT",
+                   help="a note kept with every session")
+    p.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    p.set_defaults(command="navctl.controller.commands.campaign:main")
+
+
 def _add_config(sub: Any) -> None:
     p = sub.add_parser("config", help="print the resolved configuration",
                        description="Print the configuration a run would use (defaults, then "
@@ -392,6 +416,7 @@ def build_parser() -> OneLineParser:
                         help="log everything, tracebacks included, to stderr (any command)")
     sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=OneLineParser)
     _add_run(sub)
+    _add_campaign(sub)
     _add_simulate(sub)
     _add_optimize(sub)
     _add_analyze(sub)

@@ -153,10 +153,10 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
     if header.get("many"):  # several particles steered: their own replay
         from navctl.controller.offline.replay_many import replay_many
 
-        result, rows = replay_many(run_dir, imaging, out_dir)
-        result.trajectory = _write_trajectory(out_dir / "trajectory.csv", rows)
-        _write_summary(out_dir, result)
-        return result
+        many, per_particle = replay_many(run_dir, imaging, out_dir)
+        many.trajectory = _write_trajectory(out_dir / "trajectory.csv", per_particle)
+        _write_summary(out_dir, many)
+        return many
     if "start" not in header:
         raise InputFileError(f"{run_dir}: the run never started (no start in run.json)")
     try:

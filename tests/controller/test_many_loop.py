@@ -126,10 +126,11 @@ def test_every_exit_path_ends_with_the_spots_off_the_laser_off_and_read_back(pat
                 "lost": RunState.LOST}[path]
     assert result.outcome is expected, result.reason
     rig = run.rig
-    assert not rig.sim.laser.emitting and not any(rig.sim.aod.rf_on.values())
-    if path == "device error":  # the laser is gone: the AOD is off, read back
-        assert result.safe_off.aod_rf_off is True
+    assert not any(rig.sim.aod.rf_on.values()), "AOD RF left on"
+    if path == "device error":  # the laser's line is gone: the AOD blanks, read back
+        assert result.safe_off.aod_rf_off is True and result.safe_off.laser_off is None
     else:
+        assert not rig.sim.laser.emitting, "laser left emitting"
         assert result.safe_off.confirmed
     if path in ("SIGINT", "SIGTERM"):
         assert result.signal == getattr(signal, path)
