@@ -25,11 +25,12 @@ spot set (a spot at each driven particle's position) -> the typed step, one
 subscribers.
 
 A leg ends on its own: ``reached`` (inside its target circle), ``timeout`` (longer than
-``loop.max_duration_s``) or ``lost`` (its particle unseen for ``lost_timeout_s``; the particle
-is then steered no more, and the others go on). After a leg ends the planner may give the
-particle another (a campaign does, a run does not). The run ends when no leg is in progress
-and the planner gives no more: REACHED when every leg arrived, else TIMEOUT or LOST (the
-worst of them: lost > timeout). A particle not seen blanks its spot at once.
+``loop.max_duration_s``) or ``lost`` (its particle not located for ``lost_timeout_s``:
+touching another (MERGED) or cut by the edge counts as located, though it is not driven then;
+the particle is then steered no more, and the others go on). After a leg ends the planner
+may give the particle another (a campaign does, a run does not). The run ends when no leg is
+in progress and the planner gives no more: REACHED when every leg arrived, else TIMEOUT or
+LOST (the worst of them: lost > timeout). A particle not seen blanks its spot at once.
 
 Energy: a leg's E is the time-integral of the intensity its particle got (the spot's time
 average, as the spot plan delivered it) from the leg's start to its end.
@@ -64,7 +65,7 @@ from navctl.controller.signals import RunAborted
 from navctl.hardware.calibration import PropulsionCalibration
 from navctl.hardware.errors import ConfigError, HardwareError
 from navctl.hardware.illumination import SpotTarget
-from navctl.imaging import Detection, ImagingSettings
+from navctl.imaging import Detection, ImagingSettings, Status
 from navctl.imaging.multitracker import MultiTracker
 from navctl.strategies import Strategy, StrategyParams
 from navctl.strategies.policy import Policy
@@ -427,6 +428,7 @@ class ManyLoop:
             leg = s.leg
             if d is not None and d.found:
                 s.r_um, s.p = self._position(d)
+            if d is not None and _located(d):  # touching or at the edge: there, not lost
                 s.last_seen_s = t_grab
             if leg is None:  # between legs (a campaign's), or dropped, or done
                 if not s.dropped and d is not None and d.found:
@@ -514,6 +516,12 @@ class ManyLoop:
             return RunState.TIMEOUT, f"{outcomes.count('timeout')} of {n} legs reached the " \
                                      f"time limit of {self.config.max_duration_s:g} s"
         return RunState.REACHED, f"all {n} legs inside their target circles"
+
+
+def _located(d: Detection) -> bool:
+    """The particle is there, if not cleanly seen: found, or one of a touching pair (MERGED),
+    or cut by the frame's edge (EDGE): its leg is not lost, though it is not driven."""
+    return d.status in (Status.FOUND, Status.MERGED, Status.EDGE) and math.isfinite(d.x_px)
 
 
 def _particle_step(s: Steered, d: Detection | None, speed: float, note: str,

@@ -161,6 +161,13 @@ class LiveRun:
         frames = config.recording.frames
         if self.many and frames == "roi":  # a crop around one particle would lose the others
             frames = "full"
+        if self.many and frames == "full":
+            sim = config.sim_settings()
+            per_hour_gb = sim.width_px * sim.height_px * (sim.bit_depth // 8) * 3600 / (
+                config.loop.period_s * 1e9) if config.simulated_camera else None
+            log.warning("several particles: full frames are recorded%s; recording.frames = "
+                        "\"none\" keeps only the steps",
+                        f" (about {per_hour_gb:.0f} GB per rig hour)" if per_hour_gb else "")
         return Recorder(self.record_root, config.strategy.name, {
             "config": config.model_dump(mode="json"),
             "imaging": config.imaging_settings().model_dump(mode="json"),
