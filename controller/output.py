@@ -1,6 +1,6 @@
 """What every command prints and returns: exit codes, JSON on stdout, one-line errors.
 
-Exit codes (DESIGN.md): 0 success (or a run that ended reached/timeout), 1 a run that ended in
+Exit codes (docs/running.md): 0 success (or a run that ended reached/timeout), 1 a run that ended in
 fault or lost, 2 bad usage or bad input (one line on stderr naming the value and what is
 allowed, no traceback), 130 SIGINT (and Stop in the live view), 143 SIGTERM.
 
@@ -33,6 +33,39 @@ class UsageError(ConfigError):
     """A command-line value is not allowed (exit 2)."""
 
 
+#: The longest a value is quoted in an error line (longer ones are cut, their length said).
+QUOTED_MAX_CHARS = 80
+#: The longest an error line is (beyond it, its middle is cut).
+LINE_MAX_CHARS = 400
+#: Quoted values, paired left to right (so a closing quote never opens the next value).
+_QUOTED = re.compile("'[^'\\n]*'|\"[^\"\\n]*\"")
+
+
+def one_line(message: str) -> str:
+    """The first line of ``message``, each quoted value longer than
+    :data:`QUOTED_MAX_CHARS` cut (a 100 kB flag value is named, not echoed).
+
+    Examples
+    --------
+    >>> one_line("--camera '" + "x" * 200 + "': no such file")[:40]
+    "--camera 'xxxxxxxxxxxxxxxxxxxxxxxxxxxxxx"
+    >>> one_line("--camera '" + "x" * 200 + "': no such file")[-40:]
+    "xxxxx...' (202 characters): no such file"
+    """
+    first = message.splitlines()[0] if message else ""
+
+    def cut(match: re.Match[str]) -> str:
+        text = match.group(0)
+        if len(text) <= QUOTED_MAX_CHARS + 2:  # the value within its quotes
+            return text
+        return f"{text[:QUOTED_MAX_CHARS - 5]}...{text[-1]} ({len(text)} characters)"
+
+    line = _QUOTED.sub(cut, first)
+    if len(line) > LINE_MAX_CHARS:  # an unquoted echo (a library's message): its middle cut
+        line = f"{line[:LINE_MAX_CHARS - 60]} ... {line[-40:]} ({len(line)} characters)"
+    return line
+
+
 class OneLineParser(argparse.ArgumentParser):
     """An ArgumentParser whose errors raise :class:`UsageError` with one line: a flag's bad
     value reads ``PROG: --alpha0 '0': must be greater than 0 ...``. The command line catches
@@ -52,7 +85,7 @@ def run_parsed(main: Callable[[], int]) -> int:
     try:
         return main()
     except UsageError as exc:
-        print(str(exc), file=sys.stderr)
+        print(one_line(str(exc)), file=sys.stderr)
         return EXIT_USAGE
 
 

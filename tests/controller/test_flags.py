@@ -28,7 +28,7 @@ from navctl.controller.commands.settings import (
     resolve,
     resolve_study,
 )
-from navctl.controller.output import UsageError
+from navctl.controller.output import UsageError, one_line
 from navctl.hardware.errors import ConfigError, InputFileError
 
 KEYED = [f for f in FLAGS.values() if f.key is not None and not f.switch and not f.many]
@@ -136,3 +136,36 @@ def test_every_flag_of_a_key_names_the_keys_default_and_range_in_its_help():
         if flag.switch:
             continue
         assert "default" in help_text[flag.dest], (name, help_text[flag.dest])
+
+
+VALUED = [f for f in FLAGS.values() if not f.switch and f.name in RUN]
+
+
+@pytest.mark.parametrize("flag", [*(f.name for f in VALUED), "--config", "--record", "--note"])
+def test_a_huge_value_is_named_in_one_short_line_not_echoed(capsys, tmp_path, monkeypatch,
+                                                            flag):
+    """50,000 characters given to a run's flag: exit 2 and one line of at most a few hundred
+    characters (the value cut, its length said), wherever the refusal comes from (the
+    flag's rule, the config key's, the file system, pyserial)."""
+    from navctl.controller.commands.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    code = main([flag, "x" * 50_000, "--max-duration", "1"])
+    err = capsys.readouterr().err
+    assert code == 2, err[:300]
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and len(lines[0]) <= 500, [len(line) for line in lines]
+    assert "characters" in lines[0] or len(lines[0]) < 200
+
+
+@pytest.mark.parametrize("path_chars", [10, 60, 79, 80, 81, 200])
+def test_a_cut_value_never_swallows_the_message_between_two_quoted_values(path_chars):
+    """The quotes pair left to right: the text between a file's closing quote and the next
+    value's opening quote is the message, never a "value" to cut (CI's tmp_path was shorter
+    than ours, and the reason was cut from the line)."""
+    path = "/" + "p" * (path_chars - 1)
+    reason = "speed_fraction values (in [0, 1]) must be numbers, not " * 2
+    line = one_line(f"policy file '{path}': {reason}'1'")
+    assert reason in line
+    assert line.endswith("'1'")
+    assert (f"'{path}'" in line) == (path_chars <= 80)
