@@ -182,7 +182,7 @@ class ManyLoop:
                  calibration: PropulsionCalibration, imaging: ImagingSettings,
                  loop: LoopConfig, target: TargetConfig, many: ManyConfig,
                  planner: LegPlanner, hub: Hub | None = None,
-                 control: LiveControl | None = None,
+                 control: LiveControl | None = None, spot_limit: int | None = None,
                  perf_counter: Callable[[], float] = time.perf_counter) -> None:
         assert rig.camera is not None and rig.illumination is not None, "an open rig"
         self.rig = rig
@@ -192,6 +192,8 @@ class ManyLoop:
         self.strategy, self.params, self.calibration = strategy, params, calibration
         self.config, self.target_config, self.many = loop, target, many
         self.planner = planner
+        #: the most spots one cycle holds (the AOD's hops): the most particles steered
+        self.spot_limit = spot_limit
         self.hub = hub if hub is not None else Hub()
         self.control = control
         self.perf = perf_counter
@@ -321,6 +323,11 @@ class ManyLoop:
         """Find the particles (as many as asked, or every one with ``all``, within
         ``lost_timeout_s``) and start each one's first leg."""
         wanted = self.many.particles
+        limit = self.spot_limit
+        if limit is not None and wanted != "all" and int(wanted) > limit:
+            raise ConfigError(f"many.particles = {wanted}: a spot cycle of "
+                              f"{self.rig.config.spots.cycle_s:g} s holds at most {limit} "
+                              "spots (the AOD's hops); steer fewer, or lengthen spots.cycle_s")
         deadline = self.clock() + self.config.lost_timeout_s
         found: list[tuple[int, Detection]] = []
         while True:
@@ -341,6 +348,10 @@ class ManyLoop:
                                           f"{self.config.lost_timeout_s:g} s")
             self.wait(self.config.period_s, self._check_stop)
         chosen = sorted(found)[: None if wanted == "all" else int(wanted)]
+        if limit is not None and len(chosen) > limit:
+            log.warning("%d particles found; a spot cycle holds %d: steering the first %d",
+                        len(chosen), limit, limit)
+            chosen = chosen[:limit]
         now = self.clock()
         for index, (track_id, d) in enumerate(chosen):
             r, p = self._position(d)

@@ -38,6 +38,7 @@ from navctl.controller.live.steps import Step
 from navctl.controller.policy_files import resolve_strategy
 from navctl.controller.signals import RunAborted, SignalGuard
 from navctl.hardware.errors import ConfigError, InputFileError, PortError
+from navctl.hardware.illumination import max_spots
 from navctl.strategies import StrategyParams
 from navctl.strategies.policy import Policy
 
@@ -137,13 +138,15 @@ class LiveRun:
             if self.pick_target:
                 raise ConfigError("--pick-target steers one particle; with --particles, "
                                   "give the targets as [target] per_particle_um")
-            rig.spot_mode()
+            scanner = rig.spot_mode()
+            spot_limit = max_spots(hop_s=scanner.hop_s, cycle_s=config.spots.cycle_s,
+                                   confirm_s=scanner.confirm_s)
             planner = self.planner or LegPlanner(
                 config.target.distance_um, config.many, legs_per_particle=1,
                 fixed_um=config.target.per_particle_um)
             loop = ManyLoop(rig, strategy, params, config.calibration,
                             config.imaging_settings(), config.loop, config.target, config.many,
-                            planner, hub=hub, control=self.control)
+                            planner, hub=hub, control=self.control, spot_limit=spot_limit)
         else:
             loop = ControlLoop(rig, strategy, params, config.calibration,
                                config.imaging_settings(), config.loop, config.target, hub=hub,
