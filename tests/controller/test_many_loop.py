@@ -179,3 +179,17 @@ def test_the_recording_holds_every_particle_and_the_full_frames(tmp_path):
     assert steps[0].frame_origin_px == (0, 0)
     summary = json.loads((run_dir / "summary.json").read_text())
     assert len(summary["particles"]) == 3
+    # replay: every frame re-linked, every particle's decision redone: nothing differs
+    from navctl.controller.offline.replay import replay_run
+
+    replayed = replay_run(run_dir, None, tmp_path / "replay")
+    decisions = replayed.summary()["decisions"]
+    assert decisions["compared"] == 3 * result.step_count - decisions["missing_frames"] * 3
+    assert decisions["mismatched"] == 0 and replayed.frames == result.step_count
+    # and it can tell: other imaging settings change decisions, and it says which
+    from navctl.imaging import ImagingSettings
+
+    header = json.loads((run_dir / "run.json").read_text())
+    other = ImagingSettings.model_validate(header["imaging"] | {"relative_threshold": 0.55})
+    changed = replay_run(run_dir, other, tmp_path / "replay-other").summary()["decisions"]
+    assert changed["mismatched"] > 0 and "particle" in changed["differences"][0]["recorded"]

@@ -624,6 +624,46 @@ def test_a_recorded_run_shows_its_labels_and_the_light_it_read_back(browser, tmp
         proc.stderr.close()  # type: ignore[union-attr]
 
 
+def test_a_recorded_many_particle_run_draws_every_particle_with_its_id_and_target(
+        browser, tmp_path):
+    rig = tmp_path / "rig.toml"
+    rig.write_text("[sim]\nwidth_px = 320\nheight_px = 256\n")
+    made = subprocess.run([NAVCTL, "--config", str(rig), "--particles", "3", "--distance", "6",
+                           "--seed", "1", "--record", str(tmp_path / "runs")],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert made.returncode == 0, made.stderr[-500:]
+    (run,) = (tmp_path / "runs").iterdir()
+    proc = subprocess.Popen([NAVCTL, "view", str(run)], stderr=subprocess.PIPE, text=True,
+                            cwd=tmp_path)
+    try:
+        match = re.search(r"view: (\S+)", proc.stderr.readline())  # type: ignore[union-attr]
+        assert match is not None
+        page = browser.new_page(viewport={"width": 1100, "height": 700})
+        page.goto(match.group(1))
+        page.wait_for_function("window.navctlView.recorded && window.navctlView.last")
+        page.locator("#tick").fill("10")
+        page.wait_for_function("window.navctlView.last.step.tick === 10")
+        step = page.evaluate("window.navctlView.last.step")
+        drawn = page.evaluate("""() => [...document.querySelectorAll(
+            '#many circle[data-testid=particle]')].map((c) => ({id: +c.dataset.id,
+            x: +c.getAttribute('cx'), y: +c.getAttribute('cy'), lit: c.dataset.lit}))""")
+        recorded = {p["id"]: p for p in step["particles"] if p.get("x_px") is not None}
+        assert len(drawn) == len(recorded) == 3
+        for circle in drawn:  # each where the recording has it, lit as its spot was
+            p = recorded[circle["id"]]
+            assert abs(circle["x"] - p["x_px"]) < 1e-6 and abs(circle["y"] - p["y_px"]) < 1e-6
+            assert circle["lit"] == ("true" if (p.get("intensity_w_mm2") or 0) > 0 else "false")
+        labels = page.evaluate(
+            "() => [...document.querySelectorAll('#many text')].map((t) => t.textContent)")
+        assert sorted(labels) == sorted(str(i) for i in recorded)
+        assert page.locator("#many circle:not([data-testid])").count() == 3  # the targets
+        assert "3 steered" in page.locator("#panel").inner_text()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 130
+        proc.stderr.close()  # type: ignore[union-attr]
+
+
 def test_after_stop_with_stalled_clients_the_process_exits_within_2_s(start_run):
     run = start_run("--max-duration", "600")
     run.wait_state("running")
