@@ -13,6 +13,9 @@ operator brings new ones into the field); a session that completes no leg ends t
 every run) and the campaign with it: ``--resume DIR`` later runs new sessions until R legs are
 complete, and counts each leg once.
 
+Frames: a session records its steps (every particle, every tick), and its full frames only
+when ``recording.frames = "full"`` is set (:func:`recording_of`).
+
 Session k runs with seed ``seed + k``: a resumed campaign's new sessions are new particles,
 not a replay of the first.
 
@@ -112,7 +115,8 @@ def run_campaign(directory: Path, config: RigConfig, runs: int, *,
     last: RunResult | None = None
     while (done := len(read_legs(directory))) < runs:
         index = len(sessions(directory))
-        session_config = config.model_copy(update={"seed": config.seed + index})
+        session_config = config.model_copy(update={"seed": config.seed + index,
+                                                   "recording": recording_of(config)})
         leg_log = LegLog(directory)
         completed = [0]
 
@@ -152,6 +156,15 @@ def run_campaign(directory: Path, config: RigConfig, runs: int, *,
     if complete:
         write_atomic(directory / "result.json", _dumps(result))
     return CampaignOutcome(result, last, complete)
+
+
+def recording_of(config: RigConfig) -> Any:
+    """A campaign's sessions record their steps and no frames unless ``recording.frames`` is
+    set: several particles need full frames (about 9 GB a rig hour at 1280 x 1024 px), too
+    much for a night's campaign by default; ``frames = "full"`` keeps them (replayable)."""
+    if "frames" in config.recording.model_fields_set:
+        return config.recording
+    return config.recording.model_copy(update={"frames": "none"})
 
 
 def campaign_result(directory: Path, config: RigConfig, legs: Sequence[Leg],
