@@ -12,9 +12,13 @@ of 1280 x 1024 px, the particles placed by the seed, OnOff at l = 30 µm; each N
 one-particle loop's (the baseline, measured here) and to the 500 ms deadline. The goal
 (issue #25): p99 <= 20 ms at N = 20.
 
-Throughput: a campaign of ``--legs`` legs at l = 10 µm (virtual time, so rig time is what
-the rig would take), N = 1 and N = 10: legs per rig hour and their ratio. The goal: >= 8x at
-N = 10.
+Throughput: a campaign of ``--legs`` legs at the issue's condition, OnOff 63° at l = 30 µm in
+the paper's 390 x 312 µm field (1280 x 1024 px at 0.305 µm), N = 1 and N = 10 (virtual time,
+so rig time is what the rig would take): legs per rig hour and their ratio, over the whole
+campaign (its last legs run alone: the campaign waits for the slowest, which a short campaign
+pays for) and over its steady part (the legs that ended before the last leg began, per rig
+hour until then); and each campaign's mean T with its standard error, N = 10 against N = 1.
+The goals: >= 8x the legs per rig hour at N = 10, and T within 10 %.
 """
 
 from __future__ import annotations
@@ -61,20 +65,26 @@ def tick_compute(n: int, ticks: int) -> dict[str, float]:
 
 
 def throughput(n: int, legs: int) -> dict[str, float]:
-    """A campaign's legs per rig hour with n particles (virtual time)."""
+    """A campaign's legs per rig hour with n particles (virtual time), and its mean T."""
     config = load_config(None, {"many": {"particles": n}, "seed": 11,
-                                "target": {"distance_um": 10.0},
-                                "loop": {"max_duration_s": 1800.0}})
+                                "target": {"distance_um": 30.0}})
     with tempfile.TemporaryDirectory() as tmp:
         directory = Path(tmp) / "campaign"
         start(directory, config, legs)
         began = time.perf_counter()
         run_campaign(directory, config, legs)
         wall = time.perf_counter() - began
-        done = len(read_legs(directory))
+        done = read_legs(directory)
         hours = rig_seconds(directory) / 3600.0
-    return {"legs": done, "rig_hours": hours, "legs_per_rig_hour": done / hours,
-            "wall_s": wall}
+    # the steady part: legs that ended before the last leg began (single session here)
+    last_start = max(leg.started_s for leg in done)
+    steady = [leg for leg in done if leg.ended_s <= last_start]
+    t = np.array([leg.T_s for leg in done if leg.T_s is not None])
+    return {"legs": len(done), "rig_hours": hours, "legs_per_rig_hour": len(done) / hours,
+            "steady_legs_per_rig_hour": len(steady) / (last_start / 3600.0)
+            if last_start > 0 else float("nan"),
+            "arrived": len(t), "T_mean_s": float(t.mean()),
+            "T_se_s": float(t.std(ddof=1) / np.sqrt(len(t))), "wall_s": wall}
 
 
 def main() -> int:
@@ -90,11 +100,18 @@ def main() -> int:
         row["p99_of_deadline"] = row["p99_ms"] / 500.0
     legs = {n: throughput(n, args.legs) for n in (1, 10)}
     ratio = legs[10]["legs_per_rig_hour"] / legs[1]["legs_per_rig_hour"]
+    steady = legs[10]["steady_legs_per_rig_hour"] / legs[1]["steady_legs_per_rig_hour"]
+    t_ratio = legs[10]["T_mean_s"] / legs[1]["T_mean_s"]
+    t_ratio_se = t_ratio * float(np.hypot(legs[10]["T_se_s"] / legs[10]["T_mean_s"],
+                                          legs[1]["T_se_s"] / legs[1]["T_mean_s"]))
     result = {"machine": platform.platform(), "python": platform.python_version(),
               "tick_compute": ticks, "campaign": legs, "throughput_ratio_10_vs_1": ratio,
+              "steady_throughput_ratio_10_vs_1": steady,
+              "T_ratio_10_vs_1": t_ratio, "T_ratio_se": t_ratio_se,
               "goals": {"p99_at_20_ms": GOAL_P99_MS, "throughput_ratio": GOAL_THROUGHPUT},
               "met": {"p99_at_20": ticks[20]["p99_ms"] <= GOAL_P99_MS,
-                      "throughput": ratio >= GOAL_THROUGHPUT}}
+                      "throughput": ratio >= GOAL_THROUGHPUT,
+                      "T_within_10_percent": abs(t_ratio - 1) <= 0.10}}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1))
     for n, row in ticks.items():
@@ -103,8 +120,13 @@ def main() -> int:
               f"{100 * row['p99_of_deadline']:.1f} % of the deadline)")
     for n, row in legs.items():
         print(f"campaign N = {n:2d}: {row['legs']} legs in {row['rig_hours']:.2f} rig h: "
-              f"{row['legs_per_rig_hour']:.1f} legs per rig hour ({row['wall_s']:.0f} s wall)")
-    print(f"throughput N = 10 vs N = 1: {ratio:.1f}x (goal >= {GOAL_THROUGHPUT:g}x)")
+              f"{row['legs_per_rig_hour']:.2f} legs per rig hour (steady part "
+              f"{row['steady_legs_per_rig_hour']:.2f}); T {row['T_mean_s']:.0f} ± "
+              f"{row['T_se_s']:.0f} s (SE, {row['arrived']} arrived; {row['wall_s']:.0f} s "
+              "wall)")
+    print(f"throughput N = 10 vs N = 1: {ratio:.1f}x over the whole campaign, {steady:.1f}x "
+          f"over its steady part (goal >= {GOAL_THROUGHPUT:g}x); T ratio {t_ratio:.3f} ± "
+          f"{t_ratio_se:.3f} (goal within 10 %)")
     return 0
 
 

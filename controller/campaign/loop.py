@@ -144,11 +144,14 @@ class LegPlanner:
     def __init__(self, distance_um: float, many: ManyConfig, *,
                  legs_per_particle: int | None = 1, total_legs: int | None = None,
                  fixed_um: Sequence[tuple[float, float]] | None = None,
-                 on_leg_end: Callable[[Steered, Leg], None] | None = None) -> None:
+                 on_leg_end: Callable[[Steered, Leg], None] | None = None,
+                 counted: tuple[int, int] | None = None) -> None:
         self.distance_um, self.many = distance_um, many
         self.legs_per_particle, self.total_legs = legs_per_particle, total_legs
         self.fixed_um = [np.array(t, dtype=float) for t in fixed_um or ()]
         self.on_leg_end = on_leg_end
+        #: a campaign's (legs complete before this session, legs wanted): the view's count
+        self.counted = counted
         self.started = 0
 
     def may_start(self, particle: Steered) -> bool:
@@ -273,7 +276,17 @@ class ManyLoop:
             pixel_size_um=self.pixel_size_um,
             target_diameter_um=self.target_config.diameter_um,
             field_um=self.field_um() if self.frame_shape is not None else None,
-            frame_shape=self.frame_shape, devices=tuple(self.devices), notes=dict(self.notes))
+            frame_shape=self.frame_shape, devices=tuple(self.devices),
+            notes=dict(self.notes) | self._count())
+
+    def _count(self) -> dict[str, str]:
+        """The legs so far, for the panel: this run's, or a campaign's."""
+        planner = self.planner
+        ended = sum(1 for s in self.steered for leg in s.legs if leg.outcome is not None)
+        if planner.counted is not None:
+            before, wanted = planner.counted
+            return {"legs": f"{before + ended} of {wanted} complete"}
+        return {"legs": f"{ended} of {sum(len(s.legs) for s in self.steered)} ended"}
 
     def particles_summary(self) -> list[dict[str, Any]]:
         """Per steered particle: its id, how its last leg ended, and every leg's figures."""
@@ -403,6 +416,7 @@ class ManyLoop:
             s.dropped = True
         if self.planner.on_leg_end is not None:
             self.planner.on_leg_end(s, leg)
+        self.hub.state(self.state.value, self.info())  # the legs' count and the new leg
 
     # -- ticks ---------------------------------------------------------------------------------
 

@@ -53,6 +53,7 @@ from navctl.controller.campaign.record import (
     z_score,
 )
 from navctl.controller.config import RigConfig
+from navctl.controller.live.control import LiveControl
 from navctl.controller.live.events import Subscriber
 from navctl.controller.live.loop import RunResult, RunState
 from navctl.controller.live.recording import write_atomic
@@ -108,8 +109,8 @@ def resume(directory: Path) -> tuple[RigConfig, int]:
 
 def run_campaign(directory: Path, config: RigConfig, runs: int, *,
                  guard: SignalGuard | None = None, subscribers: Sequence[Subscriber] = (),
-                 console: Any = None, header: dict[str, Any] | None = None
-                 ) -> CampaignOutcome:
+                 console: Any = None, header: dict[str, Any] | None = None,
+                 control: LiveControl | None = None) -> CampaignOutcome:
     """Run sessions until ``runs`` legs are in ``directory``'s legs.jsonl (or a session ends
     the campaign: a signal, a fault, no leg completed), then write result.json."""
     last: RunResult | None = None
@@ -132,12 +133,14 @@ def run_campaign(directory: Path, config: RigConfig, runs: int, *,
             count[0] += 1
 
         planner = LegPlanner(config.target.distance_um, config.many, legs_per_particle=None,
-                             total_legs=runs - done, on_leg_end=ended)
+                             total_legs=runs - done, on_leg_end=ended,
+                             counted=(done, runs))
         log.info("campaign %s: session %d, %d of %d legs complete", directory, index, done,
                  runs)
         try:
             last = LiveRun(session_config, guard=guard, record_root=directory,
                            subscribers=subscribers, console=console, planner=planner,
+                           control=control,
                            folder=f"session-{index:03d}",
                            header=(header or {}) | {"campaign": str(directory),
                                                     "session": index}).execute()

@@ -12,11 +12,16 @@ import argparse
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
+
+from numpy.typing import NDArray
 
 from navctl.controller.campaign.runner import resume, run_campaign, start
-from navctl.controller.commands.run import StatusLine, exit_code, record_root
+from navctl.controller.commands.run import Live, StatusLine, exit_code, record_root
 from navctl.controller.commands.settings import FLAGS, resolve
+from navctl.controller.live.events import RunInfo, Subscriber
 from navctl.controller.live.recording import prepare_root
+from navctl.controller.live.steps import Step
 from navctl.controller.output import EXIT_FAILED, EXIT_OK, EXIT_USAGE, one_line, print_json
 from navctl.hardware.errors import ConfigError
 
@@ -55,11 +60,27 @@ def main(args: argparse.Namespace) -> int:
             if not asked.exists() or (asked.is_dir() and not any(asked.iterdir())):
                 directory = asked
         start(directory, config, runs)
-    outcome = run_campaign(directory, config, runs, guard=getattr(args, "guard", None),
-                           subscribers=[StatusLine()],
-                           console=getattr(args, "console", None),
-                           header={"experiment": dict(config.experiment),
-                                   "note": getattr(args, "note", None) or ""})
+    live = Live(args.view, False) if args.view is not None else None
+    if live is not None:  # someone watches: the sessions keep real time
+        config = config.model_copy(update={"realtime": True})
+    try:
+        subscribers: list[Subscriber] = [StatusLine()]
+        if live is not None:
+            subscribers.append(SessionsView(live.server))
+        outcome = run_campaign(directory, config, runs, guard=getattr(args, "guard", None),
+                               subscribers=subscribers,
+                               console=getattr(args, "console", None),
+                               control=live.control if live is not None else None,
+                               header={"experiment": dict(config.experiment),
+                                       "note": getattr(args, "note", None) or ""})
+        if live is not None:  # the campaign's end is the page's end
+            summary = dict(outcome.last_run.summary()) if outcome.last_run else {}
+            live.server.on_end(summary | {
+                "reason": f"{outcome.result.get('runs')} of {runs} legs" + (
+                    "" if outcome.complete else " (not complete: --resume to go on)")})
+    finally:
+        if live is not None:
+            live.close()
     last = outcome.last_run
     if last is not None and last.usage_error is not None:
         print(f"navctl: error: {one_line(last.usage_error)}", file=sys.stderr)
@@ -71,6 +92,22 @@ def main(args: argparse.Namespace) -> int:
     if last is not None and last.signal is not None:
         return exit_code(last)
     return EXIT_OK if outcome.complete else EXIT_FAILED
+
+
+class SessionsView(Subscriber):
+    """The live view of a campaign: every session's states and steps, and one end, the
+    campaign's (a session's end is not the page's)."""
+
+    name = "the live view"
+
+    def __init__(self, server: Subscriber) -> None:
+        self.server = server
+
+    def on_state(self, state: str, info: RunInfo) -> None:
+        self.server.on_state(state, info)
+
+    def on_step(self, step: Step, image: NDArray[Any] | None) -> None:
+        self.server.on_step(step, image)
 
 
 def summary_text(result: dict[str, object], complete: bool, runs: int) -> str:

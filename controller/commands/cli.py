@@ -196,6 +196,10 @@ def _add_campaign(sub: Any) -> None:
                    help="continue the campaign in DIR (its settings are kept)")
     p.add_argument("--note", type=_note, metavar="TEXT",
                    help="a note kept with every session")
+    p.add_argument("--view", metavar="[HOST:]PORT",
+                   help="serve a live view of the campaign (every particle, its id, target "
+                   "and the legs so far; Stop ends it as Ctrl-C does); the sessions keep real "
+                   "time")
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
     p.set_defaults(command="navctl.controller.commands.campaign:main")
 

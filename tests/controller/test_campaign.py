@@ -92,3 +92,37 @@ def test_the_campaign_command_resumes_and_refuses_changed_settings(tmp_path, cap
     assert main([*base, "--config", str(rig)]) == 2  # a campaign is there: resume it
     assert "--resume" in capsys.readouterr().err
     assert main(["campaign", "--resume", str(tmp_path / "nothing")]) == 2
+
+
+def test_a_campaign_killed_by_sigkill_resumes_to_r_legs_with_none_lost(tmp_path):
+    """SIGKILL mid-session (no teardown, no summary): every leg already written survives, the
+    resume runs new sessions until R legs, and none is counted twice."""
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    navctl = str(Path(sys.executable).with_name("navctl"))
+    rig = tmp_path / "rig.toml"
+    rig.write_text('[sim]\nwidth_px = 320\nheight_px = 256\n')
+    directory = tmp_path / "c"
+    proc = subprocess.Popen([navctl, "campaign", "--config", str(rig), "--strategy", "onoff",
+                             "--distance", "6", "--runs", "12", "--particles", "2",
+                             "--seed", "5", "--record", str(directory)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    legs_file = directory / "legs.jsonl"
+    while time.monotonic() < deadline and proc.poll() is None:
+        if legs_file.is_file() and legs_file.read_bytes().count(b"\n") >= 2:
+            break
+        time.sleep(0.02)
+    proc.kill()
+    proc.wait(timeout=30)
+    before = read_legs(directory)
+    assert 2 <= len(before) < 12, "killed after two legs and before the last"
+    assert not (directory / "result.json").exists()
+    assert main(["campaign", "--resume", str(directory), "--json"]) == 0
+    after = read_legs(directory)
+    assert len(after) == 12 and len({leg.key for leg in after}) == 12
+    assert {leg.key for leg in before} <= {leg.key for leg in after}  # none lost
+    assert len(sessions(directory)) >= 2

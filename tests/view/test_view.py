@@ -272,6 +272,58 @@ def test_stop_ends_the_run_within_a_period_with_both_devices_off(browser, start_
     assert_the_end_is_shown(page, "aborted")
 
 
+#: several fast particles (no start_px: the seed places them), spot cycles of 0.1 s
+MANY_RIG = ("[sim]\nwidth_px = 320\nheight_px = 256\nslope_um_s_per_w_mm2 = 10.0\n"
+            "d_r_1_s = 0.17\n[spots]\ncycle_s = 0.1\n")
+
+
+def test_a_campaign_in_the_view_shows_every_particle_and_its_legs_and_stop_ends_it_dark(
+        browser, tmp_path):
+    (tmp_path / "rig.toml").write_text(MANY_RIG)
+    proc = subprocess.Popen(
+        [NAVCTL, "campaign", "--strategy", "onoff", "--distance", "6", "--runs", "500",
+         "--particles", "2", "--view", "127.0.0.1:0", "--period", "0.1", "--config",
+         "rig.toml", "--record", "c", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    lines: list[str] = []
+    found = threading.Event()
+
+    def read() -> None:
+        for line in proc.stderr:  # type: ignore[union-attr]
+            lines.append(line)
+            if line.startswith("view: "):
+                found.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    run = None
+    try:
+        assert found.wait(30), "".join(lines)
+        match = re.search(r"view: (http://\S+)/#token=(\S+)", "".join(lines))
+        assert match is not None
+        run = Run(proc, match.group(1), match.group(2), lines)
+        page = open_page(browser, run)
+        page.wait_for_function(
+            "document.querySelectorAll('#many circle[data-testid=particle]').length === 2",
+            timeout=20000)
+        page.wait_for_function("document.getElementById('panel').innerText"
+                               ".includes('of 500 complete')", timeout=20000)
+        page.click("#stop")
+        proc.wait(timeout=30)
+        assert proc.returncode == 130, "".join(lines)[-500:]
+        result = json.loads(proc.stdout.read().strip().splitlines()[-1])  # type: ignore[union-attr]
+        assert result["runs"] < 500 and result["predicted"] is None
+        assert_the_end_is_shown(page, "aborted")
+        assert "of 500 legs" in page.locator("#final").inner_text()
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(timeout=30)
+        reader.join(timeout=5)
+        proc.stdout.close()  # type: ignore[union-attr]
+        proc.stderr.close()  # type: ignore[union-attr]
+
+
 def test_escape_stops_too(browser, start_run):
     run = start_run("--max-duration", "60")
     page = open_page(browser, run)
