@@ -2,8 +2,8 @@
 timeout, session after session, until R legs are complete; and the legs set beside the
 ensemble's prediction for the same physics.
 
-A session is one run of the many-particle loop (:class:`~navctl.controller.campaign.loop.
-ManyLoop`, with a :class:`~navctl.controller.campaign.loop.LegPlanner` that gives each
+A session is one run of the many-particle loop (:class:`~navctl.controller.live.many.loop.
+ManyLoop`, with a :class:`~navctl.controller.live.many.loop.LegPlanner` that gives each
 particle leg after leg), recorded as ``session-NNN/`` in the campaign directory
 (:mod:`navctl.controller.campaign.record`). Every leg is appended to legs.jsonl the moment it
 ends. A session ends when the legs still wanted are complete, or when none of its particles
@@ -39,8 +39,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from navctl.controller.campaign.loop import Leg as LoopLeg
-from navctl.controller.campaign.loop import LegPlanner, Steered
 from navctl.controller.campaign.record import (
     Leg,
     LegLog,
@@ -56,6 +54,8 @@ from navctl.controller.config import RigConfig
 from navctl.controller.live.control import LiveControl
 from navctl.controller.live.events import Subscriber
 from navctl.controller.live.loop import RunResult, RunState
+from navctl.controller.live.many.loop import Leg as LoopLeg
+from navctl.controller.live.many.loop import LegPlanner, Steered
 from navctl.controller.live.recording import write_atomic
 from navctl.controller.live.session import LiveRun
 from navctl.controller.output import json_safe

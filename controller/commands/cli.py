@@ -201,7 +201,7 @@ def _add_campaign(sub: Any) -> None:
                    "and the legs so far; Stop ends it as Ctrl-C does); the sessions keep real "
                    "time")
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
-    p.set_defaults(command="navctl.controller.commands.campaign:main")
+    p.set_defaults(command="navctl.controller.commands.run:campaign_main")
 
 
 def _add_config(sub: Any) -> None:

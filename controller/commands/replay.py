@@ -12,7 +12,8 @@ from navctl.controller.commands.analyze import imaging_overrides, settings_from
 from navctl.controller.config import load_config
 from navctl.controller.inputs import read_json_object
 from navctl.controller.live.recording import prepare_root
-from navctl.controller.offline.replay import ReplayResult, is_run_dir, replay_file, replay_run
+from navctl.controller.offline.replay import is_run_dir, replay_file, replay_run
+from navctl.controller.offline.replay_result import ReplayResult
 from navctl.controller.output import EXIT_OK, print_json
 from navctl.hardware.errors import InputFileError
 from navctl.hardware.files import recording_info

@@ -27,11 +27,11 @@ from pathlib import Path
 from typing import Any
 
 from navctl.controller import logs
-from navctl.controller.campaign.loop import LegPlanner, ManyLoop
 from navctl.controller.config import RigConfig
 from navctl.controller.live.control import LiveControl
 from navctl.controller.live.events import Hub, RunInfo, StepCallback, Subscriber
 from navctl.controller.live.loop import ControlLoop, RunResult, RunState
+from navctl.controller.live.many.loop import LegPlanner, ManyLoop
 from navctl.controller.live.recording import Recorder
 from navctl.controller.live.rig import Rig, StartFailed, open_rig
 from navctl.controller.live.steps import Step

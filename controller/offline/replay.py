@@ -21,11 +21,8 @@ first to the last detected position, as there is no target; T and E are not know
 
 from __future__ import annotations
 
-import csv
-import json
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +36,14 @@ from navctl.controller.live.frames import FrameFiles, FrameRef
 from navctl.controller.live.loop import Decider
 from navctl.controller.live.recording import read_steps
 from navctl.controller.merit import from_trajectory
-from navctl.controller.output import json_safe
+from navctl.controller.offline.replay_result import (
+    Mismatch,
+    ReplayResult,
+    describe,
+    phi_deg,
+    write_summary,
+    write_trajectory,
+)
 from navctl.controller.policy_files import resolve_strategy
 from navctl.hardware.errors import InputFileError
 from navctl.hardware.files import iter_frames, recording_info, video_fps
@@ -47,88 +51,8 @@ from navctl.imaging import Detection, ImagingSettings, Tracker
 from navctl.strategies import StrategyParams
 
 
-@dataclass
-class Mismatch:
-    tick: int
-    recorded_v_um_s: float
-    replayed_v_um_s: float
-    recorded: str
-    replayed: str
-
-    def as_dict(self) -> dict[str, Any]:
-        return self.__dict__.copy()
-
-
-@dataclass
-class ReplayResult:
-    frames: int = 0
-    found: int = 0
-    path_um: float = 0.0
-    deviation_um: float = math.nan
-    time_to_target_s: float | None = None
-    energy_j_mm2: float | None = None
-    trajectory: Path | None = None
-    compared: int | None = None
-    mismatches: list[Mismatch] = field(default_factory=list)
-    approximate: int = 0
-    missing_frames: int = 0
-    damaged_frames: int = 0
-    bad_step_lines: list[int] = field(default_factory=list)
-    damage: list[str] = field(default_factory=list)
-    settings: dict[str, Any] = field(default_factory=dict)
-    start_um: list[float] | None = None
-    target_um: list[float] | None = None
-    target_diameter_um: float | None = None
-    procedure: str | None = None
-    #: the run's labels: its [experiment] table and note
-    notes: dict[str, str] = field(default_factory=dict)
-
-    def summary(self) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            "frames": self.frames, "found": self.found, "S_um": self.path_um,
-            "D_um": self.deviation_um, "T_s": self.time_to_target_s,
-            "E_J_mm2": self.energy_j_mm2,
-            "trajectory": str(self.trajectory) if self.trajectory else None,
-        }
-        if self.procedure is not None:
-            out["procedure"] = self.procedure
-        if self.notes:
-            out["notes"] = dict(self.notes)
-        if self.compared is not None:
-            out["decisions"] = {"compared": self.compared, "mismatched": len(self.mismatches),
-                                "approximate": self.approximate,
-                                "missing_frames": self.missing_frames,
-                                "damaged_frames": self.damaged_frames,
-                                "differences": [m.as_dict() for m in self.mismatches[:20]]}
-            out["bad_step_lines"] = len(self.bad_step_lines)
-        if self.damage:
-            out["damage"] = list(self.damage)
-        if self.settings:
-            out["settings"] = self.settings
-        if self.start_um is not None:
-            out |= {"start_um": self.start_um, "target_um": self.target_um,
-                    "target_diameter_um": self.target_diameter_um}
-        return out
-
-
 def is_run_dir(path: Path) -> bool:
     return path.is_dir() and (path / "run.json").is_file() and (path / "steps.jsonl").is_file()
-
-
-def _write_trajectory(path: Path, rows: list[dict[str, Any]]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fields: list[str] = ["frame", *(["id"] if rows and "id" in rows[0] else []), "t_s",
-                         "found", "status", "x_px", "y_px", "x_um", "y_um", "px_px", "py_px",
-                         "p_len_px", "phi_deg"]
-    extra: list[str] = [k for k in ("v_recorded_um_s", "v_replayed_um_s", "intensity_w_mm2")
-                        if rows and k in rows[0]]
-    with open(path, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=fields + extra, extrasaction="ignore")
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: ("" if isinstance(v, float) and not math.isfinite(v) else v)
-                             for k, v in row.items()})
-    return path
 
 
 def _row(frame: int, t_s: float, d: Detection, pixel_size_um: float) -> dict[str, Any]:
@@ -154,8 +78,8 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
         from navctl.controller.offline.replay_many import replay_many
 
         many, per_particle = replay_many(run_dir, imaging, out_dir)
-        many.trajectory = _write_trajectory(out_dir / "trajectory.csv", per_particle)
-        _write_summary(out_dir, many)
+        many.trajectory = write_trajectory(out_dir / "trajectory.csv", per_particle)
+        write_summary(out_dir, many)
         return many
     if "start" not in header:
         raise InputFileError(f"{run_dir}: the run never started (no start in run.json)")
@@ -260,10 +184,10 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
         if decision.speed_um_s != particle.v_um_s:
             result.mismatches.append(Mismatch(
                 step.tick, particle.v_um_s, decision.speed_um_s,
-                _describe(particle.status, particle.x_px, particle.y_px,
-                          _phi(particle.px_px, particle.py_px), particle.note),
-                _describe(detection.status.value, detection.x_px, detection.y_px,
-                          _phi(detection.px_px, detection.py_px), decision.note)))
+                describe(particle.status, particle.x_px, particle.y_px,
+                          phi_deg(particle.px_px, particle.py_px), particle.note),
+                describe(detection.status.value, detection.x_px, detection.y_px,
+                          phi_deg(detection.px_px, detection.py_px), decision.note)))
     frames.close()
     result.path_um, result.deviation_um = _figures(points, r0, r_t, config.loop.period_s)
     result.energy_j_mm2 = energy
@@ -276,16 +200,9 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
             recorded = {}
         if recorded.get("outcome") == "reached":
             result.time_to_target_s = recorded.get("T_s")
-    result.trajectory = _write_trajectory(out_dir / "trajectory.csv", rows)
-    _write_summary(out_dir, result)
+    result.trajectory = write_trajectory(out_dir / "trajectory.csv", rows)
+    write_summary(out_dir, result)
     return result
-
-
-def _write_summary(out_dir: Path, result: ReplayResult) -> None:
-    """summary.json beside trajectory.csv, which it names relative to itself (no absolute
-    path: the folder may be moved or shared)."""
-    summary = result.summary() | {"trajectory": "trajectory.csv"}
-    (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
 
 
 #: The largest frame a recording may say it had (pixels per side): a canvas is made of it.
@@ -314,20 +231,6 @@ def canvas_of(crop: NDArray[Any], shape: tuple[int, ...], x0: int, y0: int) -> N
     canvas = np.full(shape, np.median(border), dtype=crop.dtype)
     canvas[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]] = crop
     return canvas
-
-
-def _phi(px: Any, py: Any) -> float | None:
-    if isinstance(px, float) and isinstance(py, float) and math.isfinite(px + py):
-        return math.degrees(math.atan2(py, px))
-    return None
-
-
-def _describe(status: Any, x: Any, y: Any, phi: float | None, note: Any) -> str:
-    """How a tick looked: status, position (px), orientation (deg), the loop's note."""
-    where = f" at ({x:.2f}, {y:.2f}) px" if isinstance(x, float) and isinstance(y, float) \
-        and math.isfinite(x) and math.isfinite(y) else ""
-    heading = f", phi {phi:.1f}°" if phi is not None else ""
-    return f"{status}{where}{heading}{f' ({note})' if note else ''}"
 
 
 def frame_clock(path: Path, period_s: float | None
@@ -373,8 +276,8 @@ def replay_file(path: Path, imaging: ImagingSettings, pixel_size_um: float,
         result.path_um, result.deviation_um = _figures(points, points[0], points[-1], dt)
     elif points:
         result.path_um, result.deviation_um = 0.0, 0.0
-    result.trajectory = _write_trajectory(out_dir / "trajectory.csv", rows)
-    _write_summary(out_dir, result)
+    result.trajectory = write_trajectory(out_dir / "trajectory.csv", rows)
+    write_summary(out_dir, result)
     return result
 
 

@@ -5,7 +5,7 @@ The loop's own parts do it again: a :class:`~navctl.imaging.multitracker.MultiTr
 the loop's settings over the recorded frames in order (a tick without a fresh frame skips, as
 the loop's did), each particle's :class:`~navctl.controller.live.loop.Decider` from its leg's
 recorded start and target, then the proximity rule
-(:func:`~navctl.controller.campaign.proximity.blank_converging`). A replayed track is matched
+(:func:`~navctl.controller.live.many.proximity.blank_converging`). A replayed track is matched
 to a recorded id once, at the first frame both see it, by position (within ``MATCH_PX``): the
 tracker of the replay starts at the first tick, the loop's a few frames earlier, so their ids
 may be numbered differently but follow the same particles. A leg's end by time (its time
@@ -22,13 +22,13 @@ from typing import Any
 import numpy as np
 
 from navctl.controller import signals
-from navctl.controller.campaign.proximity import blank_converging
 from navctl.controller.config import RigConfig
 from navctl.controller.inputs import read_json_object
 from navctl.controller.live.frames import FrameFiles, FrameRef
 from navctl.controller.live.loop import Decider
+from navctl.controller.live.many.proximity import blank_converging
 from navctl.controller.live.recording import read_steps
-from navctl.controller.offline.replay import Mismatch, ReplayResult, _describe, _phi
+from navctl.controller.offline.replay_result import Mismatch, ReplayResult, describe, phi_deg
 from navctl.controller.policy_files import resolve_strategy
 from navctl.hardware.errors import InputFileError
 from navctl.imaging import Detection, ImagingSettings
@@ -131,11 +131,11 @@ def replay_many(run_dir: Path, imaging: ImagingSettings | None,
             if float(v) != particle.v_um_s:
                 result.mismatches.append(Mismatch(
                     step.tick, particle.v_um_s, float(v),
-                    f"particle {particle.id}: " + _describe(
+                    f"particle {particle.id}: " + describe(
                         particle.status, particle.x_px, particle.y_px,
-                        _phi(particle.px_px, particle.py_px), particle.note),
-                    f"particle {particle.id}: " + (_describe(
-                        d.status.value, d.x_px, d.y_px, _phi(d.px_px, d.py_px), "")
+                        phi_deg(particle.px_px, particle.py_px), particle.note),
+                    f"particle {particle.id}: " + (describe(
+                        d.status.value, d.x_px, d.y_px, phi_deg(d.px_px, d.py_px), "")
                         if d is not None else "not tracked")))
     frames.close()
     return result, rows

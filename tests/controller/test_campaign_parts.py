@@ -17,7 +17,7 @@ from navctl.controller.campaign.record import (
     read_legs,
     z_score,
 )
-from navctl.controller.campaign.targets import next_target, segment_distance_um
+from navctl.controller.live.many.targets import next_target, segment_distance_um
 
 FIELD = (390.0, 310.0)
 

@@ -1,5 +1,5 @@
 """Several particles, one laser: each steered to its own target by its own spot (the simulated
-rig with N particles, spot mode, controller/campaign/loop.py), and every exit path dark."""
+rig with N particles, spot mode, controller/live/many/loop.py), and every exit path dark."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The proximity rule (controller/campaign/proximity.py): two close steered particles are never
+"""The proximity rule (controller/live/many/proximity.py): two close steered particles are never
 both driven towards each other; the higher id is blanked, the lower goes on."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from navctl.controller.campaign.proximity import blank_converging
+from navctl.controller.live.many.proximity import blank_converging
 
 
 def test_head_on_blanks_the_higher_id_only():

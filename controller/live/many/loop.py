@@ -10,7 +10,7 @@ Start: every particle of the frame is found and given an id
 ``[many] particles`` of them by id (``all``: every one found), and waits up to
 ``lost_timeout_s`` for as many. Each steered particle gets its own leg: a target from
 ``[target] per_particle_um`` (the i-th steered particle, the i-th point), else from the
-:class:`LegPlanner` (:func:`~navctl.controller.campaign.targets.next_target`: l ahead in the
+:class:`LegPlanner` (:func:`~navctl.controller.live.many.targets.next_target`: l ahead in the
 direction its p points, or the nearest direction that keeps the leg in the field and clear of
 the other legs and particles). Then the light is armed, in spot mode (one spot per steered
 particle, :meth:`~navctl.hardware.illumination.Illumination.set_spots`), and the ticks run on
@@ -19,7 +19,7 @@ the deadline schedule the one-particle loop uses.
 One tick: grab the newest frame -> link every particle -> for each steered particle with a leg
 in progress, its own :class:`~navctl.controller.live.loop.Decider` (the same pure function as
 the one-particle loop's: 0 when not seen, orientation unknown or arrived) -> the proximity
-rule (:func:`~navctl.controller.campaign.proximity.blank_converging`) -> calibration -> one
+rule (:func:`~navctl.controller.live.many.proximity.blank_converging`) -> calibration -> one
 spot set (a spot at each driven particle's position) -> the typed step, one
 :class:`~navctl.controller.live.steps.ParticleStep` per steered particle, to the
 subscribers.
@@ -52,12 +52,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from navctl.controller import signals
-from navctl.controller.campaign.proximity import blank_converging
-from navctl.controller.campaign.targets import Segment, next_target
 from navctl.controller.config import LoopConfig, ManyConfig, TargetConfig
 from navctl.controller.live.control import LiveControl
 from navctl.controller.live.events import Hub, RunInfo, SubscriberFailed
 from navctl.controller.live.loop import Decider, RunResult, RunState, check_targets
+from navctl.controller.live.many.proximity import blank_converging
+from navctl.controller.live.many.targets import Segment, next_target
 from navctl.controller.live.steps import ParticleStep, Step
 from navctl.controller.live.ticks import FreshFrames, Schedule
 from navctl.controller.merit import MeritAccumulator
