@@ -16,8 +16,9 @@ Throughput: a campaign of ``--legs`` legs at the issue's condition, OnOff 63° a
 the paper's 390 x 312 µm field (1280 x 1024 px at 0.305 µm), N = 1 and N = 10 (virtual time,
 so rig time is what the rig would take): legs per rig hour and their ratio, over the whole
 campaign (its last legs run alone: the campaign waits for the slowest, which a short campaign
-pays for) and over its steady part (the legs that ended before the last leg began, per rig
-hour until then); and each campaign's mean T with its standard error, N = 10 against N = 1.
+pays for) and over its steady part (until the last leg began: the legs begun after the start,
+each one's particle having ended its previous, per rig hour until then); and each campaign's
+mean T with its standard error, N = 10 against N = 1.
 The goals: >= 8x the legs per rig hour at N = 10, and T within 10 %.
 """
 
@@ -76,14 +77,17 @@ def throughput(n: int, legs: int) -> dict[str, float]:
         wall = time.perf_counter() - began
         done = read_legs(directory)
         hours = rig_seconds(directory) / 3600.0
-    # the steady part: legs that ended before the last leg began (single session here)
+    # the steady part, until the last leg began: every leg begun after the start is one that
+    # ended (its particle's previous), so that many legs ended in it (single session here)
     last_start = max(leg.started_s for leg in done)
-    steady = [leg for leg in done if leg.ended_s <= last_start]
+    steady = [leg for leg in done if leg.started_s > 0]
     t = np.array([leg.T_s for leg in done if leg.T_s is not None])
     return {"legs": len(done), "rig_hours": hours, "legs_per_rig_hour": len(done) / hours,
             "steady_legs_per_rig_hour": len(steady) / (last_start / 3600.0)
             if last_start > 0 else float("nan"),
-            "arrived": len(t), "T_mean_s": float(t.mean()),
+            "arrived": len(t), "lost": sum(leg.outcome == "lost" for leg in done),
+            "timeout": sum(leg.outcome == "timeout" for leg in done),
+            "T_mean_s": float(t.mean()),
             "T_se_s": float(t.std(ddof=1) / np.sqrt(len(t))), "wall_s": wall}
 
 
@@ -122,8 +126,8 @@ def main() -> int:
         print(f"campaign N = {n:2d}: {row['legs']} legs in {row['rig_hours']:.2f} rig h: "
               f"{row['legs_per_rig_hour']:.2f} legs per rig hour (steady part "
               f"{row['steady_legs_per_rig_hour']:.2f}); T {row['T_mean_s']:.0f} ± "
-              f"{row['T_se_s']:.0f} s (SE, {row['arrived']} arrived; {row['wall_s']:.0f} s "
-              "wall)")
+              f"{row['T_se_s']:.0f} s (SE, {row['arrived']} arrived, {row['lost']} lost, "
+              f"{row['timeout']} timeout; {row['wall_s']:.0f} s wall)")
     print(f"throughput N = 10 vs N = 1: {ratio:.1f}x over the whole campaign, {steady:.1f}x "
           f"over its steady part (goal >= {GOAL_THROUGHPUT:g}x); T ratio {t_ratio:.3f} ± "
           f"{t_ratio_se:.3f} (goal within 10 %)")

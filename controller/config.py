@@ -171,6 +171,10 @@ class ManyConfig(BaseModel):
     margin_um: float = Field(
         8.4, ge=0.0, le=10_000.0, description="a target is at least "
         "this far inside the camera's field")
+    start_in_plane: float = Field(
+        0.9, ge=0.0, le=1.0, description="a leg l ahead of the particle starts once |p| is at "
+        "least this fraction of an in-plane particle's (the paper's runs start in the plane, "
+        "pointing at the target; a tilted start is slower); 0: at once")
 
 
 class WatchdogConfig(BaseModel):

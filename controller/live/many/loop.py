@@ -164,9 +164,12 @@ class LegPlanner:
 
     def target(self, particle: Steered, field_um: tuple[float, float],
                legs: Sequence[Segment], others_um: Sequence[np.ndarray]) -> np.ndarray | None:
-        """The particle's next target, or None when none fits now (it waits, blanked)."""
+        """The particle's next target, or None when none fits now (it waits, blanked): a
+        leg l ahead of it waits until the particle is in the plane (``start_in_plane``)."""
         if not particle.legs and particle.index < len(self.fixed_um):
             return self.fixed_um[particle.index]
+        if float(np.hypot(*particle.p)) < self.many.start_in_plane:
+            return None
         return next_target(particle.r_um, particle.p, self.distance_um, field_um,
                            self.many.margin_um, self.many.clearance_um, legs, others_um)
 
@@ -379,7 +382,8 @@ class ManyLoop:
                               self.target_config.diameter_um / 2)
         for s in self.steered:
             self._start_leg(s, 0.0)
-        if not any(s.leg for s in self.steered):
+        if not any(s.leg for s in self.steered) and not any(
+                float(np.hypot(*s.p)) < self.many.start_in_plane for s in self.steered):
             raise _EndOfRun(RunState.TIMEOUT, "no leg fits in the field for any particle "
                                          f"(distance {self.planner.distance_um:g} µm)")
 
