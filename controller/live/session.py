@@ -182,8 +182,8 @@ class LiveRun:
             "simulated": {"camera": config.simulated_camera, "laser": not config.laser.port,
                           "aod": not config.aod.port},
             "devices": rig.device_list(),
-            "many": config.many.model_dump(mode="json") if self.many else None,
-        } | self.extra_header, frames, config.recording.roi_size_px, folder=self.folder)
+        } | ({"many": config.many.model_dump(mode="json")} if self.many else {})
+          | self.extra_header, frames, config.recording.roi_size_px, folder=self.folder)
 
     def _failed_start(self, failed: StartFailed) -> RunResult:
         cause = failed.cause

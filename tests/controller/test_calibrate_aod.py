@@ -223,9 +223,10 @@ def test_spot_mode_on_the_simulated_rig_uses_its_true_map_and_lights_the_particl
         x, y = rig.sim.position_px
         plan = light.set_spots([SpotTarget(x, y, 0.5), SpotTarget(x + 40.0, y, 0.3)])
         assert plan.scale == 1.0
-        assert rig.sim.intensity_w_mm2() == pytest.approx(0.5, rel=1e-6)  # its spot's light
+        at = rig.sim.particle_truth().r_um
+        assert rig.sim.intensity_of(at)[0] == pytest.approx(0.5, rel=1e-6)  # its spot's light
         light.set_spots([SpotTarget(x + 40.0, y, 0.6)])  # only a spot beside it
-        assert rig.sim.intensity_w_mm2() == 0.0
+        assert rig.sim.intensity_of(at)[0] == 0.0
     assert rig.safe_off.confirmed and rig.sim.aod.frequency_mhz == {1: 95.0, 2: 95.0}
 
 
