@@ -77,12 +77,19 @@ def throughput(n: int, legs: int) -> dict[str, float]:
         wall = time.perf_counter() - began
         done = read_legs(directory)
         hours = rig_seconds(directory) / 3600.0
-    # the steady part, until the last leg began: every leg begun after the start is one that
-    # ended (its particle's previous), so that many legs ended in it (single session here)
-    last_start = max(leg.started_s for leg in done)
-    steady = [leg for leg in done if leg.started_s > 0]
+    # the steady part of each session, until its last leg began: every leg begun after the
+    # session's start is one that ended (its particle's previous), so that many legs ended
+    # in it (a session ends when its particles are lost; the next one starts at 0 again)
+    steady_legs, steady_s = 0, 0.0
+    for session in sorted({leg.session for leg in done}):
+        mine = [leg for leg in done if leg.session == session]
+        steady_legs += sum(leg.started_s > 0 for leg in mine)
+        steady_s += max(leg.started_s for leg in mine)
+    last_start = steady_s
+    steady = [None] * steady_legs
     t = np.array([leg.T_s for leg in done if leg.T_s is not None])
-    return {"legs": len(done), "rig_hours": hours, "legs_per_rig_hour": len(done) / hours,
+    return {"legs": len(done), "sessions": len({leg.session for leg in done}),
+            "rig_hours": hours, "legs_per_rig_hour": len(done) / hours,
             "steady_legs_per_rig_hour": len(steady) / (last_start / 3600.0)
             if last_start > 0 else float("nan"),
             "arrived": len(t), "lost": sum(leg.outcome == "lost" for leg in done),

@@ -433,24 +433,31 @@ class ViewServer(Subscriber):
             else None
         return self._info | {"latency_p99_ms": latency}
 
-    def state(self) -> dict[str, Any]:
-        """The contract's state object (the README's live view section)."""
-        step = self._newest[0] if self._newest is not None else {}
+    def state(self, final: dict[str, Any] | None = None, newest: Any = None
+              ) -> dict[str, Any]:
+        """The contract's state object (the README's live view section). ``final`` and
+        ``newest``: the summary and the newest step as the caller read them once (the run's
+        thread may publish its end between two reads: a snapshot must not show the end
+        beside the light of before it)."""
+        newest = self._newest if newest is None else newest
+        final = self._final if final is None else final
+        step = newest[0] if newest is not None else {}
         info = self._info
         waypoints = info.get("waypoints_um") or []
         return contract_state(self._state, step, info["pixel_size_um"], waypoints,
                               waypoints[0] if waypoints else None,
                               step.get("tick", -1) + 1 if step else 0,
-                              info.get("devices") or [], self._final)
+                              info.get("devices") or [], final)
 
     def snapshot(self) -> dict[str, Any]:
-        step, image = self._newest if self._newest is not None else ({}, None)
-        return {"state": self.state(), "step": {k: v for k, v in step.items()
-                                                if k != "stage_ms"},
+        final, newest = self._final, self._newest  # read once: one moment of the run
+        step, image = newest if newest is not None else ({}, None)
+        return {"state": self.state(final, newest), "step": {k: v for k, v in step.items()
+                                                             if k != "stage_ms"},
                 "info": self._info_now(),
                 "frame": self._encoded(image), "shape": list(getattr(image, "shape", ())),
                 "trajectory_px": list(self._trajectory), "series": list(self._series),
-                "summary": self._final}
+                "summary": final}
 
     def recorded_snapshot(self, k: int) -> dict[str, Any]:
         """The snapshot of tick ``k`` of the recording, as the live one would have been."""
