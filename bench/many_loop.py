@@ -73,7 +73,7 @@ def throughput(n: int, legs: int) -> dict[str, float]:
         directory = Path(tmp) / "campaign"
         start(directory, config, legs)
         began = time.perf_counter()
-        run_campaign(directory, config, legs)
+        outcome = run_campaign(directory, config, legs)
         wall = time.perf_counter() - began
         done = read_legs(directory)
         hours = rig_seconds(directory) / 3600.0
@@ -95,7 +95,9 @@ def throughput(n: int, legs: int) -> dict[str, float]:
             "arrived": len(t), "lost": sum(leg.outcome == "lost" for leg in done),
             "timeout": sum(leg.outcome == "timeout" for leg in done),
             "T_mean_s": float(t.mean()),
-            "T_se_s": float(t.std(ddof=1) / np.sqrt(len(t))), "wall_s": wall}
+            "T_se_s": float(t.std(ddof=1) / np.sqrt(len(t))), "wall_s": wall,
+            "predicted_T_s": outcome.result["predicted"]["T_s"]["mean"],
+            "z": outcome.result["predicted"]["z"]}
 
 
 def main() -> int:
@@ -134,7 +136,9 @@ def main() -> int:
               f"{row['legs_per_rig_hour']:.2f} legs per rig hour (steady part "
               f"{row['steady_legs_per_rig_hour']:.2f}); T {row['T_mean_s']:.0f} ± "
               f"{row['T_se_s']:.0f} s (SE, {row['arrived']} arrived, {row['lost']} lost, "
-              f"{row['timeout']} timeout; {row['wall_s']:.0f} s wall)")
+              f"{row['timeout']} timeout; {row['wall_s']:.0f} s wall); predicted T "
+              f"{row['predicted_T_s']:.0f} s, z T {row['z']['T_s']:+.2f}, "
+              f"D {row['z']['D_um']:+.2f}")
     print(f"throughput N = 10 vs N = 1: {ratio:.1f}x over the whole campaign, {steady:.1f}x "
           f"over its steady part (goal >= {GOAL_THROUGHPUT:g}x); T ratio {t_ratio:.3f} ± "
           f"{t_ratio_se:.3f} (goal within 10 %)")

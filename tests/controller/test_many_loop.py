@@ -10,6 +10,7 @@ import signal
 import numpy as np
 import pytest
 
+from navctl.controller.live.events import StepCallback
 from navctl.controller.live.loop import RunState
 from navctl.controller.live.recording import read_steps
 from navctl.controller.live.steps import ParticleStep, Step
@@ -193,3 +194,35 @@ def test_the_recording_holds_every_particle_and_the_full_frames(tmp_path):
     other = ImagingSettings.model_validate(header["imaging"] | {"relative_threshold": 0.55})
     changed = replay_run(run_dir, other, tmp_path / "replay-other").summary()["decisions"]
     assert changed["mismatched"] > 0 and "particle" in changed["differences"][0]["recorded"]
+
+
+def test_in_a_campaign_a_lost_particles_place_is_taken_by_one_no_one_steers():
+    from navctl.controller.live.many.loop import LegPlanner
+    from navctl.controller.live.session import LiveRun
+    from tests.controller.helpers import small_config
+
+    config = small_config(**many(many={"particles": 2}, sim={"particles": 3},
+                                 loop={"lost_timeout_s": 2.0}))
+    rigs = []
+
+    def push_one_out(step):
+        if step.tick == 6:
+            sim = rigs[0].sim
+            steered = {p.id for p in step.particles}
+            truth = sim.particle_truth()
+            # the steered particle nearest the first steered one's position
+            first = next(p for p in step.particles if p.x_px is not None)
+            i = int(np.argmin(np.hypot(*(truth.r_px - [first.x_px, first.y_px]).T)))
+            with sim.lock:
+                sim.state.r_um[i] = (-500.0, -500.0)
+            assert len(steered) == 2
+
+    planner = LegPlanner(6.0, config.many, legs_per_particle=None, total_legs=6)
+    run = LiveRun(config, planner=planner,
+                  subscribers=[StepCallback(push_one_out, "the test's push")])
+    result = run.execute(lambda loop, rig: rigs.append(rig))
+    parts = result.summary()["particles"]
+    assert len(parts) == 3, parts  # the two steered, and the one that took the lost one's place
+    assert sum(p["outcome"] == "lost" for p in parts) == 1
+    assert sum(len(p["legs"]) for p in parts) == 6
+    assert_dark(run.rig, result)

@@ -27,7 +27,8 @@ subscribers.
 A leg ends on its own: ``reached`` (inside its target circle), ``timeout`` (longer than
 ``loop.max_duration_s``) or ``lost`` (its particle not located for ``lost_timeout_s``:
 touching another (MERGED) or cut by the edge counts as located, though it is not driven then;
-the particle is then steered no more, and the others go on). After a leg ends the planner
+the particle is then steered no more, and the others go on; in a campaign a particle found
+that no one steers takes its place). After a leg ends the planner
 may give the particle another (a campaign does, a run does not). The run ends when no leg is
 in progress and the planner gives no more: REACHED when every leg arrived, else TIMEOUT or
 LOST (the worst of them: lost > timeout). A particle not seen blanks its spot at once.
@@ -451,8 +452,12 @@ class ManyLoop:
         t_analysis = self.clock()
         p_analysis = self.perf()
 
+        if self.planner.legs_per_particle is None:  # a campaign: a lost one's place is taken
+            self._adopt(seen, t_grab)
         rows: list[tuple[Steered, Detection | None, float, str]] = []
         for s in self.steered:
+            if s.dropped and s.leg is None:
+                continue  # lost on an earlier tick: steered no more, no longer in the steps
             d = seen.get(s.id)
             leg = s.leg
             if d is not None and d.found:
@@ -528,6 +533,28 @@ class ManyLoop:
                     spots=plan.as_dict())
         self.hub.step(step, frame.image if frame is not None else None)
         return self._ended()
+
+    def _adopt(self, seen: dict[int, Detection], now: float) -> None:
+        """A campaign steers as many particles as it asked for: a particle found that no one
+        steers (one that came back into the field, or a newcomer) takes a lost one's place."""
+        steering = sum(not s.dropped for s in self.steered)
+        wanted = self.many.particles
+        room = (10**9 if wanted == "all" else int(wanted)) - steering
+        if self.spot_limit is not None:
+            room = min(room, self.spot_limit - steering)
+        if room <= 0:
+            return
+        known = {s.id for s in self.steered}
+        for track_id in sorted(seen):
+            d = seen[track_id]
+            if room <= 0:
+                break
+            if track_id in known or not d.found:
+                continue
+            r, p = self._position(d)
+            self.steered.append(Steered(track_id, len(self.steered), now, r, p))
+            log.info("particle %d is steered now (in a lost one's place)", track_id)
+            room -= 1
 
     def _ended(self) -> tuple[RunState, str] | None:
         """How the run ends, once no leg is in progress and none can start."""
