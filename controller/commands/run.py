@@ -74,6 +74,16 @@ class StatusLine(Subscriber):
         if now < self._next:
             return
         self._next = now + self.interval_s
+        if len(step.particles) > 1:  # several particles: how many, how many lit, how far
+            lit = sum((p.intensity_w_mm2 or 0) > 0 for p in step.particles)
+            far = [p.distance_um for p in step.particles if p.distance_um is not None]
+            text = (f"{step.t_s:8.1f} s  {len(step.particles)} particles, {lit} lit, nearest "
+                    f"target {min(far):.1f} µm  {step.compute_ms:.1f} ms" if far else
+                    f"{step.t_s:8.1f} s  {len(step.particles)} particles, {lit} lit  "
+                    f"{step.compute_ms:.1f} ms")
+            print(("\r" + text.ljust(90)) if self.live else text, end="" if self.live else "\n",
+                  file=self.stream, flush=True)
+            return
         particle = step.particle
         distance = particle.distance_um
         text = (f"{step.t_s:8.1f} s  d {distance:6.1f} µm  " if distance is not None
@@ -115,6 +125,7 @@ def summary_table(result: RunResult, config: RigConfig) -> str:
         ("strategy", config.strategy.name + (f" (alpha0 {config.strategy.alpha0_deg:g}°)"
                                              if uses_alpha0(config.strategy.name) else "")),
         ("outcome", one_line(f"{result.outcome.value}: {result.reason}")),
+        *([("particles", _particles_line(result.particles))] if result.particles else []),
         ("time to target T", num(result.time_to_target_s, 1, "s")),
         ("path deviation D", num(result.deviation_um, 2, "µm")),
         ("propulsion energy E", num(result.energy_j_mm2, 1, "J/mm²")),
@@ -136,6 +147,13 @@ def summary_table(result: RunResult, config: RigConfig) -> str:
     ]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"{k.ljust(width)}  {v}" for k, v in rows)
+
+
+def _particles_line(particles: list[dict[str, Any]]) -> str:
+    """Several particles in a few words: how many, and how their legs ended."""
+    ended = [leg.get("outcome") or "in progress" for p in particles for leg in p["legs"]]
+    counts = ", ".join(f"{ended.count(o)} {o}" for o in dict.fromkeys(ended))
+    return f"{len(particles)} steered; legs: {counts or 'none'} (T: the mean of the legs)"
 
 
 def main(args: argparse.Namespace) -> int:
