@@ -169,8 +169,12 @@ class ManyConfig(BaseModel):
         8.4, ge=0.0, le=10_000.0, description="a new leg passes no "
         "closer than this to another leg in progress or another particle")
     margin_um: float = Field(
-        8.4, ge=0.0, le=10_000.0, description="a target is at least "
-        "this far inside the camera's field")
+        8.4, ge=0.0, le=10_000.0, description="a target is at least this far inside the "
+        "camera's field (a leg's path wanders: nearer the edge, particles leave the field)")
+    max_turn_deg: float = Field(
+        180.0, ge=0.0, le=180.0, description="a leg's direction is at most this far from p "
+        "(none fits: the particle waits, dark, for p to turn), so every leg starts pointing "
+        "at its target, as the paper's runs do")
     start_in_plane: float = Field(
         0.9, ge=0.0, le=1.0, description="a leg l ahead of the particle starts once |p| is at "
         "least this fraction of an in-plane particle's (the paper's runs start in the plane, "

@@ -33,6 +33,10 @@ def test_near_the_edge_the_nearest_direction_that_fits_is_taken():
     assert target is not None and target[0] <= FIELD[0] - 5
     angle = math.degrees(math.atan2(target[1] - r0[1], target[0] - r0[0]))
     assert 45 < abs(angle) < 90  # turned as little as the field needs (acos(15/30) = 60°)
+    # with the turn bounded, no leg fits until p turns: the particle waits
+    assert next_target(r0, np.array([1.0, 0.0]), 30.0, FIELD, 5, 8, max_turn_deg=15) is None
+    turned = next_target(r0, np.array([0.0, 1.0]), 30.0, FIELD, 5, 8, max_turn_deg=15)
+    assert turned is not None and abs(turned[0] - r0[0]) < 1e-9  # straight along p
 
 
 def test_a_leg_is_not_laid_through_a_neighbours_leg_or_body():

@@ -172,7 +172,8 @@ class LegPlanner:
         if float(np.hypot(*particle.p)) < self.many.start_in_plane:
             return None
         return next_target(particle.r_um, particle.p, self.distance_um, field_um,
-                           self.many.margin_um, self.many.clearance_um, legs, others_um)
+                           self.many.margin_um, self.many.clearance_um, legs, others_um,
+                           self.many.max_turn_deg)
 
 
 class _EndOfRun(Exception):  # noqa: N818 (control flow)

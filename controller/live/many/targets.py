@@ -59,14 +59,16 @@ def _crosses(p1: Point, p2: Point, q1: Point, q2: Point) -> bool:
 
 def next_target(r0_um: Point, p: Point, distance_um: float, field_um: tuple[float, float],
                 margin_um: float, clearance_um: float, legs: Sequence[Segment] = (),
-                others_um: Sequence[Point] = ()) -> Point | None:
+                others_um: Sequence[Point] = (), max_turn_deg: float = 180.0) -> Point | None:
     """The target of the particle at ``r0_um`` pointing along ``p`` (see the module
     docstring); ``legs`` are the other particles' legs in progress, ``others_um`` the other
     particles' positions. ``margin_um``: the least distance from the target's centre to the
-    field's edge; ``clearance_um``: the least distance of the new leg from the others."""
+    field's edge; ``clearance_um``: the least distance of the new leg from the others;
+    ``max_turn_deg``: the largest angle from p tried (beyond it: None, the particle waits for
+    its p to turn where a leg fits, so that every leg starts pointing at its target)."""
     width, height = field_um
     preferred = math.atan2(float(p[1]), float(p[0])) if np.any(p) else 0.0
-    steps = int(180.0 / STEP_DEG)
+    steps = int(min(max_turn_deg, 180.0) / STEP_DEG)
     for k in range(2 * steps + 1):
         offset = math.radians(STEP_DEG) * ((k + 1) // 2) * (1 if k % 2 else -1)
         if k == 0:
