@@ -55,7 +55,10 @@ def test_sigkill_leaves_a_recording_readable_up_to_the_last_full_tick(tmp_path, 
     header = json.loads((run_dir / "run.json").read_text())  # complete: written atomically
     assert header["config"]["strategy"]["name"] == "onoff"
     steps = read_steps(run_dir)  # a torn last line, if any, is skipped
-    assert len(steps) >= 40 and [s.tick for s in steps] == list(range(len(steps)))
+    assert len(steps) >= 40 and steps[0].tick == 0
+    for a, b in zip(steps, steps[1:]):  # every tick once, in order; a deadline skipped (a
+        assert b.tick > a.tick  # tick that overran on a loaded machine) is counted as such
+        assert b.tick == a.tick + 1 or b.overruns > a.overruns, (a.tick, b.tick)
     planes = {}
     for file in run_dir.glob("frames-*.ome.tif"):  # every file an OME-TIFF, killed or not
         with tifffile.TiffFile(file) as tif:
