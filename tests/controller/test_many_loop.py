@@ -226,3 +226,15 @@ def test_in_a_campaign_a_lost_particles_place_is_taken_by_one_no_one_steers():
     assert sum(p["outcome"] == "lost" for p in parts) == 1
     assert sum(len(p["legs"]) for p in parts) == 6
     assert_dark(run.rig, result)
+
+
+def test_a_particle_that_never_gets_a_leg_is_given_up_after_a_legs_time_limit():
+    """No target fits (45 µm inside a 98 x 78 µm field) and the particles wait to be in the
+    plane: no leg starts, each particle is given up after loop.max_duration_s, and the run
+    ends as a timeout, dark, instead of waiting for ever."""
+    result, rig = run_many(many={"start_in_plane": 1.0, "margin_um": 45.0},
+                           loop={"max_duration_s": 10.0})
+    assert result.outcome is RunState.TIMEOUT and "no leg could start" in result.reason
+    assert all(p["legs"] == [] for p in result.summary()["particles"])
+    assert 20 <= result.step_count <= 22  # 10 s of 0.5 s ticks, and the one that saw it
+    assert_dark(rig, result)

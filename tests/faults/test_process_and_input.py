@@ -6,6 +6,7 @@ tests/controller/test_cli_run.py::test_signals_end_the_run_safely.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -56,7 +57,7 @@ def test_sigkill_leaves_a_recording_readable_up_to_the_last_full_tick(tmp_path, 
     assert header["config"]["strategy"]["name"] == "onoff"
     steps = read_steps(run_dir)  # a torn last line, if any, is skipped
     assert len(steps) >= 40 and steps[0].tick == 0
-    for a, b in zip(steps, steps[1:]):  # every tick once, in order; a deadline skipped (a
+    for a, b in itertools.pairwise(steps):  # every tick once, in order; a deadline skipped (a
         assert b.tick > a.tick  # tick that overran on a loaded machine) is counted as such
         assert b.tick == a.tick + 1 or b.overruns > a.overruns, (a.tick, b.tick)
     planes = {}

@@ -124,8 +124,10 @@ class Steered:
     r_um: np.ndarray
     p: np.ndarray
     legs: list[Leg] = field(default_factory=list)
-    dropped: bool = False  # lost: steered no more
+    dropped: bool = False  # lost, or no leg could start for too long: steered no more
     prev_r: np.ndarray | None = None
+    #: since when (run time) it has been waiting for a leg that may start (None: not waiting)
+    waiting_since_s: float | None = None
 
     @property
     def leg(self) -> Leg | None:
@@ -468,6 +470,7 @@ class ManyLoop:
             if leg is None:  # between legs (a campaign's), or dropped, or done
                 if not s.dropped and d is not None and d.found:
                     self._start_leg(s, now_s)
+                self._waited(s, now_s)
                 rows.append((s, d, 0.0, "lost" if s.dropped else "no leg"))
                 continue
             decision = leg.decider.decide(d)
@@ -535,6 +538,20 @@ class ManyLoop:
         self.hub.step(step, frame.image if frame is not None else None)
         return self._ended()
 
+    def _waited(self, s: Steered, now_s: float) -> None:
+        """A particle that waits for a leg (not in the plane, no direction fits) longer than
+        a leg's time limit is steered no more: a campaign must not wait all night for one
+        particle stuck tilted on the glass."""
+        if s.leg is not None or s.dropped or not self.planner.may_start(s):
+            s.waiting_since_s = None
+            return
+        if s.waiting_since_s is None:
+            s.waiting_since_s = now_s
+        elif now_s - s.waiting_since_s >= self.config.max_duration_s:
+            s.dropped = True
+            log.warning("particle %d: no leg could start within %g s (not in the plane, or "
+                        "no direction fits): steered no more", s.id, self.config.max_duration_s)
+
     def _adopt(self, seen: dict[int, Detection], now: float) -> None:
         """A campaign steers as many particles as it asked for: a particle found that no one
         steers (one that came back into the field, or a newcomer) takes a lost one's place."""
@@ -565,6 +582,10 @@ class ManyLoop:
             return None  # a particle waits for a leg that fits
         outcomes = [leg.outcome for s in self.steered for leg in s.legs]
         n = len(outcomes)
+        if not n:
+            return RunState.TIMEOUT, ("no leg could start within "
+                                      f"{self.config.max_duration_s:g} s (no particle in the "
+                                      "plane, or no direction that fits)")
         if "lost" in outcomes:
             lost = outcomes.count("lost")
             return RunState.LOST, f"{lost} of {n} legs lost (particle not seen for " \
