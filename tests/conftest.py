@@ -2,13 +2,24 @@
 
 from __future__ import annotations
 
+import atexit
+import shutil
+import tempfile
+
 import numpy as np
 import pytest
 from hypothesis import settings
+from hypothesis.configuration import set_hypothesis_home_dir
 
 # no example database: the runs are derandomized, and a test writes only under its tmp_path
 settings.register_profile("navctl", derandomize=True, deadline=None, database=None)
 settings.load_profile("navctl")
+# Hypothesis also keeps a cache of each test module's constants in its home directory, by
+# default .hypothesis/ in the working directory (the repository's root), whatever the
+# database says, and from the moment a test module is collected: a temporary one instead.
+_HYPOTHESIS_HOME = tempfile.mkdtemp(prefix="navctl-hypothesis-")
+atexit.register(shutil.rmtree, _HYPOTHESIS_HOME, ignore_errors=True)
+set_hypothesis_home_dir(_HYPOTHESIS_HOME)
 
 
 @pytest.fixture(autouse=True)
