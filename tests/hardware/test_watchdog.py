@@ -113,14 +113,15 @@ def test_after_a_sigkill_no_heartbeat_comes(tmp_path, rig):
     with subprocess.Popen([NAVCTL, *argv(servers, "--max-duration", "60")], cwd=tmp_path,
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) as proc:
         deadline = time.monotonic() + 60
-        while not any(c == "l1" for _, c in laser.commands):  # the light is armed
-            assert time.monotonic() < deadline and proc.poll() is None
-            time.sleep(0.05)
-        time.sleep(1.0)
+        armed = None
+        while armed is None or sum(t > armed for t, line in watchdog.lines if line == "HB") < 2:
+            assert time.monotonic() < deadline and proc.poll() is None  # two beats, armed
+            armed = next((t for t, c in laser.commands if c == "l1"), None)
+            time.sleep(0.02)
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         killed = time.monotonic()
-    time.sleep(3 * TIMEOUT_S / 4)
+    time.sleep(3 * TIMEOUT_S / 4)  # three beats' time without one: the absence observed
     after = [line for t, line in watchdog.lines if t > killed + 0.05]
     assert after == [] and watchdog.lines and watchdog.lines[-1][1] == "HB"  # no stop either
 

@@ -77,6 +77,16 @@ class Run:
             time.sleep(0.05)
         raise AssertionError(f"never {wanted}: {self.state()}")
 
+    def wait_steps(self, steps: int, timeout_s: float = 30.0) -> dict:
+        """The state once the run has made ``steps`` ticks (a condition, not a sleep)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            state = self.state()
+            if state["steps"] >= steps:
+                return state
+            time.sleep(0.02)
+        raise AssertionError(f"never {steps} steps: {self.state()}")
+
     def result(self, timeout_s: float = 30.0) -> tuple[int, dict]:
         self.proc.wait(timeout=timeout_s)
         out = self.proc.stdout.read()  # type: ignore[union-attr]
@@ -512,7 +522,7 @@ def test_zoomed_in_a_picked_target_starts_the_run_towards_it(browser, start_run)
     page = open_page(browser, run)
     state = run.wait_state("waiting")
     assert state["intensity_w_mm2"] == 0.0
-    time.sleep(0.3)  # three ticks
+    run.wait_steps(state["steps"] + 3)  # three ticks later
     assert run.state()["state"] == "waiting"  # nothing happens until the pick
     x0, y0 = state["position_um"]
     x, y = x0 + 12.0, y0 - 5.0
@@ -727,7 +737,7 @@ def test_after_stop_with_stalled_clients_the_process_exits_within_2_s(start_run)
         s.sendall(f"GET /api/events HTTP/1.1\r\nHost: {run.netloc}\r\nAuthorization: "
                   f"Bearer {run.token}\r\n\r\n".encode())
         stalled.append(s)
-    time.sleep(1.0)  # let their buffers fill
+    run.wait_steps(run.state()["steps"] + 10)  # ten snapshots sent: their buffers fill
     try:
         status, _ = run.request("POST", "/api/stop", body={})
         stopped = time.monotonic()
