@@ -74,10 +74,78 @@ class RunState(StrEnum):
     SAFE = "safe"
 
 
-class _EndOfRun(Exception):  # noqa: N818 (control flow: how a run ends, not an error)
+class EndOfRun(Exception):  # noqa: N818 (control flow: how a run ends, not an error)
     def __init__(self, state: RunState, reason: str) -> None:
         super().__init__(reason)
         self.state, self.reason = state, reason
+
+
+@dataclass(frozen=True)
+class Ending:
+    """How a run ended: its state and reason; ``usage``: bad input found once the run began
+    (exit 2); ``signum``: the signal (or the view's Stop, as SIGINT) that stopped it."""
+
+    state: RunState
+    reason: str
+    usage: str | None = None
+    signum: int | None = None
+
+
+def ending_of(exc: BaseException) -> Ending:
+    """How ``exc``, raised while a loop ran, ends the run (the one reading of every loop's
+    exceptions); a device error, a failed recording or a bug is logged here."""
+    if isinstance(exc, EndOfRun):
+        return Ending(exc.state, exc.reason)
+    if isinstance(exc, RunAborted):
+        return Ending(RunState.ABORTED, f"stopped by {exc}", signum=exc.signum)
+    if isinstance(exc, KeyboardInterrupt):  # no guard installed (a library call off the main
+        return Ending(RunState.ABORTED, "stopped by SIGINT", signum=signal.SIGINT)  # thread)
+    if isinstance(exc, ConfigError):
+        return Ending(RunState.FAULT, str(exc), usage=str(exc))
+    if isinstance(exc, HardwareError):
+        log.error("device error: %s", exc)
+        return Ending(RunState.FAULT, f"device error: {exc}")
+    if isinstance(exc, SubscriberFailed):
+        log.error("the recording failed: %s", exc, exc_info=exc.__cause__)
+        return Ending(RunState.FAULT, f"recording failed: {exc}")
+    log.error("the run failed: %s: %s", type(exc).__name__, exc, exc_info=exc)
+    return Ending(RunState.FAULT, f"{type(exc).__name__}: {exc}")
+
+
+class LoopBase:
+    """What every loop on an open rig shares: its state published to the hub, the safe point
+    (a signal, or the view's Stop), and the camera's field. A loop sets ``hub``, ``control``,
+    ``pixel_size_um`` and ``frame_shape`` and says what it shows (:meth:`info`)."""
+
+    hub: Hub
+    control: LiveControl | None
+    pixel_size_um: float
+    frame_shape: tuple[int, int] | None
+    state: RunState = RunState.IDLE
+
+    def info(self) -> RunInfo:
+        raise NotImplementedError
+
+    def _set_state(self, state: RunState) -> None:
+        self.state = state
+        try:
+            self.hub.state(state.value, self.info())
+        except SubscriberFailed as exc:  # a failing recorder: the run ends as a fault
+            if state is RunState.RUNNING:
+                raise
+            log.error("the recording failed: %s", exc, exc_info=exc.__cause__)
+
+    def _check_stop(self) -> None:
+        """A safe point: a signal, or a stop asked for by the live view, ends the run."""
+        signals.check()
+        if self.control is not None and (why := self.control.stop_reason) is not None:
+            raise RunAborted(signal.SIGINT, why)
+
+    def field_um(self) -> tuple[float, float]:
+        """The camera's field: the largest x and y (µm) a target may have."""
+        assert self.frame_shape is not None
+        height, width = self.frame_shape
+        return (width - 1) * self.pixel_size_um, (height - 1) * self.pixel_size_um
 
 
 @dataclass(frozen=True)
@@ -190,7 +258,7 @@ class RunResult:
             {"particles": self.particles} if self.particles is not None else {})
 
 
-class ControlLoop:
+class ControlLoop(LoopBase):
     """One run of the closed loop on an open rig; see the module docstring. Call
     :meth:`run` once."""
 
@@ -249,8 +317,7 @@ class ControlLoop:
     def run(self) -> RunResult:
         """Run to an outcome and return it. The devices stay as they are: the rig's teardown
         switches them off when the caller's ``with open_rig(...)`` block ends."""
-        outcome, reason, usage = RunState.FAULT, "not started", None
-        aborted: int | None = None
+        ending = Ending(RunState.FAULT, "not started")  # the ticks end only by raising
         self.frames = FreshFrames(self.camera, self.clock, self.config.period_s,
                                   self.camera_timeout_s)
         try:
@@ -264,34 +331,10 @@ class ControlLoop:
             self._set_state(RunState.RUNNING)
             log.info("running: %s from %s µm to %s µm", self.strategy.name, self.r0, self.r_t)
             self._run_ticks()
-        except _EndOfRun as end:
-            outcome, reason = end.state, end.reason
-        except RunAborted as exc:
-            outcome, reason, aborted = RunState.ABORTED, f"stopped by {exc}", exc.signum
-        except KeyboardInterrupt:  # no guard installed (a library call off the main thread)
-            outcome, reason, aborted = RunState.ABORTED, "stopped by SIGINT", signal.SIGINT
-        except ConfigError as exc:
-            outcome, reason, usage = RunState.FAULT, str(exc), str(exc)
-        except HardwareError as exc:
-            log.error("device error: %s", exc)
-            outcome, reason = RunState.FAULT, f"device error: {exc}"
-        except SubscriberFailed as exc:
-            log.error("the recording failed: %s", exc, exc_info=exc.__cause__)
-            outcome, reason = RunState.FAULT, f"recording failed: {exc}"
-        except Exception as exc:
-            log.exception("the run failed: %s: %s", type(exc).__name__, exc)
-            outcome, reason = RunState.FAULT, f"{type(exc).__name__}: {exc}"
-        self._set_state(outcome)
-        return self._result(outcome, reason, usage, aborted)
-
-    def _set_state(self, state: RunState) -> None:
-        self.state = state
-        try:
-            self.hub.state(state.value, self.info())
-        except SubscriberFailed as exc:  # a failing recorder: the run ends as a fault
-            if state is RunState.RUNNING:
-                raise
-            log.error("the recording failed: %s", exc, exc_info=exc.__cause__)
+        except (Exception, RunAborted, KeyboardInterrupt) as exc:
+            ending = ending_of(exc)
+        self._set_state(ending.state)
+        return self._result(ending.state, ending.reason, ending.usage, ending.signum)
 
     def info(self) -> RunInfo:
         """What the live view shows beside the frame."""
@@ -350,12 +393,6 @@ class ControlLoop:
 
     # -- start ---------------------------------------------------------------------------------
 
-    def _check_stop(self) -> None:
-        """A safe point: a signal, or a stop asked for by the live view, ends the run."""
-        signals.check()
-        if self.control is not None and (why := self.control.stop_reason) is not None:
-            raise RunAborted(signal.SIGINT, why)
-
     def _pause(self, seconds: float) -> None:
         """Wait on the run's clock, stopping at once for a signal or a Stop."""
         self.wait(seconds, self._check_stop)
@@ -372,7 +409,7 @@ class ControlLoop:
                 break
             if self.clock() >= deadline:
                 what = detection.status.value if detection is not None else "no frames"
-                raise _EndOfRun(RunState.LOST, f"no particle at the start ({what}) within "
+                raise EndOfRun(RunState.LOST, f"no particle at the start ({what}) within "
                                           f"{self.config.lost_timeout_s:g} s")
             self._pause(self.config.period_s)
         assert frame is not None
@@ -391,12 +428,6 @@ class ControlLoop:
             return [np.array(tc.position_um, dtype=float)]
         theta = math.radians(tc.direction_deg)
         return [self.r0 + tc.distance_um * np.array([math.cos(theta), math.sin(theta)])]
-
-    def field_um(self) -> tuple[float, float]:
-        """The camera's field: the largest x and y (µm) a target may have."""
-        assert self.frame_shape is not None
-        height, width = self.frame_shape
-        return (width - 1) * self.pixel_size_um, (height - 1) * self.pixel_size_um
 
     def _set_targets(self, targets: list[np.ndarray], start: np.ndarray | None = None) -> None:
         """Check the targets (:func:`check_targets`) and keep them; ConfigError (bad input)
@@ -433,7 +464,7 @@ class ControlLoop:
                 self.control.answer(None)
                 return
             if self.clock() - start >= self.config.max_duration_s:
-                raise _EndOfRun(RunState.TIMEOUT, "no target was chosen within "
+                raise EndOfRun(RunState.TIMEOUT, "no target was chosen within "
                                 f"{self.config.max_duration_s:g} s")
             frame = self._fresh_frame()
             detection = self.tracker.update(frame.image) if frame is not None else None
@@ -481,7 +512,7 @@ class ControlLoop:
                     if angle <= tolerance:
                         return
             self._pause(self.config.period_s)
-        raise _EndOfRun(RunState.TIMEOUT, "p did not point at the target within "
+        raise EndOfRun(RunState.TIMEOUT, "p did not point at the target within "
                                      f"{self.target_config.alignment_timeout_s:g} s")
 
     # -- ticks ---------------------------------------------------------------------------------
@@ -496,7 +527,7 @@ class ControlLoop:
             if ended is not None:
                 # raised here, not kept in a variable: an exception held by a frame on its
                 # own traceback is a reference cycle that keeps the whole run in memory
-                raise _EndOfRun(*ended)
+                raise EndOfRun(*ended)
 
     def _fresh_frame(self) -> Frame | None:
         return self.frames.grab()

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import logging
 import math
-import signal
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -52,11 +51,19 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from navctl.controller import signals
 from navctl.controller.config import LoopConfig, ManyConfig, TargetConfig
 from navctl.controller.live.control import LiveControl
-from navctl.controller.live.events import Hub, RunInfo, SubscriberFailed
-from navctl.controller.live.loop import Decider, RunResult, RunState, check_targets
+from navctl.controller.live.events import Hub, RunInfo
+from navctl.controller.live.loop import (
+    Decider,
+    Ending,
+    EndOfRun,
+    LoopBase,
+    RunResult,
+    RunState,
+    check_targets,
+    ending_of,
+)
 from navctl.controller.live.many.proximity import blank_converging
 from navctl.controller.live.many.targets import Segment, next_target
 from navctl.controller.live.steps import ParticleStep, Step
@@ -64,7 +71,7 @@ from navctl.controller.live.ticks import FreshFrames, Schedule
 from navctl.controller.merit import MeritAccumulator
 from navctl.controller.signals import RunAborted
 from navctl.hardware.calibration import PropulsionCalibration
-from navctl.hardware.errors import ConfigError, HardwareError
+from navctl.hardware.errors import ConfigError
 from navctl.hardware.illumination import SpotTarget
 from navctl.imaging import Detection, ImagingSettings, Status
 from navctl.imaging.multitracker import MultiTracker
@@ -178,13 +185,7 @@ class LegPlanner:
                            self.many.max_turn_deg)
 
 
-class _EndOfRun(Exception):  # noqa: N818 (control flow)
-    def __init__(self, state: RunState, reason: str) -> None:
-        super().__init__(reason)
-        self.state, self.reason = state, reason
-
-
-class ManyLoop:
+class ManyLoop(LoopBase):
     """One run steering several particles on an open rig in spot mode; see the module
     docstring. Call :meth:`run` once."""
 
@@ -230,8 +231,7 @@ class ManyLoop:
 
     def run(self) -> RunResult:
         """Run to an outcome and return it (the rig's teardown switches the light off)."""
-        outcome, reason, usage = RunState.FAULT, "not started", None
-        aborted: int | None = None
+        ending = Ending(RunState.FAULT, "not started")  # the ticks end only by raising
         self.frames = FreshFrames(self.camera, self.clock, self.config.period_s,
                                   self.rig.config.camera.timeout_s)  # the camera as it is now
         try:
@@ -243,34 +243,10 @@ class ManyLoop:
                                f"{leg.target_um.round(1).tolist()} µm"
                                for s in self.steered if (leg := s.leg) is not None))
             self._run_ticks()
-        except _EndOfRun as end:
-            outcome, reason = end.state, end.reason
-        except RunAborted as exc:
-            outcome, reason, aborted = RunState.ABORTED, f"stopped by {exc}", exc.signum
-        except KeyboardInterrupt:
-            outcome, reason, aborted = RunState.ABORTED, "stopped by SIGINT", signal.SIGINT
-        except ConfigError as exc:
-            outcome, reason, usage = RunState.FAULT, str(exc), str(exc)
-        except HardwareError as exc:
-            log.error("device error: %s", exc)
-            outcome, reason = RunState.FAULT, f"device error: {exc}"
-        except SubscriberFailed as exc:
-            log.error("the recording failed: %s", exc, exc_info=exc.__cause__)
-            outcome, reason = RunState.FAULT, f"recording failed: {exc}"
-        except Exception as exc:
-            log.exception("the run failed: %s: %s", type(exc).__name__, exc)
-            outcome, reason = RunState.FAULT, f"{type(exc).__name__}: {exc}"
-        self._set_state(outcome)
-        return self._result(outcome, reason, usage, aborted)
-
-    def _set_state(self, state: RunState) -> None:
-        self.state = state
-        try:
-            self.hub.state(state.value, self.info())
-        except SubscriberFailed as exc:
-            if state is RunState.RUNNING:
-                raise
-            log.error("the recording failed: %s", exc, exc_info=exc.__cause__)
+        except (Exception, RunAborted, KeyboardInterrupt) as exc:
+            ending = ending_of(exc)
+        self._set_state(ending.state)
+        return self._result(ending.state, ending.reason, ending.usage, ending.signum)
 
     def info(self) -> RunInfo:
         """What the view shows beside the frame (no single start: the particles' legs are in
@@ -329,16 +305,6 @@ class ManyLoop:
 
     # -- start ---------------------------------------------------------------------------------
 
-    def _check_stop(self) -> None:
-        signals.check()
-        if self.control is not None and (why := self.control.stop_reason) is not None:
-            raise RunAborted(signal.SIGINT, why)
-
-    def field_um(self) -> tuple[float, float]:
-        assert self.frame_shape is not None
-        height, width = self.frame_shape
-        return (width - 1) * self.pixel_size_um, (height - 1) * self.pixel_size_um
-
     def _acquire(self) -> None:
         """Find the particles (as many as asked, or every one with ``all``, within
         ``lost_timeout_s``) and start each one's first leg."""
@@ -364,7 +330,7 @@ class ManyLoop:
                     log.warning("%d of %s particles found at the start; steering those",
                                 len(found), wanted)
                     break
-                raise _EndOfRun(RunState.LOST, "no particle at the start within "
+                raise EndOfRun(RunState.LOST, "no particle at the start within "
                                           f"{self.config.lost_timeout_s:g} s")
             self.wait(self.config.period_s, self._check_stop)
         chosen = sorted(found)[: None if wanted == "all" else int(wanted)]
@@ -388,7 +354,7 @@ class ManyLoop:
             self._start_leg(s, 0.0)
         if not any(s.leg for s in self.steered) and not any(
                 float(np.hypot(*s.p)) < self.many.start_in_plane for s in self.steered):
-            raise _EndOfRun(RunState.TIMEOUT, "no leg fits in the field for any particle "
+            raise EndOfRun(RunState.TIMEOUT, "no leg fits in the field for any particle "
                                          f"(distance {self.planner.distance_um:g} µm)")
 
     def _position(self, d: Detection) -> tuple[np.ndarray, np.ndarray]:
@@ -433,7 +399,7 @@ class ManyLoop:
             self._t0 = self.schedule.t0
             ended = self._tick(k, deadline)
             if ended is not None:
-                raise _EndOfRun(*ended)
+                raise EndOfRun(*ended)
 
     def _tick(self, k: int, deadline: float) -> tuple[RunState, str] | None:
         start = self.perf()
