@@ -5,6 +5,7 @@ Browser tests skip, saying why, only where no Chromium is found (.ci/run install
 
 from __future__ import annotations
 
+import contextlib
 import http.client
 import json
 import math
@@ -93,11 +94,13 @@ class Run:
         return self.proc.returncode, json.loads(out.strip().splitlines()[-1])
 
 
-def launch(cwd: Path, *extra: str, rig: str = FAST_RIG) -> tuple[Run, threading.Thread]:
-    """``navctl --view`` on the simulated rig in ``cwd``, once its view URL is printed."""
+def launch(cwd: Path, *extra: str, rig: str = FAST_RIG,
+           command: str = "run") -> tuple[Run, threading.Thread]:
+    """``navctl COMMAND --view`` (a run, or a campaign) on the simulated rig in ``cwd``, once
+    its view URL is printed."""
     (cwd / "rig.toml").write_text(rig)
     proc = subprocess.Popen(
-        [NAVCTL, "--strategy", "onoff", "--view", "127.0.0.1:0", "--period", "0.1",
+        [NAVCTL, command, "--strategy", "onoff", "--view", "127.0.0.1:0", "--period", "0.1",
          "--config", "rig.toml", "--json", "--record", "rec", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd)
     lines: list[str] = []
@@ -289,29 +292,9 @@ MANY_RIG = ("[sim]\nwidth_px = 320\nheight_px = 256\nslope_um_s_per_w_mm2 = 10.0
 
 def test_a_campaign_in_the_view_shows_every_particle_and_its_legs_and_stop_ends_it_dark(
         browser, tmp_path):
-    (tmp_path / "rig.toml").write_text(MANY_RIG)
-    proc = subprocess.Popen(
-        [NAVCTL, "campaign", "--strategy", "onoff", "--distance", "6", "--runs", "500",
-         "--particles", "2", "--view", "127.0.0.1:0", "--period", "0.1", "--config",
-         "rig.toml", "--record", "c", "--json"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
-    lines: list[str] = []
-    found = threading.Event()
-
-    def read() -> None:
-        for line in proc.stderr:  # type: ignore[union-attr]
-            lines.append(line)
-            if line.startswith("view: "):
-                found.set()
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-    run = None
+    run, reader = launch(tmp_path, "--distance", "6", "--runs", "500", "--particles", "2",
+                         rig=MANY_RIG, command="campaign")
     try:
-        assert found.wait(30), "".join(lines)
-        match = re.search(r"view: (http://\S+)/#token=(\S+)", "".join(lines))
-        assert match is not None
-        run = Run(proc, match.group(1), match.group(2), lines)
         page = open_page(browser, run)
         page.wait_for_function(
             "document.querySelectorAll('#many circle[data-testid=particle]').length === 2",
@@ -319,19 +302,13 @@ def test_a_campaign_in_the_view_shows_every_particle_and_its_legs_and_stop_ends_
         page.wait_for_function("document.getElementById('panel').innerText"
                                ".includes('of 500 complete')", timeout=20000)
         page.click("#stop")
-        proc.wait(timeout=30)
-        assert proc.returncode == 130, "".join(lines)[-500:]
-        result = json.loads(proc.stdout.read().strip().splitlines()[-1])  # type: ignore[union-attr]
+        code, result = run.result()
+        assert code == 130, "".join(run.stderr)[-500:]
         assert result["runs"] < 500 and result["predicted"] is None
         assert_the_end_is_shown(page, "aborted")
         assert "of 500 legs" in page.locator("#final").inner_text()
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            proc.wait(timeout=30)
-        reader.join(timeout=5)
-        proc.stdout.close()  # type: ignore[union-attr]
-        proc.stderr.close()  # type: ignore[union-attr]
+        finish(run, reader)
 
 
 def test_escape_stops_too(browser, start_run):
@@ -621,11 +598,12 @@ def test_a_broken_install_without_the_views_server_is_one_line_saying_how_to_men
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_a_recorded_run_in_the_view_with_its_time_slider(browser, tmp_path):
-    # run_onoff_v1: recorded by an earlier navctl (one TIFF a tick, no read-backs)
-    data = Path(__file__).resolve().parents[1] / "data" / "run_onoff_v1"
-    proc = subprocess.Popen([NAVCTL, "view", str(data)], stderr=subprocess.PIPE, text=True,
-                            cwd=tmp_path)
+@contextlib.contextmanager
+def recorded_view(browser, run_dir: Path, cwd: Path) -> Iterator:
+    """``navctl view RUN_DIR`` and its page, once the recording is shown; after the block,
+    SIGINT ends the view with 130."""
+    proc = subprocess.Popen([NAVCTL, "view", str(run_dir)], stderr=subprocess.PIPE, text=True,
+                            cwd=cwd)
     try:
         line = proc.stderr.readline()  # type: ignore[union-attr]
         match = re.search(r"view: (\S+)", line)
@@ -633,6 +611,17 @@ def test_a_recorded_run_in_the_view_with_its_time_slider(browser, tmp_path):
         page = browser.new_page(viewport={"width": 1100, "height": 700})
         page.goto(match.group(1))
         page.wait_for_function("window.navctlView.recorded && window.navctlView.last")
+        yield page
+    finally:
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 130
+        proc.stderr.close()  # type: ignore[union-attr]
+
+
+def test_a_recorded_run_in_the_view_with_its_time_slider(browser, tmp_path):
+    # run_onoff_v1: recorded by an earlier navctl (one TIFF a tick, no read-backs)
+    data = Path(__file__).resolve().parents[1] / "data" / "run_onoff_v1"
+    with recorded_view(browser, data, tmp_path) as page:
         assert not page.locator("#stop").is_visible()  # nothing here reaches a device
         first = page.evaluate("window.navctlView.last.step.tick")
         page.locator("#tick").fill("60")  # the slider
@@ -653,10 +642,6 @@ def test_a_recorded_run_in_the_view_with_its_time_slider(browser, tmp_path):
         page.locator("#tick").fill("40")  # back: no end shown
         page.wait_for_function("window.navctlView.last.step.tick === 40")
         assert not page.locator("#final").is_visible() and light_shown(page)["on"]
-    finally:
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 130
-        proc.stderr.close()  # type: ignore[union-attr]
 
 
 def test_a_recorded_run_shows_its_labels_and_the_light_it_read_back(browser, tmp_path):
@@ -665,14 +650,7 @@ def test_a_recorded_run_shows_its_labels_and_the_light_it_read_back(browser, tmp
     header = json.loads((run / "run.json").read_text())
     header |= {"experiment": {"sample": "lutidine <b>28.6 %</b>"}, "note": "focus checked"}
     (run / "run.json").write_text(json.dumps(header))
-    proc = subprocess.Popen([NAVCTL, "view", str(run)], stderr=subprocess.PIPE, text=True,
-                            cwd=tmp_path)
-    try:
-        match = re.search(r"view: (\S+)", proc.stderr.readline())  # type: ignore[union-attr]
-        assert match is not None
-        page = browser.new_page(viewport={"width": 1100, "height": 700})
-        page.goto(match.group(1))
-        page.wait_for_function("window.navctlView.recorded && window.navctlView.last")
+    with recorded_view(browser, run, tmp_path) as page:
         panel = page.locator("#panel").inner_text()
         assert "lutidine <b>28.6 %</b>" in panel and "focus checked" in panel  # as text
         page.locator("#tick").fill("30")
@@ -680,10 +658,6 @@ def test_a_recorded_run_shows_its_labels_and_the_light_it_read_back(browser, tmp
         shown = light_shown(page)  # a lit tick, as the devices confirmed it
         assert shown["on"] and shown["on_class"] != "unknown", shown
         assert shown["laser"].endswith("emission on (recorded read-back)"), shown
-    finally:
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 130
-        proc.stderr.close()  # type: ignore[union-attr]
 
 
 def test_a_recorded_many_particle_run_draws_every_particle_with_its_id_and_target(
@@ -695,14 +669,7 @@ def test_a_recorded_many_particle_run_draws_every_particle_with_its_id_and_targe
                           capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert made.returncode == 0, made.stderr[-500:]
     (run,) = (tmp_path / "runs").iterdir()
-    proc = subprocess.Popen([NAVCTL, "view", str(run)], stderr=subprocess.PIPE, text=True,
-                            cwd=tmp_path)
-    try:
-        match = re.search(r"view: (\S+)", proc.stderr.readline())  # type: ignore[union-attr]
-        assert match is not None
-        page = browser.new_page(viewport={"width": 1100, "height": 700})
-        page.goto(match.group(1))
-        page.wait_for_function("window.navctlView.recorded && window.navctlView.last")
+    with recorded_view(browser, run, tmp_path) as page:
         page.locator("#tick").fill("10")
         page.wait_for_function("window.navctlView.last.step.tick === 10")
         step = page.evaluate("window.navctlView.last.step")
@@ -720,10 +687,6 @@ def test_a_recorded_many_particle_run_draws_every_particle_with_its_id_and_targe
         assert sorted(labels) == sorted(str(i) for i in recorded)
         assert page.locator("#many circle:not([data-testid])").count() == 3  # the targets
         assert "3 steered" in page.locator("#panel").inner_text()
-    finally:
-        proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=30) == 130
-        proc.stderr.close()  # type: ignore[union-attr]
 
 
 def test_after_stop_with_stalled_clients_the_process_exits_within_2_s(start_run):
