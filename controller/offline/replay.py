@@ -30,7 +30,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from navctl.controller import signals
-from navctl.controller.config import RigConfig
 from navctl.controller.inputs import read_json_object
 from navctl.controller.live.frames import FrameFiles, FrameRef
 from navctl.controller.live.loop import Decider
@@ -38,17 +37,17 @@ from navctl.controller.live.recording import read_steps
 from navctl.controller.merit import from_trajectory
 from navctl.controller.offline.replay_result import (
     Mismatch,
+    RecordedRun,
     ReplayResult,
     describe,
+    not_a_header,
     phi_deg,
     write_summary,
     write_trajectory,
 )
-from navctl.controller.policy_files import resolve_strategy
 from navctl.hardware.errors import InputFileError
 from navctl.hardware.files import iter_frames, recording_info, video_fps
 from navctl.imaging import Detection, ImagingSettings, Tracker
-from navctl.strategies import StrategyParams
 
 
 def is_run_dir(path: Path) -> bool:
@@ -74,31 +73,27 @@ def _figures(points_um: list[NDArray[np.float64]], r0: NDArray[np.float64],
 def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) -> ReplayResult:
     """Replay a navctl run directory (see the module docstring)."""
     header = read_json_object(run_dir / "run.json")
+    recorded = RecordedRun.of(run_dir, header)
     if header.get("many"):  # several particles steered: their own replay
         from navctl.controller.offline.replay_many import replay_many
 
-        many, per_particle = replay_many(run_dir, imaging, out_dir)
+        many, per_particle = replay_many(run_dir, recorded, imaging)
         many.trajectory = write_trajectory(out_dir / "trajectory.csv", per_particle)
         write_summary(out_dir, many)
         return many
     if "start" not in header:
         raise InputFileError(f"{run_dir}: the run never started (no start in run.json)")
     try:
-        config = RigConfig.model_validate(header["config"])
-        recorded_imaging = ImagingSettings.model_validate(header["imaging"])
         start = header["start"]
         shape = frame_shape(start["frame_shape"], run_dir / "run.json")
         if shape is None:
             raise ValueError("start.frame_shape is empty")
         r0, r_t = np.array(start["r0_um"], float), np.array(start["target_um"], float)
-        pixel = float(header["pixel_size_um"])
-    except (KeyError, TypeError, ValueError) as exc:  # ValidationError is a ValueError
-        raise InputFileError(f"{run_dir / 'run.json'}: not a navctl run header "
-                             f"({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
-    settings = imaging or recorded_imaging
-    strategy = resolve_strategy(config.strategy.name, header.get("policy"))
-    params = StrategyParams(config.strategy.v_max_um_s, math.radians(config.strategy.alpha0_deg),
-                            config.target.diameter_um)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise not_a_header(run_dir, exc) from None
+    config, pixel = recorded.config, recorded.pixel_size_um
+    settings = imaging or recorded.imaging
+    strategy, params = recorded.strategy, recorded.params
     legs = start.get("legs") or [{"r0_um": list(r0), "target_um": list(r_t)}]
 
     def decider_of(leg: int) -> Decider:
@@ -185,21 +180,21 @@ def replay_run(run_dir: Path, imaging: ImagingSettings | None, out_dir: Path) ->
             result.mismatches.append(Mismatch(
                 step.tick, particle.v_um_s, decision.speed_um_s,
                 describe(particle.status, particle.x_px, particle.y_px,
-                          phi_deg(particle.px_px, particle.py_px), particle.note),
+                         phi_deg(particle.px_px, particle.py_px), particle.note),
                 describe(detection.status.value, detection.x_px, detection.y_px,
-                          phi_deg(detection.px_px, detection.py_px), decision.note)))
+                         phi_deg(detection.px_px, detection.py_px), decision.note)))
     frames.close()
     result.path_um, result.deviation_um = _figures(points, r0, r_t, config.loop.period_s)
     result.energy_j_mm2 = energy
     summary_file = run_dir / "summary.json"
     if summary_file.is_file():
         try:
-            recorded = read_json_object(summary_file)
+            ended = read_json_object(summary_file)
         except InputFileError as exc:
             result.damage.append(str(exc))  # the run's end is unknown; the rest stands
-            recorded = {}
-        if recorded.get("outcome") == "reached":
-            result.time_to_target_s = recorded.get("T_s")
+            ended = {}
+        if ended.get("outcome") == "reached":
+            result.time_to_target_s = ended.get("T_s")
     result.trajectory = write_trajectory(out_dir / "trajectory.csv", rows)
     write_summary(out_dir, result)
     return result

@@ -22,18 +22,20 @@ from typing import Any
 import numpy as np
 
 from navctl.controller import signals
-from navctl.controller.config import RigConfig
-from navctl.controller.inputs import read_json_object
 from navctl.controller.live.frames import FrameFiles, FrameRef
 from navctl.controller.live.loop import Decider
 from navctl.controller.live.many.proximity import blank_converging
 from navctl.controller.live.recording import read_steps
-from navctl.controller.offline.replay_result import Mismatch, ReplayResult, describe, phi_deg
-from navctl.controller.policy_files import resolve_strategy
+from navctl.controller.offline.replay_result import (
+    Mismatch,
+    RecordedRun,
+    ReplayResult,
+    describe,
+    phi_deg,
+)
 from navctl.hardware.errors import InputFileError
 from navctl.imaging import Detection, ImagingSettings
 from navctl.imaging.multitracker import MultiTracker
-from navctl.strategies import StrategyParams
 
 #: How close (px) a replayed track must be to a recorded particle to be matched to its id.
 MATCH_PX = 2.0
@@ -41,22 +43,13 @@ MATCH_PX = 2.0
 TIMED = ("lost", "timeout", "no leg")
 
 
-def replay_many(run_dir: Path, imaging: ImagingSettings | None,
-                out_dir: Path) -> tuple[ReplayResult, list[dict[str, Any]]]:
-    """Replay the many-particle run in ``run_dir``: the result (decisions compared) and one
-    row per particle per replayed tick."""
-    header = read_json_object(run_dir / "run.json")
-    try:
-        config = RigConfig.model_validate(header["config"])
-        recorded_imaging = ImagingSettings.model_validate(header["imaging"])
-        pixel = float(header["pixel_size_um"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputFileError(f"{run_dir / 'run.json'}: not a navctl run header "
-                             f"({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
-    settings = imaging or recorded_imaging
-    strategy = resolve_strategy(config.strategy.name, header.get("policy"))
-    params = StrategyParams(config.strategy.v_max_um_s, math.radians(config.strategy.alpha0_deg),
-                            config.target.diameter_um)
+def replay_many(run_dir: Path, recorded: RecordedRun, imaging: ImagingSettings | None
+                ) -> tuple[ReplayResult, list[dict[str, Any]]]:
+    """Replay the many-particle run in ``run_dir`` (its run.json, ``recorded``): the result
+    (decisions compared) and one row per particle per replayed tick."""
+    config, pixel = recorded.config, recorded.pixel_size_um
+    settings = imaging or recorded.imaging
+    strategy, params = recorded.strategy, recorded.params
     loop = config.loop
     tracker = MultiTracker(settings, keep_frames=max(
         1, math.ceil(loop.lost_timeout_s / loop.period_s) + 1))

@@ -1,6 +1,7 @@
-"""What a replay found (:class:`ReplayResult`, each :class:`Mismatch`) and how it is written
-(trajectory.csv, summary.json): shared by the one-particle replay (:mod:`.replay`) and the
-many-particle one (:mod:`.replay_many`)."""
+"""What a replay reads of a run (:class:`RecordedRun`: its header, configuration, imaging,
+pixel size and the strategy it decided with), what it found (:class:`ReplayResult`, each
+:class:`Mismatch`) and how that is written (trajectory.csv, summary.json): shared by the
+one-particle replay (:mod:`.replay`) and the many-particle one (:mod:`.replay_many`)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,48 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from navctl.controller.config import RigConfig
 from navctl.controller.output import json_safe
+from navctl.controller.policy_files import resolve_strategy
+from navctl.hardware.errors import InputFileError
+from navctl.imaging import ImagingSettings
+from navctl.strategies import Strategy, StrategyParams
+from navctl.strategies.policy import Policy
+
+
+def not_a_header(run_dir: Path, exc: Exception) -> InputFileError:
+    """The one-line error for a run.json that is not a navctl run's header."""
+    return InputFileError(f"{run_dir / 'run.json'}: not a navctl run header "
+                          f"({type(exc).__name__}: {str(exc).splitlines()[0]})")
+
+
+@dataclass(frozen=True)
+class RecordedRun:
+    """A run directory's run.json, read for a replay: the header, the resolved
+    configuration, the recorded imaging settings, the pixel size, and the strategy and its
+    parameters the loop decided with."""
+
+    header: dict[str, Any]
+    config: RigConfig
+    imaging: ImagingSettings
+    pixel_size_um: float
+    strategy: Strategy | Policy
+    params: StrategyParams
+
+    @classmethod
+    def of(cls, run_dir: Path, header: dict[str, Any]) -> RecordedRun:
+        """From ``header`` (run_dir's run.json, read); InputFileError naming what is wrong."""
+        try:
+            config = RigConfig.model_validate(header["config"])
+            imaging = ImagingSettings.model_validate(header["imaging"])
+            pixel = float(header["pixel_size_um"])
+        except (KeyError, TypeError, ValueError) as exc:  # ValidationError is a ValueError
+            raise not_a_header(run_dir, exc) from None
+        strategy = resolve_strategy(config.strategy.name, header.get("policy"))
+        params = StrategyParams(config.strategy.v_max_um_s,
+                                math.radians(config.strategy.alpha0_deg),
+                                config.target.diameter_um)
+        return cls(header, config, imaging, pixel, strategy, params)
 
 
 @dataclass
