@@ -112,6 +112,14 @@ def ending_of(exc: BaseException) -> Ending:
     return Ending(RunState.FAULT, f"{type(exc).__name__}: {exc}")
 
 
+def latency_summary(latencies_ms: list[float]) -> dict[str, float]:
+    """The ticks' compute times (ms) as the summary's ``latency_ms``: p50, p99 and max (0 when
+    no tick ran)."""
+    lat = np.asarray(latencies_ms) if latencies_ms else np.zeros(1)
+    return {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+            "max": float(lat.max())}
+
+
 class LoopBase:
     """What every loop on an open rig shares: its state published to the hub, the safe point
     (a signal, or the view's Stop), and the camera's field. A loop sets ``hub``, ``control``,
@@ -371,7 +379,6 @@ class ControlLoop(LoopBase):
     def _result(self, outcome: RunState, reason: str, usage: str | None,
                 aborted: int | None) -> RunResult:
         merit = combined(self._leg_merits) if self._leg_merits else None
-        lat = np.asarray(self.latencies_ms) if self.latencies_ms else np.zeros(1)
         elapsed = (self._prev[0] - self._t0) if self._prev is not None else 0.0
         return RunResult(
             outcome, reason, step_count=self.steps, overruns=self.schedule.overruns,
@@ -381,8 +388,7 @@ class ControlLoop(LoopBase):
             deviation_um=float(merit.deviation_um[0]) if merit is not None else math.nan,
             energy_j_mm2=self.energy_j_mm2,
             path_um=float(merit.path_um[0]) if merit is not None else 0.0,
-            latency_ms={"p50": float(np.percentile(lat, 50)),
-                        "p99": float(np.percentile(lat, 99)), "max": float(lat.max())},
+            latency_ms=latency_summary(self.latencies_ms),
             start_um=(float(self.r0[0]), float(self.r0[1])) if self.r0 is not None else None,
             target_um=(float(self.r_t[0]), float(self.r_t[1])) if self.r_t is not None
             else None,

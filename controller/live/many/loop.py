@@ -63,6 +63,7 @@ from navctl.controller.live.loop import (
     RunState,
     check_targets,
     ending_of,
+    latency_summary,
 )
 from navctl.controller.live.many.proximity import blank_converging
 from navctl.controller.live.many.targets import Segment, next_target
@@ -282,10 +283,11 @@ class ManyLoop(LoopBase):
 
     def _result(self, outcome: RunState, reason: str, usage: str | None,
                 aborted: int | None) -> RunResult:
-        legs = [leg for s in self.steered for leg in s.legs]
-        done = [leg for leg in legs if leg.outcome is not None]
-        lat = np.asarray(self.latencies_ms) if self.latencies_ms else np.zeros(1)
-        arrived = [leg for leg in done if leg.outcome == "reached"]
+        particles = self.particles_summary()
+        legs = [leg for p in particles for leg in p["legs"]]  # each leg's figures, once
+        done = [leg for leg in legs if leg["outcome"] is not None]
+        arrived = [leg["T_s"] for leg in done if leg["outcome"] == "reached"]
+
         def mean(values: list[Any]) -> float:
             return float(np.mean(values)) if values else math.nan
 
@@ -293,15 +295,12 @@ class ManyLoop(LoopBase):
             outcome, reason, step_count=self.steps, overruns=self.schedule.overruns,
             stale_frames=self.frames.stale, dropped_frames=self.camera.dropped_frames,
             elapsed_s=self._elapsed,
-            time_to_target_s=mean([leg.as_dict()["T_s"] for leg in arrived]) if arrived
-            and len(arrived) == len(legs) else None,
-            deviation_um=mean([leg.as_dict()["D_um"] for leg in done]),
-            energy_j_mm2=float(sum(leg.energy_j_mm2 for leg in legs)),
-            path_um=float(sum(leg.as_dict()["S_um"] for leg in legs)),
-            latency_ms={"p50": float(np.percentile(lat, 50)),
-                        "p99": float(np.percentile(lat, 99)), "max": float(lat.max())},
-            usage_error=usage, signal=aborted, devices=self.devices,
-            particles=self.particles_summary())
+            time_to_target_s=mean(arrived) if arrived and len(arrived) == len(legs) else None,
+            deviation_um=mean([leg["D_um"] for leg in done]),
+            energy_j_mm2=float(sum(leg["E_J_mm2"] for leg in legs)),
+            path_um=float(sum(leg["S_um"] for leg in legs)),
+            latency_ms=latency_summary(self.latencies_ms),
+            usage_error=usage, signal=aborted, devices=self.devices, particles=particles)
 
     # -- start ---------------------------------------------------------------------------------
 
