@@ -162,7 +162,8 @@ def _add_run_flags(p: argparse.ArgumentParser, for_run: bool = True,
                        "127.0.0.1, PORT 0 picks a free one); the run keeps real time")
         p.add_argument("--pick-target", action="store_true",
                        help="with --view: wait, light off, until the target (or a path of "
-                       "waypoints) is clicked on the image")
+                       "waypoints; with --particles: a particle, then its target, for each) "
+                       "is clicked on the image")
         p.add_argument("--json", action="store_true", help="print one JSON object at the end")
 
 

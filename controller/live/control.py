@@ -2,21 +2,33 @@
 
 The loop owns the run; the view may only *ask*: to stop (the run then ends as ``aborted``
 with its usual safe-off, like SIGINT), or, while the run waits for one (``waiting``), to set
-the target or a path of waypoints. The loop checks an offered target itself (inside the
-field, away from the particle, no two equal waypoints) and answers; the view's request waits
-for that answer, so a refused target is refused by the request, with the loop's reason.
-Nothing else the view does reaches the devices.
+the target or a path of waypoints; a run that steers several particles waits for one target
+per particle, each pick naming its particle (:attr:`Offer.particle`, the track's id). The loop
+checks an offered target itself (inside the field, away from the particle, no two equal
+waypoints) and answers; the view's request waits for that answer, so a refused target is
+refused by the request, with the loop's reason. Nothing else the view does reaches the
+devices.
 """
 
 from __future__ import annotations
 
 import threading
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 #: What :meth:`LiveControl.offer_targets` says when the run is not waiting for a target.
 NOT_WAITING = "the run is not waiting for a target"
 #: ... and when the loop did not answer in time (the offer is withdrawn).
 NO_ANSWER = "the run did not answer in time; try again"
+
+
+@dataclass(frozen=True)
+class Offer:
+    """What a pick offers the loop: its points (µm: one target, or waypoints in order) and the
+    particle it is for (the track's id; None: the run's one particle)."""
+
+    points_um: tuple[tuple[float, float], ...]
+    particle: int | None = None
 
 
 class LiveControl:
@@ -25,7 +37,7 @@ class LiveControl:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._stop: str | None = None
-        self._targets: list[tuple[float, float]] | None = None
+        self._offer: Offer | None = None
         self._waiting = False
         self._answered = threading.Event()
         self._verdict: str | None = None
@@ -50,36 +62,44 @@ class LiveControl:
             return self._waiting
 
     def offer_targets(self, points_um: Sequence[tuple[float, float]],
-                      timeout_s: float = 5.0) -> str | None:
-        """Hand the loop a target (one point) or waypoints and wait for its verdict: None
-        when it took them, else why not (:data:`NOT_WAITING`, :data:`NO_ANSWER`, or the
-        loop's reason). Called from the view's worker thread, never the loop's."""
+                      timeout_s: float = 5.0, particle: int | None = None) -> str | None:
+        """Hand the loop a target (one point) or waypoints, for ``particle`` (None: the run's
+        one particle), and wait for its verdict: None when it took them, else why not
+        (:data:`NOT_WAITING`, :data:`NO_ANSWER`, or the loop's reason). Called from the view's
+        worker thread, never the loop's."""
         with self._lock:
-            if not self._waiting or self._targets is not None:
+            if not self._waiting or self._offer is not None:
                 return NOT_WAITING
-            self._targets = [(float(x), float(y)) for x, y in points_um]
+            self._offer = Offer(tuple((float(x), float(y)) for x, y in points_um), particle)
             self._answered.clear()
             self._verdict = None
         if not self._answered.wait(timeout_s):
             with self._lock:
-                if self._targets is not None:  # not taken yet: withdraw it
-                    self._targets = None
+                if self._offer is not None:  # not taken yet: withdraw it
+                    self._offer = None
                     return NO_ANSWER
             self._answered.wait(timeout_s)  # taken meanwhile: the verdict is coming
         with self._lock:
             return self._verdict if self._answered.is_set() else NO_ANSWER
 
-    def take_targets(self) -> list[tuple[float, float]] | None:
-        """The loop's side: the offered targets, if any (answer with :meth:`answer`)."""
+    @property
+    def has_offer(self) -> bool:
+        """An offer is waiting for the loop to take it."""
         with self._lock:
-            targets, self._targets = self._targets, None
-            return targets
+            return self._offer is not None
 
-    def answer(self, refused_because: str | None) -> None:
-        """The loop's verdict on the targets it took: None accepts them (the run stops
-        waiting), a reason refuses them (it waits for another offer)."""
+    def take_offer(self) -> Offer | None:
+        """The loop's side: the offer, if any (answer it with :meth:`answer`)."""
+        with self._lock:
+            offer, self._offer = self._offer, None
+            return offer
+
+    def answer(self, refused_because: str | None, done: bool = True) -> None:
+        """The loop's verdict on the offer it took: None accepts it, a reason refuses it (it
+        waits for another offer). An accepted offer ends the waiting unless not ``done`` (a
+        run of several particles waits until each has its target)."""
         with self._lock:
             self._verdict = refused_because
-            if refused_because is None:
+            if refused_because is None and done:
                 self._waiting = False
         self._answered.set()

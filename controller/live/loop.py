@@ -457,10 +457,13 @@ class ControlLoop(LoopBase):
         assert where is not None
         while True:
             self._check_stop()
-            offered = self.control.take_targets()
+            offered = self.control.take_offer()
             if offered is not None:
-                points = [np.array(t, dtype=float) for t in offered]
+                points = [np.array(t, dtype=float) for t in offered.points_um]
                 try:
+                    if offered.particle is not None:
+                        raise ConfigError(f"particle {offered.particle}: this run steers one "
+                                          "particle; its pick names none")
                     self._set_targets(points, start=where)
                 except ConfigError as exc:  # refused: the request is answered with why
                     log.warning("target refused: %s", exc)

@@ -202,7 +202,7 @@ class Recorder(Subscriber):
         self.frames_mode = frames
         self.roi_size_px = roi_size_px
         started = datetime.now(UTC).isoformat()
-        self.header = {"format": "navctl-run/1", "started_utc": started,
+        self.header: dict[str, Any] = {"format": "navctl-run/1", "started_utc": started,
                        "versions": versions()} | header
         if frames != "none":
             self.header["frames"] = {"format": FORMAT, "files": PATTERN,

@@ -135,9 +135,6 @@ class LiveRun:
                                 config.target.diameter_um)
         loop: ControlLoop | ManyLoop
         if self.many:
-            if self.pick_target:
-                raise ConfigError("--pick-target steers one particle; with --particles, "
-                                  "give the targets as [target] per_particle_um")
             scanner = rig.spot_mode()
             spot_limit = max_spots(hop_s=scanner.hop_s, cycle_s=config.spots.cycle_s,
                                    confirm_s=scanner.confirm_s)
@@ -146,7 +143,8 @@ class LiveRun:
                 fixed_um=config.target.per_particle_um)
             loop = ManyLoop(rig, strategy, params, config.calibration,
                             config.imaging_settings(), config.loop, config.target, config.many,
-                            planner, hub=hub, control=self.control, spot_limit=spot_limit)
+                            planner, hub=hub, control=self.control, spot_limit=spot_limit,
+                            pick_target=self.pick_target)
         else:
             loop = ControlLoop(rig, strategy, params, config.calibration,
                                config.imaging_settings(), config.loop, config.target, hub=hub,

@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from navctl.controller.inputs import parse_json
-from navctl.controller.live.control import NO_ANSWER, NOT_WAITING, LiveControl
+from navctl.controller.live.control import NO_ANSWER, NOT_WAITING, LiveControl, Offer
 from navctl.controller.live.events import RunInfo, Subscriber
 from navctl.controller.live.steps import Step
 from navctl.controller.output import json_safe
@@ -109,6 +109,8 @@ class _Point(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
     x_um: float
     y_um: float
+    #: the particle's id, in a run that steers several (strict: a whole number)
+    particle: Annotated[int, Field(ge=0, le=2**31)] | None = None
 
 
 class _Path(BaseModel):
@@ -116,28 +118,32 @@ class _Path(BaseModel):
     #: JSON arrays of two numbers (strict: a string or a bool is not a number)
     waypoints_um: list[Annotated[list[float], Field(min_length=2, max_length=2)]] = Field(
         min_length=1, max_length=MAX_WAYPOINTS)
+    particle: Annotated[int, Field(ge=0, le=2**31)] | None = None
 
 
-def target_points(body: Any) -> list[tuple[float, float]]:
-    """The points of a pick request's JSON body (``{"x_um", "y_um"}`` or
-    ``{"waypoints_um": [[x, y], ...]}``); ValueError naming what is wrong otherwise."""
+def pick_of(body: Any) -> Offer:
+    """The pick a request's JSON body holds (``{"x_um", "y_um"}`` or ``{"waypoints_um":
+    [[x, y], ...]}``, each with an optional ``"particle": ID``); ValueError naming what is
+    wrong otherwise."""
     if isinstance(body, dict) and "waypoints_um" in body:
         try:
-            return [(x, y) for x, y in _Path.model_validate(body).waypoints_um]
+            path = _Path.model_validate(body)
         except ValidationError as exc:
             raise ValueError(_first(exc)) from None
+        return Offer(tuple((x, y) for x, y in path.waypoints_um), path.particle)
     try:
         point = _Point.model_validate(body)
     except ValidationError as exc:
         raise ValueError(_first(exc)) from None
-    return [(point.x_um, point.y_um)]
+    return Offer(((point.x_um, point.y_um),), point.particle)
 
 
 def _first(error: ValidationError) -> str:
     first = error.errors()[0]
     where = ".".join(str(p) for p in first["loc"]) or "the body"
     return f'{where}: {first["msg"]} (expected {{"x_um": X, "y_um": Y}} or ' \
-           f'{{"waypoints_um": [[x, y], ...]}}, at most {MAX_WAYPOINTS} pairs of finite numbers)'
+           f'{{"waypoints_um": [[x, y], ...]}}, at most {MAX_WAYPOINTS} pairs of finite ' \
+           'numbers, and with several particles "particle": ID)'
 
 
 def bind(host: str, port: int) -> socket.socket:
@@ -358,21 +364,24 @@ class ViewServer(Subscriber):
             if isinstance(body, Response):
                 return body
             try:
-                points = target_points(parse_json(body, "the request"))
+                pick = pick_of(parse_json(body, "the request"))
             except (ValueError, InputFileError) as exc:
                 return JSONResponse({"error": str(exc)}, 422)
             if self.control is None:
                 return JSONResponse({"error": NOT_WAITING}, 409)
-            verdict = await run_in_threadpool(self.control.offer_targets, points,
-                                              VERDICT_TIMEOUT_S)
+            points = [list(point) for point in pick.points_um]
+            verdict = await run_in_threadpool(self.control.offer_targets, pick.points_um,
+                                              VERDICT_TIMEOUT_S, pick.particle)
             if verdict == NOT_WAITING:
                 return JSONResponse({"error": verdict}, 409)
             if verdict == NO_ANSWER:
                 return JSONResponse({"error": verdict}, 503)
             if verdict is not None:
                 return JSONResponse({"error": verdict}, 422)
-            log.warning("target set from the live view: %s µm", points)
-            return JSONResponse({"ok": True, "waypoints_um": points})
+            for_whom = "" if pick.particle is None else f" for particle {pick.particle}"
+            log.warning("target set from the live view%s: %s µm", for_whom, points)
+            return JSONResponse({"ok": True, "waypoints_um": points} | (
+                {} if pick.particle is None else {"particle": pick.particle}))
 
         async def recording(request: Request) -> Response:
             if refused := self._refused(request):

@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 import os
 import signal
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -238,3 +240,119 @@ def test_a_particle_that_never_gets_a_leg_is_given_up_after_a_legs_time_limit():
     assert all(p["legs"] == [] for p in result.summary()["particles"])
     assert 20 <= result.step_count <= 22  # 10 s of 0.5 s ticks, and the one that saw it
     assert_dark(rig, result)
+
+
+class ScriptedPicks:
+    """Offers picks to a waiting many-particle run, one per waiting step, as the live view
+    does: from another thread, each waiting for the loop's verdict. ``script(step)`` gives the
+    next (particle, point) from what the step shows; the callback returns once the offer is
+    placed, so the loop takes it at its next safe point (deterministic in virtual time)."""
+
+    def __init__(self, control, script) -> None:
+        self.control, self.script = control, script
+        self.verdicts: list[tuple[int | None, tuple[float, float], str | None]] = []
+        self.threads: list[threading.Thread] = []
+
+    def __call__(self, step: Step) -> None:
+        if not step.particles or not all(p.note.startswith(("waiting", "target picked"))
+                                         for p in step.particles):
+            return
+        if any(t.is_alive() for t in self.threads):
+            return  # the last offer's verdict is not in yet
+        pick = self.script(step)
+        if pick is None:
+            return
+        particle, point = pick
+
+        def offer() -> None:
+            verdict = self.control.offer_targets([point], 5.0, particle)
+            self.verdicts.append((particle, point, verdict))
+
+        thread = threading.Thread(target=offer, daemon=True)
+        self.threads.append(thread)
+        thread.start()
+        while thread.is_alive() and not self.control.has_offer:
+            time.sleep(0.001)  # placed (or refused at once): the loop takes it next
+
+
+def test_targets_picked_in_the_view_one_per_particle_start_the_run(tmp_path):
+    """--pick-target with several particles: the run waits dark until every particle has a
+    target; picks naming no particle, an unknown one, a target outside the field or on
+    another's target are refused with the reason; re-picking moves a target; the legs go
+    to the picks."""
+    from navctl.controller.live.control import LiveControl
+    from navctl.controller.live.session import LiveRun
+    from tests.controller.helpers import small_config
+
+    control = LiveControl()
+    script: list = []  # built from the first waiting step: where the particles are
+    plan: dict[int, tuple[float, float]] = {}
+
+    def next_pick(step: Step):
+        if not script:
+            seen = [p for p in step.particles if p.x_um is not None]
+            if len(seen) < 3:
+                return None
+            a, b, c = (p.id for p in seen)
+            where = {p.id: (p.x_um, p.y_um) for p in seen}
+            for q in seen:  # 6 µm from each, towards the field's centre
+                dx = 49.0 - where[q.id][0]
+                dy = 39.0 - where[q.id][1]
+                n = max(np.hypot(dx, dy), 1e-9)
+                plan[q.id] = (where[q.id][0] + 6 * dx / n, where[q.id][1] + 6 * dy / n)
+            first = (where[a][0] + 3 * (plan[a][0] - where[a][0]) / 6,
+                     where[a][1] + 3 * (plan[a][1] - where[a][1]) / 6)
+            script.extend([
+                (None, plan[a]),             # which particle? refused
+                (999, plan[a]),              # not steered: refused
+                (a, (-5.0, 10.0)),           # outside the field: refused
+                (a, first),                  # accepted ...
+                (a, plan[a]),                # ... and moved
+                (b, plan[a]),                # on a's target: refused
+                (b, plan[b]), (c, plan[c])])  # the last one arms the light
+        return script.pop(0) if script else None
+
+    picks = ScriptedPicks(control, next_pick)
+    steps: list[Step] = []
+
+    def watch(step: Step) -> None:
+        steps.append(step)
+        picks(step)
+
+    run = LiveRun(small_config(**many()), control=control, pick_target=True,
+                  subscribers=[StepCallback(watch, "the test's picks")])
+    result = run.execute()
+    for t in picks.threads:
+        t.join(5)
+    verdicts = [v for *_, v in picks.verdicts]
+    assert len(verdicts) == 8, picks.verdicts
+    assert "name the particle" in verdicts[0] and "not steered" in verdicts[1]
+    assert "outside the camera's field" in verdicts[2]
+    assert verdicts[3] is None and verdicts[4] is None
+    assert "overlaps particle" in verdicts[5]
+    assert verdicts[6] is None and verdicts[7] is None
+    waiting = [s for s in steps if s.particles[0].note.startswith(("waiting", "target"))]
+    assert len(waiting) >= 8 and all(s.light == {"laser": "off", "aod": "off"}
+                                     for s in waiting)  # dark, read back, while it waits
+    assert all(not (p.intensity_w_mm2 or 0) for s in waiting for p in s.particles)
+    assert result.outcome is RunState.REACHED, result.reason
+    for part in result.summary()["particles"]:
+        (leg,) = part["legs"]
+        assert leg["target_um"] == pytest.approx(plan[part["id"]], abs=1e-9)
+        assert leg["E_J_mm2"] > 0  # armed after the last pick
+    assert_dark(run.rig, result)
+
+
+def test_a_run_waiting_for_picks_ends_by_its_time_limit_dark_naming_the_missing():
+    from navctl.controller.live.control import LiveControl
+    from navctl.controller.live.session import LiveRun
+    from tests.controller.helpers import small_config
+
+    control = LiveControl()
+    run = LiveRun(small_config(**many(loop={"max_duration_s": 5.0})), control=control,
+                  pick_target=True)
+    result = run.execute()
+    assert result.outcome is RunState.TIMEOUT
+    assert "no target was picked for particle(s)" in result.reason
+    assert result.energy_j_mm2 == 0.0
+    assert_dark(run.rig, result)

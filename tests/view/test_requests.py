@@ -44,9 +44,10 @@ class StandInLoop:
 
     def _run(self) -> None:
         while not self._stop.wait(0.005):
-            offered = self.control.take_targets()
-            if offered is None:
+            offer = self.control.take_offer()
+            if offer is None:
                 continue
+            offered = list(offer.points_um)
             try:
                 check_targets([np.array(p) for p in offered], PARTICLE_UM, FIELD_UM, RADIUS_UM)
             except ConfigError as exc:
@@ -215,4 +216,4 @@ def test_any_body_to_stop_is_answered_and_only_ever_stops(stop_view, body):
     status, reply = post(stop_view, "/api/stop", data)
     assert status == 200, (status, reply)  # a stop needs no body; whatever was sent, it stops
     assert stop_view.control.stop_reason == "the live view"
-    assert not stop_view.control.waiting and stop_view.control.take_targets() is None
+    assert not stop_view.control.waiting and stop_view.control.take_offer() is None

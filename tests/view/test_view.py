@@ -311,6 +311,65 @@ def test_a_campaign_in_the_view_shows_every_particle_and_its_legs_and_stop_ends_
         finish(run, reader)
 
 
+def test_several_particles_each_get_the_target_picked_for_it(browser, tmp_path):
+    """--pick-target --particles 3: click a particle, then its target; a refused pick says
+    why beside the image; the light is armed once each has one, and each leg goes to its
+    pick."""
+    run, reader = launch(tmp_path, "--particles", "3", "--pick-target", "--distance", "6",
+                         "--max-duration", "120", rig=MANY_RIG)
+    try:
+        page = open_page(browser, run)
+        run.wait_state("waiting")
+        page.wait_for_function(
+            "document.querySelectorAll('#many circle[data-testid=particle]').length === 3",
+            timeout=20000)
+        assert page.locator("#pick-many").is_visible()
+        assert not page.locator("#confirm").is_visible()
+        particles = page.evaluate("window.navctlView.last.step.particles")
+        where = {q["id"]: (q["x_um"], q["y_um"]) for q in particles}
+        plan = {}
+        for pid, (x, y) in where.items():  # 9 µm towards the field's centre (49, 39 µm)
+            dx, dy = 49.0 - x, 39.0 - y
+            n = max((dx * dx + dy * dy) ** 0.5, 1e-9)
+            plan[pid] = (x + 9 * dx / n, y + 9 * dy / n)
+        first, *others = sorted(where)
+        page.wait_for_function("window.navctlView.last.step.particles.every("
+                               "(q) => q.x_um !== undefined)")
+        click_at_um(page, *plan[first])  # no particle chosen yet: nothing is sent
+        assert "click a particle first" in page.locator("#pick-note").inner_text()
+
+        def pick(pid: int, target: tuple[float, float]) -> None:
+            now = {q["id"]: (q["x_um"], q["y_um"])
+                   for q in page.evaluate("window.navctlView.last.step.particles")}
+            click_at_um(page, *now[pid])  # select it
+            page.wait_for_function(f"window.navctlView.selected === {pid}")
+            assert page.locator(f"#many circle[data-id='{pid}'][data-selected=true]").count()
+            click_at_um(page, *target)
+            page.wait_for_function(f"window.navctlView.selected !== {pid} || "
+                                   "document.getElementById('pick-note').innerText !== ''")
+
+        pick(first, plan[first])
+        page.wait_for_function("document.getElementById('pick-status').innerText"
+                               f".includes('without a target: {others[0]}, {others[1]}')")
+        pick(others[0], plan[first])  # on the first one's target: refused, with the reason
+        note = page.locator("#pick-note").inner_text()
+        assert f"particle {others[0]}: the target was refused (422" in note and \
+            "overlaps" in note, note
+        assert run.state()["state"] == "waiting" and run.state()["intensity_w_mm2"] == 0.0
+        for pid in others:
+            pick(pid, plan[pid])
+        code, summary = run.result(timeout_s=150)
+        assert code == 0, "".join(run.stderr)[-800:]
+        assert summary["outcome"] == "reached", summary["reason"]
+        for part in summary["particles"]:
+            (leg,) = part["legs"]
+            x, y = plan[part["id"]]
+            assert abs(leg["target_um"][0] - x) <= 0.5 and abs(leg["target_um"][1] - y) <= 0.5
+            assert leg["E_J_mm2"] > 0  # lit only after the last pick
+    finally:
+        finish(run, reader)
+
+
 def test_escape_stops_too(browser, start_run):
     run = start_run("--max-duration", "60")
     page = open_page(browser, run)
@@ -551,6 +610,19 @@ def test_a_path_of_three_waypoints_is_followed_in_order(browser, start_run):
 
 ENDPOINTS = [("GET", "/api/state", None), ("GET", "/api/events", None),
              ("POST", "/api/stop", {}), ("POST", "/api/target", {"x_um": 10, "y_um": 10})]
+
+
+def test_a_pick_naming_a_particle_in_a_run_of_one_is_refused_and_changes_nothing(start_run):
+    run = start_run("--pick-target", "--max-duration", "60")
+    x0, y0 = run.wait_state("waiting")["position_um"]
+    status, body = run.request("POST", "/api/target",
+                               body={"particle": 0, "x_um": x0 + 10.0, "y_um": y0})
+    assert status == 422 and "steers one particle" in json.loads(body)["error"]
+    status, body = run.request("POST", "/api/target",
+                               body={"particle": "0", "x_um": x0 + 10.0, "y_um": y0})
+    assert status == 422 and "particle" in json.loads(body)["error"]  # a whole number
+    state = run.state()
+    assert state["state"] == "waiting" and state["intensity_w_mm2"] == 0.0
 
 
 def test_without_the_token_or_from_elsewhere_every_endpoint_refuses(start_run):

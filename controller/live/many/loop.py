@@ -9,10 +9,13 @@ Start: every particle of the frame is found and given an id
 (:class:`~navctl.imaging.multitracker.MultiTracker`); the loop steers the first
 ``[many] particles`` of them by id (``all``: every one found), and waits up to
 ``lost_timeout_s`` for as many. Each steered particle gets its own leg: a target from
-``[target] per_particle_um`` (the i-th steered particle, the i-th point), else from the
-:class:`LegPlanner` (:func:`~navctl.controller.live.many.targets.next_target`: l ahead in the
-direction its p points, or the nearest direction that keeps the leg in the field and clear of
-the other legs and particles). Then the light is armed, in spot mode (one spot per steered
+``[target] per_particle_um`` (the i-th steered particle, the i-th point), or with
+``pick_target`` from the live view (the run waits, dark, state ``waiting``, until every
+steered particle has a target picked for it: each pick names its particle's id; re-picking
+replaces), else from the :class:`LegPlanner`
+(:func:`~navctl.controller.live.many.targets.next_target`: l ahead in the direction its p
+points, or the nearest direction that keeps the leg in the field and clear of the other legs
+and particles). Then the light is armed, in spot mode (one spot per steered
 particle, :meth:`~navctl.hardware.illumination.Illumination.set_spots`), and the ticks run on
 the deadline schedule the one-particle loop uses.
 
@@ -52,7 +55,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from navctl.controller.config import LoopConfig, ManyConfig, TargetConfig
-from navctl.controller.live.control import LiveControl
+from navctl.controller.live.control import LiveControl, Offer
 from navctl.controller.live.events import Hub, RunInfo
 from navctl.controller.live.loop import (
     Decider,
@@ -195,6 +198,7 @@ class ManyLoop(LoopBase):
                  loop: LoopConfig, target: TargetConfig, many: ManyConfig,
                  planner: LegPlanner, hub: Hub | None = None,
                  control: LiveControl | None = None, spot_limit: int | None = None,
+                 pick_target: bool = False,
                  perf_counter: Callable[[], float] = time.perf_counter) -> None:
         assert rig.camera is not None and rig.illumination is not None, "an open rig"
         self.rig = rig
@@ -208,6 +212,8 @@ class ManyLoop(LoopBase):
         self.spot_limit = spot_limit
         self.hub = hub if hub is not None else Hub()
         self.control = control
+        assert control is not None or not pick_target, "picks come through a LiveControl"
+        self.pick_target = pick_target
         self.perf = perf_counter
         self.devices = rig.device_list()
         self.notes: dict[str, str] = {}
@@ -237,6 +243,9 @@ class ManyLoop(LoopBase):
                                   self.rig.config.camera.timeout_s)  # the camera as it is now
         try:
             self._acquire()
+            if self.pick_target:
+                self._wait_for_picks()
+            self._begin()
             self.illumination.arm()
             self._set_state(RunState.RUNNING)
             log.info("running: %s, %d particles: %s", self.strategy.name, len(self.steered),
@@ -341,8 +350,12 @@ class ManyLoop(LoopBase):
         for index, (track_id, d) in enumerate(chosen):
             r, p = self._position(d)
             self.steered.append(Steered(track_id, index, now, r, p))
+
+    def _begin(self) -> None:
+        """Start every steered particle's first leg (its fixed target: configured or picked;
+        else the planner's)."""
         fixed = self.planner.fixed_um
-        if fixed:
+        if fixed and not self.pick_target:  # picks were checked as they came
             if len(fixed) < len(self.steered):
                 raise ConfigError(f"target.per_particle_um gives {len(fixed)} targets for "
                                   f"{len(self.steered)} particles; give one each")
@@ -355,6 +368,93 @@ class ManyLoop(LoopBase):
                 float(np.hypot(*s.p)) < self.many.start_in_plane for s in self.steered):
             raise EndOfRun(RunState.TIMEOUT, "no leg fits in the field for any particle "
                                          f"(distance {self.planner.distance_um:g} µm)")
+
+    def _wait_for_picks(self) -> None:
+        """Track every particle with the light off until the live view has picked a target
+        for each steered one (each offer checked here and answered: accepted, or refused with
+        the reason); the picks become the first legs' targets."""
+        assert self.control is not None
+        self._set_state(RunState.WAITING)
+        self.control.set_waiting(True)
+        picked: dict[int, np.ndarray] = {}
+        start = self.clock()
+        k = 0
+        while len(picked) < len(self.steered):
+            self._check_stop()
+            if (offer := self.control.take_offer()) is not None:
+                try:
+                    particle, target = self._checked_pick(offer, picked)
+                except ConfigError as exc:
+                    log.warning("target refused: %s", exc)
+                    self.control.answer(str(exc))
+                    continue
+                picked[particle] = target
+                log.info("particle %d: target (%.1f, %.1f) µm picked", particle, *target)
+                self.control.answer(None, done=len(picked) == len(self.steered))
+                continue
+            if self.clock() - start >= self.config.max_duration_s:
+                missing = ", ".join(str(s.id) for s in self.steered if s.id not in picked)
+                raise EndOfRun(RunState.TIMEOUT, f"no target was picked for particle(s) "
+                                f"{missing} within {self.config.max_duration_s:g} s")
+            self._publish_waiting(k, picked)
+            k += 1
+            self.wait(self.config.period_s, self._check_stop)
+        self.planner.fixed_um = [picked[s.id] for s in self.steered]
+
+    def _checked_pick(self, offer: Offer, picked: dict[int, np.ndarray]
+                      ) -> tuple[int, np.ndarray]:
+        """The particle and target of a pick, or ConfigError saying why not."""
+        ids = [s.id for s in self.steered]
+        steered = ", ".join(map(str, ids))
+        particle = offer.particle
+        if particle is None:
+            if len(ids) > 1:
+                raise ConfigError(f"name the particle: this run steers {len(ids)} (ids "
+                                  f"{steered}); a pick is {{\"particle\": ID, \"x_um\": X, "
+                                  "\"y_um\": Y}")
+            particle = ids[0]
+        if particle not in ids:
+            raise ConfigError(f"particle {particle} is not steered in this run (ids {steered})")
+        if len(offer.points_um) != 1:
+            raise ConfigError(f"particle {particle}: one target per particle (waypoints steer "
+                              "a run of one particle)")
+        target = np.array(offer.points_um[0], dtype=float)
+        s = self.steered[ids.index(particle)]
+        radius = self.target_config.diameter_um / 2
+        check_targets([target], s.r_um, self.field_um(), radius)
+        for other, there in picked.items():
+            if other != particle and float(np.hypot(*(target - there))) < 2 * radius:
+                raise ConfigError(f"particle {particle}: the target overlaps particle "
+                                  f"{other}'s (centres closer than "
+                                  f"{self.target_config.diameter_um:g} µm)")
+        return particle, target
+
+    def _publish_waiting(self, k: int, picked: dict[int, np.ndarray]) -> None:
+        """One frame to the view while the run waits: every steered particle where it is now,
+        with the target picked for it so far (the light is off)."""
+        frame = self.frames.grab()
+        seen = {t.id: t.detection for t in self.tracker.update(frame.image)} \
+            if frame is not None else {}
+        particles = []
+        for s in self.steered:
+            d = seen.get(s.id)
+            target = picked.get(s.id)
+            where: dict[str, Any] = {}
+            if d is not None and d.found:
+                s.r_um, s.p = self._position(d)
+                where = {"x_px": d.x_px, "y_px": d.y_px, "px_px": d.px_px, "py_px": d.py_px,
+                         "x_um": float(s.r_um[0]), "y_um": float(s.r_um[1]),
+                         "p_x": float(s.p[0]), "p_y": float(s.p[1])}
+                if target is not None:
+                    where |= {"target_um": (float(target[0]), float(target[1])),
+                              "r0_um": (float(s.r_um[0]), float(s.r_um[1]))}
+            particles.append(ParticleStep(
+                id=s.id, status=d.status.value if d is not None else "no_frame",
+                note="target picked" if target is not None else "waiting for a target",
+                **where))
+        self.hub.step(Step(tick=k, t_s=0.0, particles=tuple(particles),
+                           light=self.illumination.light()),
+                      frame.image if frame is not None else None)
 
     def _position(self, d: Detection) -> tuple[np.ndarray, np.ndarray]:
         r = np.array([d.x_px, d.y_px]) * self.pixel_size_um

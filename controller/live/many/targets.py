@@ -74,7 +74,7 @@ def next_target(r0_um: Point, p: Point, distance_um: float, field_um: tuple[floa
         if k == 0:
             offset = 0.0
         theta = preferred + offset
-        target = r0_um + distance_um * np.array([math.cos(theta), math.sin(theta)])
+        target: Point = r0_um + distance_um * np.array([math.cos(theta), math.sin(theta)])
         if not (margin_um <= target[0] <= width - margin_um
                 and margin_um <= target[1] <= height - margin_um):
             continue
