@@ -169,8 +169,9 @@ class ManyConfig(BaseModel):
         8.4, ge=0.0, le=10_000.0, description="a new leg passes no "
         "closer than this to another leg in progress or another particle")
     margin_um: float = Field(
-        8.4, ge=0.0, le=10_000.0, description="a target is at least this far inside the "
-        "camera's field (a leg's path wanders: nearer the edge, particles leave the field)")
+        20.0, ge=0.0, le=10_000.0, description="a target is at least this far inside the "
+        "camera's field (a leg's path wanders: nearer the edge, particles leave the field; "
+        "at 8.4 µm 8 of 100 legs at N = 10 were lost, at 20 µm none of 300)")
     max_turn_deg: float = Field(
         180.0, ge=0.0, le=180.0, description="a leg's direction is at most this far from p "
         "(none fits: the particle waits, dark, for p to turn), so every leg starts pointing "

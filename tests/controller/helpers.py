@@ -14,8 +14,11 @@ from navctl.controller.live.session import LiveRun
 
 
 def small(**overrides: Any) -> dict[str, Any]:
-    """Config overrides for a small simulated field, merged with ``overrides``."""
-    base: dict[str, Any] = {"sim": {"width_px": 256, "height_px": 192, "start_px": [60.0, 96.0]}}
+    """Config overrides for a small simulated field, merged with ``overrides`` (one level
+    deep). Its targets keep 8.4 µm from the edges: the default 20 µm is for the paper's
+    390 x 312 µm field and would leave little room in this one."""
+    base: dict[str, Any] = {"sim": {"width_px": 256, "height_px": 192, "start_px": [60.0, 96.0]},
+                            "many": {"margin_um": 8.4}}
     for key, value in overrides.items():
         if isinstance(value, dict):
             base[key] = base.get(key, {}) | value

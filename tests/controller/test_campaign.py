@@ -80,7 +80,7 @@ def test_the_campaign_command_resumes_and_refuses_changed_settings(tmp_path, cap
     base = ["campaign", "--strategy", "onoff", "--distance", "6", "--runs", "2",
             "--particles", "2", "--seed", "1", "--record", str(directory), "--json"]
     rig = tmp_path / "rig.toml"
-    rig.write_text('[sim]\nwidth_px = 320\nheight_px = 256\n')
+    rig.write_text('[sim]\nwidth_px = 320\nheight_px = 256\n[many]\nmargin_um = 8.4\n')
     assert main([*base, "--config", str(rig)]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["runs"] == 2 and out["distance_um"] == 6.0
@@ -104,7 +104,7 @@ def test_a_campaign_killed_by_sigkill_resumes_to_r_legs_with_none_lost(tmp_path)
 
     navctl = str(Path(sys.executable).with_name("navctl"))
     rig = tmp_path / "rig.toml"
-    rig.write_text('[sim]\nwidth_px = 320\nheight_px = 256\n')
+    rig.write_text('[sim]\nwidth_px = 320\nheight_px = 256\n[many]\nmargin_um = 8.4\n')
     directory = tmp_path / "c"
     proc = subprocess.Popen([navctl, "campaign", "--config", str(rig), "--strategy", "onoff",
                              "--distance", "6", "--runs", "12", "--particles", "2",

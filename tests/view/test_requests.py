@@ -13,6 +13,7 @@ from __future__ import annotations
 import http.client
 import json
 import math
+import socket
 import threading
 from collections.abc import Iterator
 from typing import Any
@@ -37,7 +38,7 @@ class StandInLoop:
 
     def __init__(self, control: LiveControl) -> None:
         self.control = control
-        self.taken: list[list[tuple[float, float]]] = []
+        self.taken: list[tuple[list[tuple[float, float]], int | None]] = []  # points, particle
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -53,7 +54,7 @@ class StandInLoop:
             except ConfigError as exc:
                 self.control.answer(str(exc))
                 continue
-            self.taken.append(offered)
+            self.taken.append((offered, offer.particle))
             self.control.answer(None)
             self.control.set_waiting(True)  # wait again: the next example
 
@@ -94,20 +95,26 @@ def post(server: ViewServer, path: str, body: bytes,
         return response.status, {"raw": data[:200]}
 
 
-def valid_pick(body: Any) -> list[tuple[float, float]] | None:
-    """The points of a body the contract accepts (shape and types only), else None."""
+def valid_pick(body: Any) -> tuple[list[tuple[float, float]], int | None] | None:
+    """The points and particle of a body the contract accepts (shape and types only), else
+    None: a point or waypoints, each with an optional ``particle``, a whole number >= 0."""
     def number(v: Any) -> bool:
         return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) \
             and abs(v) < 1e300
 
-    if isinstance(body, dict) and set(body) == {"x_um", "y_um"} and all(
-            number(body[k]) for k in body):
-        return [(float(body["x_um"]), float(body["y_um"]))]
-    if isinstance(body, dict) and set(body) == {"waypoints_um"}:
+    if not isinstance(body, dict):
+        return None
+    particle = body.get("particle")
+    if "particle" in body and not (type(particle) is int and 0 <= particle <= 2**31):
+        return None
+    keys = set(body) - {"particle"}
+    if keys == {"x_um", "y_um"} and all(number(body[k]) for k in keys):
+        return [(float(body["x_um"]), float(body["y_um"]))], particle
+    if keys == {"waypoints_um"}:
         w = body["waypoints_um"]
         if isinstance(w, list) and 1 <= len(w) <= MAX_WAYPOINTS and all(
                 isinstance(p, list) and len(p) == 2 and all(number(v) for v in p) for p in w):
-            return [(float(p[0]), float(p[1])) for p in w]
+            return [(float(p[0]), float(p[1])) for p in w], particle
     return None
 
 
@@ -122,10 +129,14 @@ def accepted_by_the_loop(points: list[tuple[float, float]]) -> bool:
 SCALARS = (st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False)
            | st.floats(0, 100) | st.text(max_size=6))
 JSON = st.recursive(SCALARS, lambda inner: st.lists(inner, max_size=4)
-                    | st.dictionaries(st.sampled_from(["x_um", "y_um", "waypoints_um", "x"]),
+                    | st.dictionaries(st.sampled_from(["x_um", "y_um", "waypoints_um", "x",
+                                                       "particle"]),
                                       inner, max_size=3), max_leaves=12)
 PICKS = st.one_of(
     st.fixed_dictionaries({"x_um": st.floats(-10, 120), "y_um": st.floats(-10, 90)}),
+    st.fixed_dictionaries({"x_um": st.floats(-10, 120), "y_um": st.floats(-10, 90),
+                           "particle": st.integers(-2, 5) | st.booleans() | st.text(max_size=2)
+                           | st.floats(0, 3)}),
     st.fixed_dictionaries({"waypoints_um": st.lists(
         st.lists(st.floats(-10, 120) | st.integers(-10, 120), min_size=2, max_size=2),
         min_size=1, max_size=5)}),
@@ -138,10 +149,11 @@ def test_every_body_gets_4xx_or_is_a_pick_the_loop_took(view, body):
     server, loop = view
     before = len(loop.taken)
     status, reply = post(server, "/api/target", json.dumps(body).encode())
-    points = valid_pick(body)
+    pick = valid_pick(body)
+    points = pick[0] if pick is not None else None
     if points is not None and accepted_by_the_loop(points):
         assert status == 200, reply
-        assert loop.taken[-1] == points and len(loop.taken) == before + 1
+        assert loop.taken[-1] == pick and len(loop.taken) == before + 1
     else:
         assert status in (409, 422), (status, reply)
         assert len(loop.taken) == before and server.control.waiting  # nothing changed
@@ -172,12 +184,24 @@ def test_a_malformed_or_refused_pick_is_422_and_changes_nothing(view, body, what
     assert len(loop.taken) == before and server.control.waiting
 
 
+def declared_only(server: ViewServer, path: str, length: int) -> int:
+    """The status of a POST that declares ``length`` bytes and sends only the first 1000: a
+    refusal before the body is read is the only way to get an answer (and, unlike sending it
+    all, no reset of the unread rest can race the reply)."""
+    netloc = f"127.0.0.1:{server.port}"
+    with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:
+        sock.sendall(f"POST {path} HTTP/1.1\r\nHost: {netloc}\r\nAuthorization: Bearer "
+                     f"{server.token}\r\nContent-Type: application/json\r\n"
+                     f"Content-Length: {length}\r\n\r\n".encode() + b"[" * 1000)
+        reply = sock.makefile("rb").readline()
+    return int(reply.split()[1])
+
+
 def test_bodies_over_the_bound_are_refused_before_they_are_read(view):
     server, _loop = view
-    status, _ = post(server, "/api/target", b"[" * 100_000 + b"]" * 100_000)
-    assert status == 413
-    status, _ = post(server, "/api/stop", b" " * (MAX_BODY_BYTES + 1))
-    assert status == 413 and server.control.stop_reason is None
+    assert declared_only(server, "/api/target", 200_000) == 413
+    assert declared_only(server, "/api/stop", MAX_BODY_BYTES + 1) == 413
+    assert server.control.stop_reason is None
     # a declared length that is a lie, or none: still bounded
     status, _ = post(server, "/api/target", b"{}", headers={"Content-Length": "abc"})
     assert status in (400, 413)

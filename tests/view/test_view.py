@@ -287,7 +287,7 @@ def test_stop_ends_the_run_within_a_period_with_both_devices_off(browser, start_
 
 #: several fast particles (no start_px: the seed places them), spot cycles of 0.1 s
 MANY_RIG = ("[sim]\nwidth_px = 320\nheight_px = 256\nslope_um_s_per_w_mm2 = 10.0\n"
-            "d_r_1_s = 0.17\n[spots]\ncycle_s = 0.1\n")
+            "d_r_1_s = 0.17\n[spots]\ncycle_s = 0.1\n[many]\nmargin_um = 8.4\n")
 
 
 def test_a_campaign_in_the_view_shows_every_particle_and_its_legs_and_stop_ends_it_dark(
@@ -735,7 +735,7 @@ def test_a_recorded_run_shows_its_labels_and_the_light_it_read_back(browser, tmp
 def test_a_recorded_many_particle_run_draws_every_particle_with_its_id_and_target(
         browser, tmp_path):
     rig = tmp_path / "rig.toml"
-    rig.write_text("[sim]\nwidth_px = 320\nheight_px = 256\n")
+    rig.write_text("[sim]\nwidth_px = 320\nheight_px = 256\n[many]\nmargin_um = 8.4\n")
     made = subprocess.run([NAVCTL, "--config", str(rig), "--particles", "3", "--distance", "6",
                            "--seed", "1", "--record", str(tmp_path / "runs")],
                           capture_output=True, text=True, timeout=120, cwd=tmp_path)
