@@ -65,10 +65,15 @@ def tick_compute(n: int, ticks: int) -> dict[str, float]:
             "p99_ms": float(np.percentile(values, 99))}
 
 
-def throughput(n: int, legs: int) -> dict[str, float]:
-    """A campaign's legs per rig hour with n particles (virtual time), and its mean T."""
-    config = load_config(None, {"many": {"particles": n}, "seed": 11,
-                                "target": {"distance_um": 30.0}})
+def throughput(n: int, legs: int, margin_um: float | None = None,
+               seed: int = 11) -> dict[str, float]:
+    """A campaign's legs per rig hour with n particles (virtual time), its mean T, and the
+    share of the particles' time spent in a leg (the rest: waiting for a leg that fits or
+    for the particle to be in the plane, or a lost particle's empty place)."""
+    many: dict[str, Any] = {"particles": n}
+    if margin_um is not None:
+        many["margin_um"] = margin_um
+    config = load_config(None, {"many": many, "seed": seed, "target": {"distance_um": 30.0}})
     with tempfile.TemporaryDirectory() as tmp:
         directory = Path(tmp) / "campaign"
         start(directory, config, legs)
@@ -77,6 +82,7 @@ def throughput(n: int, legs: int) -> dict[str, float]:
         wall = time.perf_counter() - began
         done = read_legs(directory)
         hours = rig_seconds(directory) / 3600.0
+        in_legs = sum(leg.ended_s - leg.started_s for leg in done) / (n * hours * 3600.0)
     # the steady part of each session, until its last leg began: every leg begun after the
     # session's start is one that ended (its particle's previous), so that many legs ended
     # in it (a session ends when its particles are lost; the next one starts at 0 again)
@@ -96,6 +102,7 @@ def throughput(n: int, legs: int) -> dict[str, float]:
             "timeout": sum(leg.outcome == "timeout" for leg in done),
             "T_mean_s": float(t.mean()),
             "T_se_s": float(t.std(ddof=1) / np.sqrt(len(t))), "wall_s": wall,
+            "share_in_legs": in_legs,
             "predicted_T_s": outcome.result["predicted"]["T_s"]["mean"],
             "z": outcome.result["predicted"]["z"]}
 
@@ -104,6 +111,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ticks", type=int, default=200)
     parser.add_argument("--legs", type=int, default=40)
+    parser.add_argument("--margin", type=float, default=None,
+                        help="[many] margin_um of the campaigns (default: the config's)")
+    parser.add_argument("--seed", type=int, default=11, help="the campaigns' seed")
     parser.add_argument("--out", type=Path, default=ROOT / "bench/results/many_loop.json")
     args = parser.parse_args()
     ticks = {n: tick_compute(n, args.ticks) for n in (1, 5, 10, 20)}
@@ -111,7 +121,7 @@ def main() -> int:
     for row in ticks.values():
         row["p99_vs_one"] = row["p99_ms"] / base
         row["p99_of_deadline"] = row["p99_ms"] / 500.0
-    legs = {n: throughput(n, args.legs) for n in (1, 10)}
+    legs = {n: throughput(n, args.legs, args.margin, args.seed) for n in (1, 10)}
     ratio = legs[10]["legs_per_rig_hour"] / legs[1]["legs_per_rig_hour"]
     steady = legs[10]["steady_legs_per_rig_hour"] / legs[1]["steady_legs_per_rig_hour"]
     t_ratio = legs[10]["T_mean_s"] / legs[1]["T_mean_s"]
@@ -136,7 +146,8 @@ def main() -> int:
               f"{row['legs_per_rig_hour']:.2f} legs per rig hour (steady part "
               f"{row['steady_legs_per_rig_hour']:.2f}); T {row['T_mean_s']:.0f} ± "
               f"{row['T_se_s']:.0f} s (SE, {row['arrived']} arrived, {row['lost']} lost, "
-              f"{row['timeout']} timeout; {row['wall_s']:.0f} s wall); predicted T "
+              f"{row['timeout']} timeout; {100 * row['share_in_legs']:.0f} % of the "
+              f"particle-time in a leg; {row['wall_s']:.0f} s wall); predicted T "
               f"{row['predicted_T_s']:.0f} s, z T {row['z']['T_s']:+.2f}, "
               f"D {row['z']['D_um']:+.2f}")
     print(f"throughput N = 10 vs N = 1: {ratio:.1f}x over the whole campaign, {steady:.1f}x "
