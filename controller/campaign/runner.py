@@ -22,8 +22,11 @@ not a replay of the first.
 The prediction: the ensemble (``navctl simulate --particles N``) for the campaign's strategy,
 alpha0, distance and physics ([sim], the calibration, v_max, the target, dt = the period, the
 leg time limit = loop.max_duration_s; N particles with the same hard core in the simulated
-rig's field), ``PREDICTION_LEGS`` legs (or as many as the campaign's, if more), and for T and
-D the difference in standard errors, z. Two differences remain, both small where particles
+rig's field), deciding on the p the simulated camera reports (its observation model: the
+live loop decides from the image, which shows a tilted particle's orientation poorly; with
+the exact p the prediction was 20-25 % faster than every campaign), ``PREDICTION_LEGS`` legs
+(or as many as the campaign's, if more), and for T and D the difference in standard errors,
+z. Two differences remain, both small where particles
 rarely meet: an ensemble's particle that has arrived waits, dark, while a campaign's starts
 its next leg at once; and an ensemble's leg starts in the plane, pointing at its target,
 while a campaign's starts where its particle points, at whatever tilt it has then, which
@@ -192,20 +195,28 @@ def campaign_result(directory: Path, config: RigConfig, legs: Sequence[Leg],
     return base | {
         "predicted": {k: predicted[k] for k in ("runs", "particles", "legs",
                                                 "arrived_fraction", "T_s", "D_um", "E_J_mm2",
-                                                "S_um")} | {"z": z}}
+                                                "S_um", "decides_on")} | {"z": z}}
 
 
 def prediction(config: RigConfig, legs: int) -> dict[str, Any]:
     """The ensemble's row for the campaign's condition and physics (seeded by the config):
-    with N particles, runs of N interacting particles, about ``legs`` legs in all."""
+    with N particles, runs of N interacting particles, about ``legs`` legs in all. On the
+    simulated camera its strategy decides on the p that camera reports (the observation model
+    measured on it, :mod:`navctl.controller.studies.observation`), as the live loop does; a
+    real camera's is not modelled (``decides_on``: the exact p)."""
     from navctl.controller.policy_files import table_of
     from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
 
     particles = config.steered_particles or 1  # "all": as many as the rig shows, one here
-    settings = EnsembleSettings.from_config(config, math.ceil(legs / particles), particles)
+    observed = config.simulated_camera
+    settings = EnsembleSettings.from_config(config, math.ceil(legs / particles), particles,
+                                            observed=observed)
     condition = Condition(config.strategy.name, config.strategy.alpha0_deg,
                           config.target.distance_um, policy=table_of(config.strategy.name))
-    return simulate([condition], settings, seed=config.seed)[0].summary()
+    row = simulate([condition], settings, seed=config.seed)[0].summary()
+    return row | {
+        "decides_on": "observed p (the simulated camera)" if observed else "the exact p",
+        "observation": settings.observation.as_dict() if settings.observation else None}
 
 
 def _dumps(result: dict[str, Any]) -> str:

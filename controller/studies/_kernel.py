@@ -16,6 +16,11 @@ place in the block, never on the number of threads. The generator lives in the k
 0.65 s of compilation in every process (``numba.typed.List`` is not cached), ten times the
 work of a 600-run condition.
 
+The decisions may be taken on the p a camera would report instead of the exact one (an
+observation model, :mod:`navctl.controller.studies.observation`: three arrays, empty for the
+exact p): then two more normal deviates are drawn per decision, after the step's four, and
+with the exact p the stream is what it always was.
+
 Two kernels: :func:`run_blocks`, one particle per run (the paper's study), and
 :func:`run_blocks_many`, N interacting particles per run, each on its own leg. They draw the
 same normals in the same order for a particle's step, so the second with N = 1 and a start at
@@ -135,6 +140,22 @@ def _speed_at(  # type: ignore[no-untyped-def]
 
 
 @_jit
+def _observed(px, py, phi, obs_c, obs_m, obs_s, state):  # type: ignore[no-untyped-def]
+    """The p a camera reports for the true in-plane p = (px, py) (azimuth ``phi``): m(c) u +
+    s(c) z with c = |p|, u = p / |p| (the azimuth's direction when |p| = 0), z two standard
+    normals from ``state``; m and s interpolated on the grid ``obs_c``."""
+    c = math.hypot(px, py)
+    if c > 0.0:
+        ux, uy = px / c, py / c
+    else:
+        ux, uy = math.cos(phi), math.sin(phi)
+    m = np.interp(c, obs_c, obs_m)
+    s = np.interp(c, obs_c, obs_s)
+    z1, z2 = _normal_pair(state)
+    return m * ux + s * z1, m * uy + s * z2
+
+
+@_jit
 def _speed(  # type: ignore[no-untyped-def]
     code, x, y, px, py, xt, yt, v_max, alpha0, sigma_t, features, edges, offsets, strides, values,
 ):
@@ -144,11 +165,12 @@ def _speed(  # type: ignore[no-untyped-def]
 
 @_jit
 def _run_block(  # type: ignore[no-untyped-def]
-    seed, lo, hi, code, features, edges, offsets, strides, values, xt, yt, alpha0, v_max,
-    sigma_t, dt, d_t, d_r, epsilon, threshold, slope, max_intensity, max_steps,
+    seed, lo, hi, code, features, edges, offsets, strides, values, obs_c, obs_m, obs_s, xt, yt,
+    alpha0, v_max, sigma_t, dt, d_t, d_r, epsilon, threshold, slope, max_intensity, max_steps,
     steps, arrived, sum_y2, energy, path, stop,
 ):
     radius2 = 0.25 * sigma_t * sigma_t
+    observe = obs_c.shape[0] > 0
     state = seed.copy()
     for i in range(lo, hi):
         length = math.hypot(xt[i], yt[i])
@@ -160,11 +182,14 @@ def _run_block(  # type: ignore[no-untyped-def]
                 return
             c = math.cos(psi)
             px, py = math.cos(phi) * c, math.sin(phi) * c
-            v = _speed(code, x, y, px, py, xt[i], yt[i], v_max, alpha0[i], sigma_t, features,
-                       edges, offsets, strides, values)
-            intensity = _intensity(v, threshold, slope, max_intensity)
             zx, zy = _normal_pair(state)
             zphi, zpsi = _normal_pair(state)
+            seen_x, seen_y = px, py
+            if observe:
+                seen_x, seen_y = _observed(px, py, phi, obs_c, obs_m, obs_s, state)
+            v = _speed(code, x, y, seen_x, seen_y, xt[i], yt[i], v_max, alpha0[i], sigma_t,
+                       features, edges, offsets, strides, values)
+            intensity = _intensity(v, threshold, slope, max_intensity)
             x1, y1, phi, psi = _advance(x, y, phi, psi, px, py, v, zx, zy, zphi, zpsi,
                                         dt, d_t, d_r, epsilon)
             t_y2, t_e, t_path = _step_terms(x, y, x1, y1, 0.0, 0.0, nx, ny, intensity, dt)
@@ -182,8 +207,8 @@ def _run_block(  # type: ignore[no-untyped-def]
 
 @numba.njit(parallel=True, cache=True, error_model="numpy", nogil=True)
 def run_blocks(  # type: ignore[no-untyped-def]
-    seeds, bounds, code, features, edges, offsets, strides, values, xt, yt, alpha0, v_max,
-    sigma_t, dt, d_t, d_r, epsilon, threshold, slope, max_intensity, max_steps,
+    seeds, bounds, code, features, edges, offsets, strides, values, obs_c, obs_m, obs_s, xt, yt,
+    alpha0, v_max, sigma_t, dt, d_t, d_r, epsilon, threshold, slope, max_intensity, max_steps,
     steps, arrived, sum_y2, energy, path, stop,
 ):
     """Run the runs bounds[b]:bounds[b+1] with the stream seeded by seeds[b] (4 x uint64), for
@@ -191,7 +216,8 @@ def run_blocks(  # type: ignore[no-untyped-def]
 
     Every run starts at (0, 0), in the plane, pointing at its target (xt[i], yt[i]) (µm).
     ``code`` is the strategy's; the five arrays after it are a policy table's
-    (:class:`navctl.strategies.policy.CompiledPolicy`, :data:`NO_POLICY` for a named strategy).
+    (:class:`navctl.strategies.policy.CompiledPolicy`, :data:`NO_POLICY` for a named strategy),
+    the next three the observation model's (empty: decisions on the exact p).
     Results go to the output arrays (steps, arrived, sum of y^2, energy, path length). It
     releases the GIL, and every run looks at ``stop[0]`` every 4096 steps and returns when it
     is set, so a caller in another thread can stop it within milliseconds (the results are
@@ -200,19 +226,20 @@ def run_blocks(  # type: ignore[no-untyped-def]
     for b in numba.prange(bounds.shape[0] - 1):
         block = np.int64(b)  # prange counts in uint64; index in int64 (no unsafe casts)
         _run_block(seeds[block], bounds[block], bounds[block + 1], code, features, edges,
-                   offsets, strides, values, xt, yt, alpha0, v_max, sigma_t, dt, d_t, d_r,
-                   epsilon, threshold, slope, max_intensity, max_steps,
+                   offsets, strides, values, obs_c, obs_m, obs_s, xt, yt, alpha0, v_max,
+                   sigma_t, dt, d_t, d_r, epsilon, threshold, slope, max_intensity, max_steps,
                    steps, arrived, sum_y2, energy, path, stop)
 
 
 @_jit
 def _run_block_many(  # type: ignore[no-untyped-def]
-    seed, lo, hi, n, code, features, edges, offsets, strides, values, x0, y0, xt, yt, alpha0,
-    v_max, sigma_t, diameter, dt, d_t, d_r, epsilon, threshold, slope, max_intensity,
-    max_steps, steps, arrived, sum_y2, energy, path, stop,
+    seed, lo, hi, n, code, features, edges, offsets, strides, values, obs_c, obs_m, obs_s, x0,
+    y0, xt, yt, alpha0, v_max, sigma_t, diameter, dt, d_t, d_r, epsilon, threshold, slope,
+    max_intensity, max_steps, steps, arrived, sum_y2, energy, path, stop,
 ):
     """Runs lo:hi of N = ``n`` particles each; particle j of run i is leg i n + j."""
     radius2 = 0.25 * sigma_t * sigma_t
+    observe = obs_c.shape[0] > 0
     state = seed.copy()
     x, y, phi, psi = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     xb, yb, nx, ny, light = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
@@ -236,14 +263,17 @@ def _run_block_many(  # type: ignore[no-untyped-def]
                 leg = first + j
                 c = math.cos(psi[j])
                 px, py = math.cos(phi[j]) * c, math.sin(phi[j]) * c
-                v = 0.0  # a particle at its target is left dark: it only diffuses
-                if not done[j]:
-                    v = _speed_at(code, x[j], y[j], px, py, x0[leg], y0[leg], xt[leg], yt[leg],
-                                  v_max, alpha0[leg], sigma_t, features, edges, offsets,
-                                  strides, values)
-                light[j] = _intensity(v, threshold, slope, max_intensity)
                 zx, zy = _normal_pair(state)
                 zphi, zpsi = _normal_pair(state)
+                v = 0.0  # a particle at its target is left dark: it only diffuses
+                if not done[j]:
+                    seen_x, seen_y = px, py
+                    if observe:
+                        seen_x, seen_y = _observed(px, py, phi[j], obs_c, obs_m, obs_s, state)
+                    v = _speed_at(code, x[j], y[j], seen_x, seen_y, x0[leg], y0[leg], xt[leg],
+                                  yt[leg], v_max, alpha0[leg], sigma_t, features, edges,
+                                  offsets, strides, values)
+                light[j] = _intensity(v, threshold, slope, max_intensity)
                 xb[j], yb[j] = x[j], y[j]
                 x[j], y[j], phi[j], psi[j] = _advance(x[j], y[j], phi[j], psi[j], px, py, v,
                                                       zx, zy, zphi, zpsi, dt, d_t, d_r, epsilon)
@@ -266,9 +296,9 @@ def _run_block_many(  # type: ignore[no-untyped-def]
 
 @numba.njit(parallel=True, cache=True, error_model="numpy", nogil=True)
 def run_blocks_many(  # type: ignore[no-untyped-def]
-    seeds, bounds, n, code, features, edges, offsets, strides, values, x0, y0, xt, yt, alpha0,
-    v_max, sigma_t, diameter, dt, d_t, d_r, epsilon, threshold, slope, max_intensity,
-    max_steps, steps, arrived, sum_y2, energy, path, stop,
+    seeds, bounds, n, code, features, edges, offsets, strides, values, obs_c, obs_m, obs_s, x0,
+    y0, xt, yt, alpha0, v_max, sigma_t, diameter, dt, d_t, d_r, epsilon, threshold, slope,
+    max_intensity, max_steps, steps, arrived, sum_y2, energy, path, stop,
 ):
     """:func:`run_blocks` for runs of ``n`` interacting particles: the runs
     bounds[b]:bounds[b+1] of block b with the stream seeded by seeds[b], in parallel.
@@ -285,9 +315,10 @@ def run_blocks_many(  # type: ignore[no-untyped-def]
     for b in numba.prange(bounds.shape[0] - 1):
         block = np.int64(b)
         _run_block_many(seeds[block], bounds[block], bounds[block + 1], n, code, features,
-                        edges, offsets, strides, values, x0, y0, xt, yt, alpha0, v_max,
-                        sigma_t, diameter, dt, d_t, d_r, epsilon, threshold, slope,
-                        max_intensity, max_steps, steps, arrived, sum_y2, energy, path, stop)
+                        edges, offsets, strides, values, obs_c, obs_m, obs_s, x0, y0, xt, yt,
+                        alpha0, v_max, sigma_t, diameter, dt, d_t, d_r, epsilon, threshold,
+                        slope, max_intensity, max_steps, steps, arrived, sum_y2, energy, path,
+                        stop)
 
 
 def empty_outputs(n: int) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.float64],

@@ -59,6 +59,7 @@ from numpy.typing import NDArray
 from navctl.controller import signals
 from navctl.controller.merit import FiguresOfMerit, figures_from_sums
 from navctl.controller.studies import _kernel
+from navctl.controller.studies.observation import EXACT, Observation, measure_observation
 from navctl.hardware.calibration import PropulsionCalibration
 from navctl.sim_camera.physics import (
     PARTICLE_DIAMETER_UM,
@@ -122,6 +123,10 @@ class EnsembleSettings:
     particles: int = 1
     particle_diameter_um: float = PARTICLE_DIAMETER_UM
     field_um: tuple[float, float] = DEFAULT_FIELD_UM
+    #: What the strategy decides on: None, the exact p (the paper's study); else the p a
+    #: camera would report (:mod:`navctl.controller.studies.observation`), as a campaign's
+    #: prediction of the live loop does.
+    observation: Observation | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         if not 1 <= self.runs <= MAX_RUNS:
@@ -159,13 +164,20 @@ class EnsembleSettings:
         return self.particle_diameter_um
 
     @classmethod
-    def from_config(cls, config: RigConfig, runs: int, particles: int = 1) -> EnsembleSettings:
+    def from_config(cls, config: RigConfig, runs: int, particles: int = 1,
+                    observed: bool = False) -> EnsembleSettings:
         """A study with a rig's physics: [sim]'s diffusion and epsilon, its calibration,
         strategy.v_max_um_s, target.diameter_um and direction, loop.period_s as dt and
         loop.max_duration_s as the time limit (every one the paper's by default), and for
         ``particles`` > 1 the simulated rig's field and particle diameter ([sim] width_px and
-        height_px times camera.pixel_size_um, [sim] diameter_um)."""
+        height_px times camera.pixel_size_um, [sim] diameter_um). ``observed``: decisions on
+        the p the simulated camera reports, measured with the rig's [sim] and [imaging]
+        settings and loop.in_plane_p_px (:func:`~navctl.controller.studies.observation.
+        measure_observation`), as the live loop decides."""
         rig = config.sim_settings()
+        observation = measure_observation(rig, config.imaging_settings(),
+                                          config.loop.in_plane_p_px, seed=config.seed) \
+            if observed else None
         return cls(
             runs=runs, dt_s=config.loop.period_s, max_duration_s=config.loop.max_duration_s,
             v_max_um_s=config.strategy.v_max_um_s, target_diameter_um=config.target.diameter_um,
@@ -173,9 +185,10 @@ class EnsembleSettings:
             diffusion=DiffusionParams(config.sim.d_t_um2_s, config.sim.d_r_1_s,
                                       config.sim.epsilon),
             calibration=config.calibration, particles=particles,
-            particle_diameter_um=rig.diameter_um, field_um=rig.field_um)
+            particle_diameter_um=rig.diameter_um, field_um=rig.field_um,
+            observation=observation)
 
-    def physics(self) -> dict[str, float]:
+    def physics(self) -> dict[str, Any]:
         """The settings that decide the numbers, for a file's provenance."""
         return {"dt_s": self.dt_s, "max_duration_s": self.max_duration_s,
                 "v_max_um_s": self.v_max_um_s, "target_diameter_um": self.target_diameter_um,
@@ -183,7 +196,9 @@ class EnsembleSettings:
                 "d_r_1_s": self.diffusion.rotational_1_s, "epsilon": self.diffusion.epsilon,
                 "threshold_w_mm2": self.calibration.threshold_w_mm2,
                 "slope_um_s_per_w_mm2": self.calibration.slope_um_s_per_w_mm2,
-                "max_intensity_w_mm2": self.calibration.max_intensity_w_mm2}
+                "max_intensity_w_mm2": self.calibration.max_intensity_w_mm2} | (
+                    {"observation": self.observation.as_dict()}
+                    if self.observation is not None else {})
 
     @property
     def max_steps(self) -> int:
@@ -291,10 +306,12 @@ def run_task(task: Task, stop: NDArray[np.uint8] | None = None,
         numba.set_num_threads(threads)
     s = task.settings
     out = _kernel.empty_outputs(task.legs)
+    seen = s.observation.arrays() if s.observation is not None else EXACT
     if task.particles > 1:
         assert task.x0 is not None and task.y0 is not None
         _kernel.run_blocks_many(
-            task.seeds, task.bounds, task.particles, task.code, *task.policy, task.x0, task.y0,
+            task.seeds, task.bounds, task.particles, task.code, *task.policy, *seen, task.x0,
+            task.y0,
             task.xt, task.yt, task.alpha0, s.v_max_um_s, s.target_diameter_um,
             s.particle_diameter_um, s.dt_s, s.diffusion.translational_um2_s,
             s.diffusion.rotational_1_s, s.diffusion.epsilon, s.calibration.threshold_w_mm2,
@@ -302,7 +319,7 @@ def run_task(task: Task, stop: NDArray[np.uint8] | None = None,
             s.max_steps, *out, np.zeros(1, np.uint8) if stop is None else stop)
         return out
     _kernel.run_blocks(
-        task.seeds, task.bounds, task.code, *task.policy, task.xt, task.yt, task.alpha0,
+        task.seeds, task.bounds, task.code, *task.policy, *seen, task.xt, task.yt, task.alpha0,
         s.v_max_um_s, s.target_diameter_um, s.dt_s, s.diffusion.translational_um2_s,
         s.diffusion.rotational_1_s, s.diffusion.epsilon, s.calibration.threshold_w_mm2,
         s.calibration.slope_um_s_per_w_mm2, s.calibration.max_intensity_w_mm2, s.max_steps,

@@ -19,6 +19,7 @@ from navctl.controller.studies.ensemble import (
     run_task,
     simulate,
 )
+from navctl.controller.studies.observation import EXACT, Observation
 from navctl.hardware.calibration import PropulsionCalibration
 from navctl.sim_camera.physics import (
     DiffusionParams,
@@ -165,28 +166,37 @@ def test_bad_settings_are_refused():
 
 # -- N interacting particles a run ----------------------------------------------------------
 
-def _many_kernel(task, x0, y0, settings, particles=1):
+def _many_kernel(task, x0, y0, settings, particles=1, observation=EXACT):
     """run_blocks_many on a task's legs with the given starts."""
     s = settings
     out = _kernel.empty_outputs(len(task.xt))
     _kernel.run_blocks_many(
-        task.seeds, task.bounds, particles, task.code, *task.policy, x0, y0, task.xt, task.yt,
-        task.alpha0, s.v_max_um_s, s.target_diameter_um, s.particle_diameter_um, s.dt_s,
+        task.seeds, task.bounds, particles, task.code, *task.policy, *observation, x0, y0,
+        task.xt,
+        task.yt, task.alpha0, s.v_max_um_s, s.target_diameter_um, s.particle_diameter_um, s.dt_s,
         s.diffusion.translational_um2_s, s.diffusion.rotational_1_s, s.diffusion.epsilon,
         s.calibration.threshold_w_mm2, s.calibration.slope_um_s_per_w_mm2,
         s.calibration.max_intensity_w_mm2, s.max_steps, *out, np.zeros(1, np.uint8))
     return out
 
 
-@pytest.mark.parametrize("strategy", ["onoff", "mindev"])
-def test_the_many_particle_kernel_with_one_particle_is_the_single_particle_kernel(strategy):
+#: an observation model: the direction right, |p| halved, a spread of 0.1
+SEEN = Observation(np.array([0.0, 1.0]), np.array([0.0, 0.5]), np.array([0.1, 0.1]))
+
+
+@pytest.mark.parametrize("strategy, observation", [("onoff", None), ("mindev", None),
+                                                   ("onoff", SEEN)])
+def test_the_many_particle_kernel_with_one_particle_is_the_single_particle_kernel(
+        strategy, observation):
     """Same draws in the same order, the same functions: N = 1 from the origin gives the
-    single-particle kernel's numbers (steps exactly, sums to rounding)."""
-    settings = EnsembleSettings(runs=48, max_duration_s=3600)
+    single-particle kernel's numbers (steps exactly, sums to rounding), deciding on the exact
+    p or on an observed one."""
+    settings = EnsembleSettings(runs=48, max_duration_s=3600, observation=observation)
     tasks, _ = make_tasks([Condition(strategy, 63, 20)], settings, seed=6)
     single = run_task(tasks[0])
     zeros = np.zeros(len(tasks[0].xt))
-    many = _many_kernel(tasks[0], zeros, zeros, settings)
+    many = _many_kernel(tasks[0], zeros, zeros, settings,
+                        observation=observation.arrays() if observation else EXACT)
     np.testing.assert_array_equal(many[0], single[0])
     np.testing.assert_array_equal(many[1], single[1])
     for a, b in zip(many[2:], single[2:], strict=True):
