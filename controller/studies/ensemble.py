@@ -2,8 +2,10 @@
 
 Each run starts at r0 = (0, 0) with p pointing at the target r_T = l (cos theta, sin theta)
 (theta = ``target_direction_rad``, 0 = +x), in the plane (psi = 0). Every dt the strategy
-decides v from the exact state, the calibration turns v into the intensity I that is charged to
-E, and the particle moves one Euler-Maruyama step (:mod:`navctl.sim_camera.physics`). A run
+decides v from the exact state (or, with ``EnsembleSettings.observation``, on the p a camera
+would report: :mod:`navctl.controller.studies.observation`), the calibration turns v into
+the intensity I that is charged to E, and the particle moves one Euler-Maruyama step
+(:mod:`navctl.sim_camera.physics`). A run
 arrives when its centre is inside the target circle, |r - r_T| <= sigma_T / 2, checked after
 every step; runs that have not arrived by ``max_duration_s`` count as not arrived and are left
 out of the statistics.

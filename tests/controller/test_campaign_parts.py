@@ -61,6 +61,43 @@ def test_a_target_is_always_inside_the_field_or_none(x, y, phi, distance):
         assert math.hypot(target[0] - x, target[1] - y) == pytest.approx(distance)
 
 
+def reference_next_target(r0, p, distance, field, margin, clearance, legs=(), others=(),
+                          max_turn_deg=180.0):
+    """The rule of targets.py, one direction and one leg at a time (its first version)."""
+    preferred = math.atan2(p[1], p[0]) if np.any(p) else 0.0
+    steps = int(min(max_turn_deg, 180.0) / 5.0)
+    for k in range(2 * steps + 1):
+        offset = 0.0 if k == 0 else math.radians(5.0) * ((k + 1) // 2) * (1 if k % 2 else -1)
+        theta = preferred + offset
+        target = r0 + distance * np.array([math.cos(theta), math.sin(theta)])
+        if not (margin <= target[0] <= field[0] - margin
+                and margin <= target[1] <= field[1] - margin):
+            continue
+        if any(segment_distance_um((r0, target), other) < clearance for other in legs):
+            continue
+        if any(segment_distance_um((q, q), (r0, target)) < clearance for q in others):
+            continue
+        return target
+    return None
+
+
+POINT = st.tuples(st.floats(0, 390), st.floats(0, 310)).map(np.array)
+
+
+@settings(max_examples=300, deadline=None)
+@given(POINT, st.floats(-math.pi, math.pi), st.floats(5, 120),
+       st.lists(st.tuples(POINT, POINT), max_size=12), st.lists(POINT, max_size=12),
+       st.sampled_from([180.0, 60.0, 15.0]))
+def test_every_direction_at_once_takes_the_target_one_at_a_time_would(
+        r0, phi, distance, legs, others, turn):
+    p = np.array([math.cos(phi), math.sin(phi)])
+    got = next_target(r0, p, distance, FIELD, 20.0, 8.4, legs, others, turn)
+    want = reference_next_target(r0, p, distance, FIELD, 20.0, 8.4, legs, others, turn)
+    assert (got is None) == (want is None)
+    if got is not None:
+        np.testing.assert_allclose(got, want, atol=1e-9)
+
+
 def leg(session: int, number: int, outcome: str = "reached", t: float = 100.0) -> Leg:
     return Leg(session, number, number % 3, outcome, 0.0, t, (1.0, 2.0), (31.0, 2.0),
                t if outcome == "reached" else None, 1.5, 20.0, 35.0)

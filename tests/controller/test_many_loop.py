@@ -319,8 +319,9 @@ def test_targets_picked_in_the_view_one_per_particle_start_the_run(tmp_path):
         steps.append(step)
         picks(step)
 
+    record = tmp_path / "runs"
     run = LiveRun(small_config(**many()), control=control, pick_target=True,
-                  subscribers=[StepCallback(watch, "the test's picks")])
+                  record_root=record, subscribers=[StepCallback(watch, "the test's picks")])
     result = run.execute()
     for t in picks.threads:
         t.join(5)
@@ -341,6 +342,14 @@ def test_targets_picked_in_the_view_one_per_particle_start_the_run(tmp_path):
         assert leg["target_um"] == pytest.approx(plan[part["id"]], abs=1e-9)
         assert leg["E_J_mm2"] > 0  # armed after the last pick
     assert_dark(run.rig, result)
+    # the recording starts with the run (the waiting is not in it) and replays without a
+    # mismatch: the picks are the legs' targets in its steps
+    from navctl.controller.offline.replay import replay_run
+
+    run_dir = next(record.iterdir())
+    assert len(read_steps(run_dir)) == result.step_count
+    decisions = replay_run(run_dir, None, tmp_path / "replay").summary()["decisions"]
+    assert decisions["compared"] > 0 and decisions["mismatched"] == 0, decisions
 
 
 def test_a_run_waiting_for_picks_ends_by_its_time_limit_dark_naming_the_missing():
