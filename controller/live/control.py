@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 #: What :meth:`LiveControl.offer_targets` says when the run is not waiting for a target.
 NOT_WAITING = "the run is not waiting for a target"
+#: ... when another pick is being checked (one at a time: each gets its own verdict).
+BUSY = "another pick is being checked; try again"
 #: ... and when the loop did not answer in time (the offer is withdrawn).
 NO_ANSWER = "the run did not answer in time; try again"
 
@@ -31,16 +33,27 @@ class Offer:
     particle: int | None = None
 
 
+class _Ticket:
+    """One offer's verdict, for the one request that made it."""
+
+    def __init__(self) -> None:
+        self.answered = threading.Event()
+        self.verdict: str | None = None
+
+
 class LiveControl:
-    """Requests from the view to the loop; every method is safe from any thread."""
+    """Requests from the view to the loop; every method is safe from any thread.
+
+    One offer at a time, from the moment it is made until the loop has answered it: a second
+    request meanwhile gets :data:`BUSY` at once, so no request can ever be told another's
+    verdict (an accepted pick may arm the light)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._stop: str | None = None
-        self._offer: Offer | None = None
         self._waiting = False
-        self._answered = threading.Event()
-        self._verdict: str | None = None
+        self._offer: Offer | None = None  # made, not yet taken by the loop
+        self._ticket: _Ticket | None = None  # the offer's, until the loop has answered it
 
     def request_stop(self, why: str) -> None:
         with self._lock:
@@ -65,22 +78,22 @@ class LiveControl:
                       timeout_s: float = 5.0, particle: int | None = None) -> str | None:
         """Hand the loop a target (one point) or waypoints, for ``particle`` (None: the run's
         one particle), and wait for its verdict: None when it took them, else why not
-        (:data:`NOT_WAITING`, :data:`NO_ANSWER`, or the loop's reason). Called from the view's
-        worker thread, never the loop's."""
+        (:data:`NOT_WAITING`, :data:`BUSY`, :data:`NO_ANSWER`, or the loop's reason). Called
+        from the view's worker thread, never the loop's."""
         with self._lock:
-            if not self._waiting or self._offer is not None:
+            if not self._waiting:
                 return NOT_WAITING
+            if self._ticket is not None:
+                return BUSY
+            ticket = self._ticket = _Ticket()
             self._offer = Offer(tuple((float(x), float(y)) for x, y in points_um), particle)
-            self._answered.clear()
-            self._verdict = None
-        if not self._answered.wait(timeout_s):
+        if not ticket.answered.wait(timeout_s):
             with self._lock:
-                if self._offer is not None:  # not taken yet: withdraw it
-                    self._offer = None
+                if self._offer is not None and self._ticket is ticket:  # not taken: withdraw
+                    self._offer = self._ticket = None
                     return NO_ANSWER
-            self._answered.wait(timeout_s)  # taken meanwhile: the verdict is coming
-        with self._lock:
-            return self._verdict if self._answered.is_set() else NO_ANSWER
+            ticket.answered.wait(timeout_s)  # taken meanwhile: its verdict is coming
+        return ticket.verdict if ticket.answered.is_set() else NO_ANSWER
 
     @property
     def has_offer(self) -> bool:
@@ -89,7 +102,8 @@ class LiveControl:
             return self._offer is not None
 
     def take_offer(self) -> Offer | None:
-        """The loop's side: the offer, if any (answer it with :meth:`answer`)."""
+        """The loop's side: the offer, if any; answer it with :meth:`answer` before taking
+        another."""
         with self._lock:
             offer, self._offer = self._offer, None
             return offer
@@ -99,7 +113,9 @@ class LiveControl:
         waits for another offer). An accepted offer ends the waiting unless not ``done`` (a
         run of several particles waits until each has its target)."""
         with self._lock:
-            self._verdict = refused_because
+            ticket, self._ticket = self._ticket, None
             if refused_because is None and done:
                 self._waiting = False
-        self._answered.set()
+        if ticket is not None:
+            ticket.verdict = refused_because
+            ticket.answered.set()

@@ -58,6 +58,8 @@ def replay_many(run_dir: Path, recorded: RecordedRun, imaging: ImagingSettings |
         "imaging_changed": imaging is not None, "pixel_size_um": pixel,
         "period_s": loop.period_s, "particles": config.many.particles})
     steps = read_steps(run_dir, result.bad_step_lines)
+    if not steps and not result.bad_step_lines:  # stopped before its first tick (waiting)
+        raise InputFileError(f"{run_dir}: the run never started (no tick was recorded)")
     if not steps:
         raise InputFileError(f"{run_dir}: the run has no readable steps "
                              f"({len(result.bad_step_lines)} damaged line(s) in steps.jsonl)")

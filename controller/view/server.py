@@ -49,7 +49,13 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from navctl.controller.inputs import parse_json
-from navctl.controller.live.control import NO_ANSWER, NOT_WAITING, LiveControl, Offer
+from navctl.controller.live.control import (
+    BUSY,
+    NO_ANSWER,
+    NOT_WAITING,
+    LiveControl,
+    Offer,
+)
 from navctl.controller.live.events import RunInfo, Subscriber
 from navctl.controller.live.steps import Step
 from navctl.controller.output import json_safe
@@ -372,7 +378,7 @@ class ViewServer(Subscriber):
             points = [list(point) for point in pick.points_um]
             verdict = await run_in_threadpool(self.control.offer_targets, pick.points_um,
                                               VERDICT_TIMEOUT_S, pick.particle)
-            if verdict == NOT_WAITING:
+            if verdict in (NOT_WAITING, BUSY):
                 return JSONResponse({"error": verdict}, 409)
             if verdict == NO_ANSWER:
                 return JSONResponse({"error": verdict}, 503)

@@ -254,8 +254,9 @@ class ScriptedPicks:
         self.threads: list[threading.Thread] = []
 
     def __call__(self, step: Step) -> None:
-        if not step.particles or not all(p.note.startswith(("waiting", "target picked"))
-                                         for p in step.particles):
+        if not step.particles or not all(
+                p.note.startswith(("waiting", "target picked", "lost while waiting"))
+                for p in step.particles):
             return
         if any(t.is_alive() for t in self.threads):
             return  # the last offer's verdict is not in yet
@@ -365,3 +366,62 @@ def test_a_run_waiting_for_picks_ends_by_its_time_limit_dark_naming_the_missing(
     assert "no target was picked for particle(s)" in result.reason
     assert result.energy_j_mm2 == 0.0
     assert_dark(run.rig, result)
+
+
+def test_a_particle_lost_while_the_run_waits_is_dropped_and_the_others_start():
+    """A particle carried out of view during the waiting: after lost_timeout_s it is steered
+    no more and its pick is refused, saying so; the others' picks start the run; when every
+    particle is lost the run ends lost with the light never armed."""
+    from navctl.controller.live.control import LiveControl
+    from navctl.controller.live.session import LiveRun
+    from tests.controller.helpers import small_config
+
+    control = LiveControl()
+    rigs: list = []
+    state = {"gone": None, "asked": False, "plan": {}}
+
+    def next_pick(step: Step):
+        if state["gone"] is None:  # the first waiting step: carry the first particle away
+            state["gone"] = step.particles[0].id
+            for q in step.particles[1:]:
+                state["plan"][q.id] = (q.x_um + 6.0, q.y_um)
+            with rigs[0].sim.lock:
+                rigs[0].sim.state.r_um[0] = (-500.0, -500.0)
+            return None
+        gone = next(q for q in step.particles if q.id == state["gone"])
+        if gone.note != "lost while waiting":
+            return None
+        if not state["asked"]:
+            state["asked"] = True
+            return state["gone"], (50.0, 40.0)
+        return state["plan"].popitem() if state["plan"] else None
+
+    picks = ScriptedPicks(control, next_pick)
+    run = LiveRun(small_config(**many(loop={"lost_timeout_s": 2.0})), control=control,
+                  pick_target=True, subscribers=[StepCallback(picks, "the test's picks")])
+    result = run.execute(lambda loop, rig: rigs.append(rig))
+    for t in picks.threads:
+        t.join(5)
+    verdicts = [v for *_, v in picks.verdicts]
+    assert len(verdicts) == 3 and "was lost while the run waited" in verdicts[0], verdicts
+    assert verdicts[1] is None and verdicts[2] is None
+    parts = {p["id"]: p for p in result.summary()["particles"]}
+    assert parts[state["gone"]]["outcome"] == "no leg"
+    assert all(len(p["legs"]) == 1 for pid, p in parts.items() if pid != state["gone"])
+    assert_dark(run.rig, result)
+
+    # every one lost: the run ends lost, and the light was never on
+    rigs.clear()
+    control = LiveControl()
+
+    def carry_all(step: Step) -> None:  # at the first waiting step: every one away
+        if step.tick == 0:
+            with rigs[0].sim.lock:
+                rigs[0].sim.state.r_um[:] = (-500.0, -500.0)
+
+    lone = LiveRun(small_config(**many(loop={"lost_timeout_s": 2.0})), control=control,
+                   pick_target=True, subscribers=[StepCallback(carry_all, "carry all")])
+    result = lone.execute(lambda loop, rig: rigs.append(rig))
+    assert result.outcome is RunState.LOST and "lost while the run waited" in result.reason
+    assert result.energy_j_mm2 == 0.0 and not rigs[0].sim.laser.emitting
+    assert_dark(lone.rig, result)

@@ -185,14 +185,15 @@ def test_a_malformed_or_refused_pick_is_422_and_changes_nothing(view, body, what
 
 
 def declared_only(server: ViewServer, path: str, length: int) -> int:
-    """The status of a POST that declares ``length`` bytes and sends only the first 1000: a
-    refusal before the body is read is the only way to get an answer (and, unlike sending it
-    all, no reset of the unread rest can race the reply)."""
+    """The status of a POST that declares ``length`` bytes and sends none of them: only a
+    refusal before the body is read can answer it. (Bytes the server leaves unread when it
+    closes make the kernel reset the connection, which can discard the reply before the
+    client reads it: so none are sent.)"""
     netloc = f"127.0.0.1:{server.port}"
     with socket.create_connection(("127.0.0.1", server.port), timeout=10) as sock:
         sock.sendall(f"POST {path} HTTP/1.1\r\nHost: {netloc}\r\nAuthorization: Bearer "
                      f"{server.token}\r\nContent-Type: application/json\r\n"
-                     f"Content-Length: {length}\r\n\r\n".encode() + b"[" * 1000)
+                     f"Content-Length: {length}\r\n\r\n".encode())
         reply = sock.makefile("rb").readline()
     return int(reply.split()[1])
 

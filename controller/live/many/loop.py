@@ -379,7 +379,11 @@ class ManyLoop(LoopBase):
         picked: dict[int, np.ndarray] = {}
         start = self.clock()
         k = 0
-        while len(picked) < len(self.steered):
+
+        def missing() -> list[int]:
+            return [s.id for s in self.steered if not s.dropped and s.id not in picked]
+
+        while missing():
             self._check_stop()
             if (offer := self.control.take_offer()) is not None:
                 try:
@@ -390,16 +394,32 @@ class ManyLoop(LoopBase):
                     continue
                 picked[particle] = target
                 log.info("particle %d: target (%.1f, %.1f) µm picked", particle, *target)
-                self.control.answer(None, done=len(picked) == len(self.steered))
+                self.control.answer(None, done=not missing())
                 continue
             if self.clock() - start >= self.config.max_duration_s:
-                missing = ", ".join(str(s.id) for s in self.steered if s.id not in picked)
-                raise EndOfRun(RunState.TIMEOUT, f"no target was picked for particle(s) "
-                                f"{missing} within {self.config.max_duration_s:g} s")
+                raise EndOfRun(RunState.TIMEOUT, "no target was picked for particle(s) "
+                               f"{', '.join(map(str, missing()))} within "
+                               f"{self.config.max_duration_s:g} s")
             self._publish_waiting(k, picked)
+            self._drop_unseen()
             k += 1
             self.wait(self.config.period_s, self._check_stop)
-        self.planner.fixed_um = [picked[s.id] for s in self.steered]
+        self.control.set_waiting(False)  # the last one picked, or the last unpicked one lost
+        self.planner.fixed_um = [picked.get(s.id, s.r_um) for s in self.steered]
+
+    def _drop_unseen(self) -> None:
+        """While the run waits: a steered particle not located for ``lost_timeout_s`` is lost
+        before its leg (steered no more, its pick refused); when every one is, the run ends
+        lost, and the light was never armed."""
+        now = self.clock()
+        for s in self.steered:
+            if not s.dropped and now - s.last_seen_s >= self.config.lost_timeout_s:
+                s.dropped = True
+                log.warning("particle %d lost while the run waited for targets (not seen for "
+                            "%.1f s): steered no more", s.id, now - s.last_seen_s)
+        if all(s.dropped for s in self.steered):
+            raise EndOfRun(RunState.LOST, "every particle was lost while the run waited for "
+                           f"targets (not seen for {self.config.lost_timeout_s:g} s)")
 
     def _checked_pick(self, offer: Offer, picked: dict[int, np.ndarray]
                       ) -> tuple[int, np.ndarray]:
@@ -415,13 +435,24 @@ class ManyLoop(LoopBase):
             particle = ids[0]
         if particle not in ids:
             raise ConfigError(f"particle {particle} is not steered in this run (ids {steered})")
+        s = self.steered[ids.index(particle)]
+        if s.dropped:
+            raise ConfigError(f"particle {particle} was lost while the run waited (not seen "
+                              f"for {self.config.lost_timeout_s:g} s): it is steered no more")
         if len(offer.points_um) != 1:
             raise ConfigError(f"particle {particle}: one target per particle (waypoints steer "
                               "a run of one particle)")
         target = np.array(offer.points_um[0], dtype=float)
-        s = self.steered[ids.index(particle)]
+        width, height = self.field_um()
+        if not (0 <= target[0] <= width and 0 <= target[1] <= height):
+            raise ConfigError(f"particle {particle}: the target at ({target[0]:.1f}, "
+                              f"{target[1]:.1f}) µm is outside the camera's field (0..{width:.0f}"
+                              f" x 0..{height:.0f} µm)")
         radius = self.target_config.diameter_um / 2
-        check_targets([target], s.r_um, self.field_um(), radius)
+        try:
+            check_targets([target], s.r_um, self.field_um(), radius)
+        except ConfigError as exc:
+            raise ConfigError(f"particle {particle}: {exc}") from None
         for other, there in picked.items():
             if other != particle and float(np.hypot(*(target - there))) < 2 * radius:
                 raise ConfigError(f"particle {particle}: the target overlaps particle "
@@ -436,21 +467,27 @@ class ManyLoop(LoopBase):
         seen = {t.id: t.detection for t in self.tracker.update(frame.image)} \
             if frame is not None else {}
         particles = []
+        now = self.clock()
         for s in self.steered:
             d = seen.get(s.id)
             target = picked.get(s.id)
-            where: dict[str, Any] = {}
+            if d is not None and _located(d):
+                s.last_seen_s = now
+            # where it is (or, unseen, was last seen: x_um without x_px), and its pick
+            where: dict[str, Any] = {"x_um": float(s.r_um[0]), "y_um": float(s.r_um[1]),
+                                     "p_x": float(s.p[0]), "p_y": float(s.p[1])}
             if d is not None and d.found:
                 s.r_um, s.p = self._position(d)
                 where = {"x_px": d.x_px, "y_px": d.y_px, "px_px": d.px_px, "py_px": d.py_px,
                          "x_um": float(s.r_um[0]), "y_um": float(s.r_um[1]),
                          "p_x": float(s.p[0]), "p_y": float(s.p[1])}
-                if target is not None:
-                    where |= {"target_um": (float(target[0]), float(target[1])),
-                              "r0_um": (float(s.r_um[0]), float(s.r_um[1]))}
+            if target is not None:
+                where |= {"target_um": (float(target[0]), float(target[1])),
+                          "r0_um": (float(s.r_um[0]), float(s.r_um[1]))}
+            note = "lost while waiting" if s.dropped else \
+                "target picked" if target is not None else "waiting for a target"
             particles.append(ParticleStep(
-                id=s.id, status=d.status.value if d is not None else "no_frame",
-                note="target picked" if target is not None else "waiting for a target",
+                id=s.id, status=d.status.value if d is not None else "no_frame", note=note,
                 **where))
         self.hub.step(Step(tick=k, t_s=0.0, particles=tuple(particles),
                            light=self.illumination.light()),
