@@ -82,11 +82,16 @@ def _report(result: ReplayResult) -> str:
     def num(v: float | None, unit: str, digits: int = 2) -> str:
         return "-" if v is None or not math.isfinite(v) else f"{v:.{digits}f} {unit}"
 
+    figures = [f"frames {result.frames}, particle found in {result.found}",
+               f"S {num(result.path_um, 'µm', 1)}, D {num(result.deviation_um, 'µm')}, "
+               f"T {num(result.time_to_target_s, 's', 1)}, "
+               f"E {num(result.energy_j_mm2, 'J/mm²', 1)}"]
+    if result.particles is not None:  # several particles: legs' figures are the recording's
+        figures = [f"frames {result.frames}, {result.particles} particles found "
+                   f"{result.found} times", f"S {num(result.path_um, 'µm', 1)} (every "
+                   "particle's path); each leg's T, D, E are in the run's summary.json"]
     lines = ([", ".join(f"{k}: {v}" for k, v in result.notes.items())] if result.notes
-             else []) + [f"frames {result.frames}, particle found in {result.found}",
-             f"S {num(result.path_um, 'µm', 1)}, D {num(result.deviation_um, 'µm')}, "
-             f"T {num(result.time_to_target_s, 's', 1)}, E {num(result.energy_j_mm2, 'J/mm²', 1)}",
-             f"wrote {result.trajectory} and summary.json beside it"]
+             else []) + figures + [f"wrote {result.trajectory} and summary.json beside it"]
     if result.compared is not None:
         lines.append(f"decisions: {result.compared} compared, {len(result.mismatches)} differ"
                      + (f", {result.approximate} approximate (whole-frame analysis, ROI crop "

@@ -133,6 +133,7 @@ def replay_many(run_dir: Path, recorded: RecordedRun, imaging: ImagingSettings |
                         d.status.value, d.x_px, d.y_px, phi_deg(d.px_px, d.py_px), "")
                         if d is not None else "not tracked")))
     frames.close()
+    result.particles = len({particle.id for step in steps for particle in step.particles})
     return result, rows
 
 

@@ -91,6 +91,8 @@ class ReplayResult:
     procedure: str | None = None
     #: the run's labels: its [experiment] table and note
     notes: dict[str, str] = field(default_factory=dict)
+    #: a many-particle run's particles (None: a one-particle run)
+    particles: int | None = None
 
     def summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {

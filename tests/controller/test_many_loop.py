@@ -189,6 +189,11 @@ def test_the_recording_holds_every_particle_and_the_full_frames(tmp_path):
     decisions = replayed.summary()["decisions"]
     assert decisions["compared"] == 3 * result.step_count - decisions["missing_frames"] * 3
     assert decisions["mismatched"] == 0 and replayed.frames == result.step_count
+    from navctl.controller.commands.replay import _report
+
+    report = _report(replayed)  # what the operator reads: the particles, not one particle
+    assert f"frames {replayed.frames}, 3 particles found" in report
+    assert "T -" not in report and "each leg's T, D, E are in the run's summary.json" in report
     # and it can tell: other imaging settings change decisions, and it says which
     from navctl.imaging import ImagingSettings
 
