@@ -559,40 +559,8 @@ class ManyLoop(LoopBase):
 
         if self.planner.legs_per_particle is None:  # a campaign: a lost one's place is taken
             self._adopt(seen, t_grab)
-        rows: list[tuple[Steered, Detection | None, float, str]] = []
-        for s in self.steered:
-            if s.dropped and s.leg is None:
-                continue  # lost on an earlier tick: steered no more, no longer in the steps
-            d = seen.get(s.id)
-            leg = s.leg
-            if d is not None and d.found:
-                s.r_um, s.p = self._position(d)
-            if d is not None and _located(d):  # touching or at the edge: there, not lost
-                s.last_seen_s = t_grab
-            if leg is None:  # between legs (a campaign's), or dropped, or done
-                if not s.dropped and d is not None and d.found:
-                    self._start_leg(s, now_s)
-                self._waited(s, now_s)
-                rows.append((s, d, 0.0, "lost" if s.dropped else "no leg"))
-                continue
-            decision = leg.decider.decide(d)
-            note = decision.note
-            if decision.found:
-                assert decision.r_um is not None
-                if s.prev_r is not None:
-                    leg.merit.add_step(s.prev_r, decision.r_um, 0.0)
-                s.prev_r = decision.r_um
-            speed = decision.speed_um_s
-            if decision.reached:
-                self._end_leg(s, "reached", now_s, "inside the target circle")
-            elif t_grab - s.last_seen_s >= self.config.lost_timeout_s:
-                self._end_leg(s, "lost", now_s, f"not seen for {t_grab - s.last_seen_s:.1f} s")
-                speed, note = 0.0, "lost"
-            elif now_s - leg.started_s >= self.config.max_duration_s:
-                self._end_leg(s, "timeout", now_s,
-                              f"time limit of {self.config.max_duration_s:g} s")
-                speed, note = 0.0, "timeout"
-            rows.append((s, d, speed, note))
+        rows = [self._decide(s, seen.get(s.id), t_grab, now_s) for s in self.steered
+                if not (s.dropped and s.leg is None)]  # lost earlier: no longer in the steps
 
         ids = [s.id for s, *_ in rows]
         speeds, blanked = blank_converging(
@@ -639,6 +607,38 @@ class ManyLoop(LoopBase):
                     spots=plan.as_dict())
         self.hub.step(step, frame.image if frame is not None else None)
         return self._ended()
+
+    def _decide(self, s: Steered, d: Detection | None, t_grab: float,
+                now_s: float) -> tuple[Steered, Detection | None, float, str]:
+        """One steered particle's part of a tick: where it is, its leg's decision (speed,
+        note), and the leg's end (reached, lost, timeout) or, between legs, the next leg."""
+        leg = s.leg
+        if d is not None and d.found:
+            s.r_um, s.p = self._position(d)
+        if d is not None and _located(d):  # touching or at the edge: there, not lost
+            s.last_seen_s = t_grab
+        if leg is None:  # between legs (a campaign's), or dropped, or done
+            if not s.dropped and d is not None and d.found:
+                self._start_leg(s, now_s)
+            self._waited(s, now_s)
+            return s, d, 0.0, "lost" if s.dropped else "no leg"
+        decision = leg.decider.decide(d)
+        note = decision.note
+        if decision.found:
+            assert decision.r_um is not None
+            if s.prev_r is not None:
+                leg.merit.add_step(s.prev_r, decision.r_um, 0.0)
+            s.prev_r = decision.r_um
+        speed = decision.speed_um_s
+        if decision.reached:
+            self._end_leg(s, "reached", now_s, "inside the target circle")
+        elif t_grab - s.last_seen_s >= self.config.lost_timeout_s:
+            self._end_leg(s, "lost", now_s, f"not seen for {t_grab - s.last_seen_s:.1f} s")
+            speed, note = 0.0, "lost"
+        elif now_s - leg.started_s >= self.config.max_duration_s:
+            self._end_leg(s, "timeout", now_s, f"time limit of {self.config.max_duration_s:g} s")
+            speed, note = 0.0, "timeout"
+        return s, d, speed, note
 
     def _waited(self, s: Steered, now_s: float) -> None:
         """A particle that waits for a leg (not in the plane, no direction fits) longer than
