@@ -369,4 +369,13 @@ def campaign_text(result: dict[str, object], complete: bool, runs: int) -> str:
         + (f", {float(str(rate)):.1f} legs per rig hour" if rate else ""),
         f"recording        {result.get('record_dir')}",
     ]
+    arrived = round(float(str(result.get("runs") or 0))
+                    * float(str(result.get("arrived_fraction") or 0)))
+    if z and arrived < FEW_LEGS:
+        lines.insert(4, f"                 (z from {arrived} legs is rough: T's spread is "
+                        f"heavy-tailed; compare with {FEW_LEGS} or more)")
     return "\n".join(lines)
+
+
+#: Fewer arrived legs than this, and the campaign's text says its z is rough.
+FEW_LEGS = 40
