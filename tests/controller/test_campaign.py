@@ -126,3 +126,16 @@ def test_a_campaign_killed_by_sigkill_resumes_to_r_legs_with_none_lost(tmp_path)
     assert len(after) == 12 and len({leg.key for leg in after}) == 12
     assert {leg.key for leg in before} <= {leg.key for leg in after}  # none lost
     assert len(sessions(directory)) >= 2
+
+
+def test_the_campaigns_text_says_when_its_z_rests_on_too_few_legs():
+    from navctl.controller.commands.run import FEW_LEGS, campaign_text
+
+    def text(legs: int) -> str:
+        return campaign_text({"runs": legs, "arrived_fraction": 1.0,
+                              "T_s": {"mean": 26.0, "std": 9.0},
+                              "predicted": {"T_s": {"mean": 64.0, "std": 178.0},
+                                            "z": {"T_s": -3.8, "D_um": -0.4}}}, True, legs)
+
+    assert "z from 4 legs is rough" in text(4)
+    assert "rough" not in text(FEW_LEGS)
