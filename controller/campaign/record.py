@@ -9,13 +9,19 @@ Layout of a campaign directory::
     session-000/         the first session's run directory (run.json, steps.jsonl, frames, ...)
     session-001/         a resumed session's, and so on
     result.json          the result, once R legs are complete (atomically)
+    .lock                held (flock) by the one navctl running the campaign: a second one
+                         is refused; the kernel releases it however the first one ends
 
 A leg is complete when it ends: ``reached`` (inside the target circle), ``timeout`` (longer
 than the leg's time limit) or ``lost`` (its particle unseen for ``lost_timeout_s``); it is
 written once, with its particle's id, session, start and end (rig time within its session),
 r0, target, and T (reached only), D, E, S. A SIGKILL loses the legs in progress (they never
 completed) and at most a torn last line (the leg completing at that instant); a resume skips a
-torn line, counts each (session, leg) once, and runs new legs until R are complete.
+torn line, counts each (session, leg) once, and runs new legs until R are complete. A line
+that is not a leg (strict types: numbers are JSON numbers, a T exactly when reached) is
+skipped; one before the last is said in the log. A new session's number is one above every
+session on disk and in legs.jsonl, so a deleted session folder never gives its legs' keys
+again; the result counts the first R legs.
 
 Rig time: each session's is its last recorded tick's ``t_s`` (steps.jsonl; a killed session
 counts up to its last full tick), summed over the sessions.
@@ -35,7 +41,7 @@ import numpy as np
 
 from navctl.controller.inputs import parse_json, read_json_object
 from navctl.controller.live.recording import read_steps, write_atomic
-from navctl.hardware.errors import InputFileError
+from navctl.hardware.errors import ConfigError, InputFileError
 
 FORMAT = "navctl-campaign/1"
 OUTCOMES = ("reached", "timeout", "lost")
@@ -69,25 +75,40 @@ class Leg:
         if not isinstance(data, dict):
             raise ValueError("a leg is a JSON object")
         try:
-            leg = cls(int(data["session"]), int(data["leg"]), int(data["particle"]),
-                      str(data["outcome"]), float(data["started_s"]), float(data["ended_s"]),
+            leg = cls(_whole(data["session"]), _whole(data["leg"]), _whole(data["particle"]),
+                      str(data["outcome"]), _real(data["started_s"]), _real(data["ended_s"]),
                       _pair(data["r0_um"]), _pair(data["target_um"]),
-                      None if data["T_s"] is None else float(data["T_s"]),
+                      None if data["T_s"] is None else _real(data["T_s"]),
                       _number(data["D_um"]), _number(data["E_J_mm2"]), _number(data["S_um"]))
         except (KeyError, TypeError) as exc:
             raise ValueError(f"not a leg: {exc}") from None
         if leg.outcome not in OUTCOMES:
             raise ValueError(f"outcome {leg.outcome!r}: one of {', '.join(OUTCOMES)}")
+        if (leg.outcome == "reached") != (leg.T_s is not None):
+            raise ValueError("a leg has a T exactly when it reached its target")
         return leg
+
+
+def _whole(value: Any) -> int:
+    if type(value) is not int or value < 0:
+        raise TypeError(f"{value!r} is not a whole number >= 0")
+    return value
+
+
+def _real(value: Any) -> float:
+    """A JSON number (not a string, not a bool), finite."""
+    if type(value) not in (int, float) or not math.isfinite(value):
+        raise TypeError(f"{value!r} is not a finite number")
+    return float(value)
 
 
 def _pair(value: Any) -> tuple[float, float]:
     x, y = value
-    return float(x), float(y)
+    return _real(x), _real(y)
 
 
 def _number(value: Any) -> float:
-    return math.nan if value is None else float(value)
+    return math.nan if value is None else _real(value)
 
 
 class LegLog:
@@ -163,6 +184,47 @@ def read_header(directory: Path) -> dict[str, Any]:
 def sessions(directory: Path) -> list[Path]:
     """The session run directories, in order."""
     return sorted(p for p in directory.glob("session-*") if p.is_dir())
+
+
+def next_session(directory: Path, legs: Sequence[Leg]) -> int:
+    """The next session's number: one above every session on disk and in legs.jsonl (a
+    session folder deleted or damaged must not give its number, and its legs' keys, again)."""
+    numbers = [leg.session for leg in legs]
+    for path in directory.glob("session-*"):
+        number = path.name.removeprefix("session-").split("-")[0]
+        if number.isdigit():
+            numbers.append(int(number))
+    return max(numbers, default=-1) + 1
+
+
+class CampaignLock:
+    """One navctl at a time in a campaign directory: an exclusive lock on ``.lock`` in it,
+    held while the campaign runs (the kernel drops it when the process ends, however it ends:
+    a SIGKILL leaves nothing to clean up). ConfigError when another process holds it."""
+
+    def __init__(self, directory: Path) -> None:
+        self.path = directory / ".lock"
+
+    def __enter__(self) -> CampaignLock:
+        import fcntl
+
+        self._fh = open(self.path, "a+")
+        try:
+            fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self._fh.seek(0)
+            holder = self._fh.read().strip() or "another process"
+            self._fh.close()
+            raise ConfigError(f"{self.path.parent}: the campaign is being run by {holder}; "
+                              "wait for it to end (or stop it) before resuming") from None
+        self._fh.seek(0)
+        self._fh.truncate()
+        self._fh.write(f"navctl pid {os.getpid()}")
+        self._fh.flush()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._fh.close()  # closing releases the lock
 
 
 def rig_seconds(directory: Path) -> float:

@@ -43,9 +43,11 @@ from pathlib import Path
 from typing import Any
 
 from navctl.controller.campaign.record import (
+    CampaignLock,
     Leg,
     LegLog,
     figures,
+    next_session,
     read_header,
     read_legs,
     rig_seconds,
@@ -89,12 +91,38 @@ def start(directory: Path, config: RigConfig, runs: int) -> None:
                           f"{directory}")
     if runs < 1:
         raise ConfigError(f"--runs {runs}: a campaign needs at least 1 leg")
+    _check_fits(config)
     directory.mkdir(parents=True, exist_ok=True)
     write_header(directory, {
         "strategy": config.strategy.name, "alpha0_deg": config.strategy.alpha0_deg,
         "distance_um": config.target.distance_um, "runs": runs,
         "particles": config.many.particles, "seed": config.seed,
         "config": config.model_dump(mode="json")})
+
+
+def _check_fits(config: RigConfig) -> None:
+    """ConfigError (before anything is written) when legs of the campaign's distance cannot
+    fit the simulated rig's field with their targets ``[many] margin_um`` inside it, or its
+    prediction could not place them (a real camera's field is known only once it is open)."""
+    if not config.simulated_camera:
+        return
+    from navctl.controller.studies.ensemble import Condition, EnsembleSettings, placements
+
+    width, height = config.sim_settings().field_um
+    margin = config.many.margin_um
+    reach = math.hypot(max(width - 2 * margin, 0.0), max(height - 2 * margin, 0.0))
+    distance = config.target.distance_um
+    if distance > reach:
+        raise ConfigError(f"--distance {distance:g}: legs of {distance:g} µm do not fit the "
+                          f"{width:.0f} x {height:.0f} µm field with their targets "
+                          f"{margin:g} µm inside it (at most {reach:.0f} µm)")
+    try:
+        settings = EnsembleSettings.from_config(config, 1, config.steered_particles or 1)
+        if settings.particles > 1:
+            placements(Condition(config.strategy.name, config.strategy.alpha0_deg, distance),
+                       settings, config.seed)
+    except ValueError as exc:
+        raise ConfigError(f"--distance {distance:g}: {exc}") from None
 
 
 def resume(directory: Path) -> tuple[RigConfig, int]:
@@ -115,10 +143,21 @@ def run_campaign(directory: Path, config: RigConfig, runs: int, *,
                  console: Any = None, header: dict[str, Any] | None = None,
                  control: LiveControl | None = None) -> CampaignOutcome:
     """Run sessions until ``runs`` legs are in ``directory``'s legs.jsonl (or a session ends
-    the campaign: a signal, a fault, no leg completed), then write result.json."""
+    the campaign: a signal, a fault, no leg completed), then write result.json. One process
+    at a time: ConfigError (exit 2) when another runs this campaign."""
+    with CampaignLock(directory):
+        return _run_campaign(directory, config, runs, guard=guard, subscribers=subscribers,
+                             console=console, header=header, control=control)
+
+
+def _run_campaign(directory: Path, config: RigConfig, runs: int, *,
+                  guard: SignalGuard | None, subscribers: Sequence[Subscriber],
+                  console: Any, header: dict[str, Any] | None,
+                  control: LiveControl | None) -> CampaignOutcome:
     last: RunResult | None = None
-    while (done := len(read_legs(directory))) < runs:
-        index = len(sessions(directory))
+    _say_damaged(directory)
+    while (done := len(legs_so_far := read_legs(directory))) < runs:
+        index = next_session(directory, legs_so_far)
         session_config = config.model_copy(update={"seed": config.seed + index,
                                                    "recording": recording_of(config)})
         leg_log = LegLog(directory)
@@ -155,13 +194,37 @@ def run_campaign(directory: Path, config: RigConfig, runs: int, *,
         if completed[0] == 0:
             log.warning("session %d completed no leg: the campaign stops", index)
             break
-    legs = read_legs(directory)
+    legs = counted(read_legs(directory), runs)
     stopped = last is not None and last.signal is not None  # Ctrl-C: say where it is, now
     result = campaign_result(directory, config, legs, predict=not stopped)
     complete = len(legs) >= runs
     if complete:
         write_atomic(directory / "result.json", _dumps(result))
     return CampaignOutcome(result, last, complete)
+
+
+def counted(legs: Sequence[Leg], runs: int) -> list[Leg]:
+    """The campaign's legs: the first ``runs`` in the order they were started (session, then
+    leg); more are there only if legs.jsonl was joined from elsewhere, and they are left out
+    (the log says so)."""
+    if len(legs) > runs:
+        log.warning("legs.jsonl holds %d legs for a campaign of %d: the first %d are counted",
+                    len(legs), runs, runs)
+    return list(legs[:runs])
+
+
+def _say_damaged(directory: Path) -> None:
+    """A line of legs.jsonl that is not a leg, other than a torn last line (a crash's), is
+    said in the log with its number: it is skipped, never counted."""
+    bad: list[int] = []
+    read_legs(directory, bad)
+    path = directory / "legs.jsonl"
+    if bad and path.is_file():
+        lines = path.read_bytes().count(b"\n") + (not path.read_bytes().endswith(b"\n"))
+        inner = [n for n in bad if n < lines]
+        if inner:
+            log.warning("%s: line(s) %s are not legs and are skipped", path,
+                        ", ".join(map(str, inner[:20])) + (" ..." if len(inner) > 20 else ""))
 
 
 def recording_of(config: RigConfig) -> Any:

@@ -6,10 +6,11 @@ from __future__ import annotations
 import json
 import os
 import signal
+from dataclasses import replace
 
 import pytest
 
-from navctl.controller.campaign.record import read_legs, sessions
+from navctl.controller.campaign.record import LegLog, read_legs, sessions
 from navctl.controller.campaign.runner import run_campaign, start
 from navctl.controller.commands.cli import main
 from navctl.controller.live.events import StepCallback
@@ -139,3 +140,68 @@ def test_the_campaigns_text_says_when_its_z_rests_on_too_few_legs():
 
     assert "z from 4 legs is rough" in text(4)
     assert "rough" not in text(FEW_LEGS)
+
+
+def test_a_second_process_cannot_resume_a_campaign_that_is_running(tmp_path, capsys):
+    """Two navctl in one campaign directory would both append legs under the same session
+    numbers: the second is refused (exit 2), and once the first has ended (here: SIGKILL,
+    which leaves no lock behind) a resume runs."""
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    navctl = str(Path(sys.executable).with_name("navctl"))
+    rig = tmp_path / "rig.toml"
+    rig.write_text('[sim]\nwidth_px = 320\nheight_px = 256\n[many]\nmargin_um = 8.4\n')
+    directory = tmp_path / "c"
+    proc = subprocess.Popen([navctl, "campaign", "--config", str(rig), "--strategy", "onoff",
+                             "--distance", "6", "--runs", "100000", "--particles", "2",
+                             "--seed", "5", "--record", str(directory)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        legs_file = directory / "legs.jsonl"
+        while time.monotonic() < deadline and proc.poll() is None:
+            if legs_file.is_file() and legs_file.read_bytes().count(b"\n") >= 1:
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, "the first campaign ended early"
+        assert main(["campaign", "--resume", str(directory)]) == 2
+        err = capsys.readouterr().err
+        assert "being run by navctl pid" in err and "Traceback" not in err
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    lines = legs_file.read_bytes().count(b"\n")
+    assert main(["campaign", "--resume", str(directory), "--runs", "1"]) == 2  # no new --runs
+    capsys.readouterr()
+    assert legs_file.read_bytes().count(b"\n") == lines  # the refused ones appended nothing
+
+
+def test_a_distance_the_field_cannot_hold_is_refused_before_anything_is_written(
+        tmp_path, capsys):
+    rig = tmp_path / "rig.toml"
+    rig.write_text('[sim]\nwidth_px = 320\nheight_px = 256\n[many]\nmargin_um = 8.4\n')
+    for distance in ("500", "110"):  # 110: under the field's diagonal, over the margin's
+        directory = tmp_path / f"c{distance}"
+        assert main(["campaign", "--config", str(rig), "--strategy", "onoff", "--distance",
+                     distance, "--runs", "2", "--particles", "2", "--record",
+                     str(directory)]) == 2
+        err = capsys.readouterr().err
+        assert f"--distance {distance}: legs of {distance} µm do not fit" in err
+        assert "Traceback" not in err and not (directory / "campaign.json").exists()
+
+
+def test_legs_beyond_r_are_not_counted(tmp_path):
+    directory = tmp_path / "c"
+    cfg = config()
+    start(directory, cfg, 3)
+    outcome = run_campaign(directory, cfg, 3)
+    assert outcome.complete and outcome.result["runs"] == 3
+    log = LegLog(directory)  # legs.jsonl joined with another's: 3 more legs
+    for leg in read_legs(directory):
+        log.append(replace(leg, session=leg.session + 7))
+    log.close()
+    again = run_campaign(directory, cfg, 3)
+    assert again.result["runs"] == 3 and len(read_legs(directory)) == 6

@@ -135,3 +135,45 @@ def test_z_is_the_difference_in_standard_errors():
     assert z_score({"mean": 110, "std": 30}, 9, {"mean": 100, "std": 40}, 16) == \
         pytest.approx(10 / math.hypot(10, 10))
     assert z_score({"mean": 1, "std": None}, 1, {"mean": 1, "std": 1}, 10) is None
+
+
+@pytest.mark.parametrize("change, why", [
+    ({"T_s": "1e9"}, "a number as a string"),
+    ({"session": True}, "a boolean as a session"),
+    ({"leg": -1}, "a negative leg"),
+    ({"T_s": None}, "reached without a T"),
+    ({"outcome": "lost"}, "lost with a T"),
+    ({"r0_um": ["1", 2]}, "a string in a position"),
+    ({"D_um": float("inf")}, "an infinite D"),
+])
+def test_a_line_that_is_not_quite_a_leg_is_skipped_not_counted(tmp_path, change, why):
+    good = json.loads(json.dumps({k: v for k, v in leg(0, 0).__dict__.items()}))
+    (tmp_path / "legs.jsonl").write_text(json.dumps(good) + "\n"
+                                         + json.dumps(good | {"leg": 1} | change) + "\n")
+    bad: list[int] = []
+    assert [x.key for x in read_legs(tmp_path, bad)] == [(0, 0)], why
+    assert bad == [2]
+
+
+def test_a_new_sessions_number_is_above_every_one_on_disk_and_in_the_log(tmp_path):
+    from navctl.controller.campaign.record import next_session
+
+    assert next_session(tmp_path, []) == 0
+    (tmp_path / "session-000").mkdir()
+    (tmp_path / "session-001").write_text("a file, not a run")  # damaged: still taken
+    assert next_session(tmp_path, []) == 2
+    # a deleted session's legs keep their number taken
+    assert next_session(tmp_path, [leg(4, 0)]) == 5
+    (tmp_path / "session-006-2").mkdir()  # a folder made beside a taken name
+    assert next_session(tmp_path, [leg(4, 0)]) == 7
+
+
+def test_one_process_at_a_time_runs_a_campaign(tmp_path):
+    from navctl.controller.campaign.record import CampaignLock
+    from navctl.hardware.errors import ConfigError
+
+    busy = pytest.raises(ConfigError, match=r"being run by navctl pid \d+")
+    with CampaignLock(tmp_path), busy, CampaignLock(tmp_path):
+        pass
+    with CampaignLock(tmp_path):  # released: a resume may run
+        pass
