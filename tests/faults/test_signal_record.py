@@ -92,12 +92,16 @@ def send_soon(signum: int, after_s: float) -> threading.Timer:
 def test_a_wait_for_uninterruptible_work_ends_within_a_slice_of_the_signal():
     """The kernels' warm-up (a compilation that cannot be interrupted) runs in a worker
     thread while the main thread polls: a signal ends the wait, not the compilation's end."""
-    with SignalGuard():
-        send_soon(signal.SIGINT, 0.2)
-        began = time.monotonic()
-        with pytest.raises(RunAborted):
-            signals.wait_for(lambda: time.sleep(30.0), "a long compilation")
-    assert time.monotonic() - began < 3.0
+    compiled = threading.Event()  # the compilation ends when the test says so
+    try:
+        with SignalGuard():
+            send_soon(signal.SIGINT, 0.2)
+            began = time.monotonic()
+            with pytest.raises(RunAborted):
+                signals.wait_for(lambda: compiled.wait(30.0), "a long compilation")
+        assert time.monotonic() - began < 3.0
+    finally:
+        compiled.set()  # no worker left waiting behind the test
 
 
 def test_a_long_sleep_of_the_loop_stops_within_a_slice():

@@ -7,6 +7,7 @@ SIGKILL nothing more comes: the watchdog blanks, which is what it is there for.
 
 from __future__ import annotations
 
+import array
 import contextlib
 import itertools
 import json
@@ -59,6 +60,21 @@ class PtyWatchdog:
             while b"\n" in buffer:
                 line, buffer = buffer.split(b"\n", 1)
                 self.lines.append((now, line.decode().strip()))
+
+    def drained(self, timeout_s: float = 10.0) -> None:
+        """Return once no byte waits on the line: every line written so far has been read
+        (when the writer is dead, none can come any more)."""
+        import fcntl
+        import termios
+
+        deadline = time.monotonic() + timeout_s
+        pending = array.array("i", [1])
+        while True:
+            fcntl.ioctl(self.master, termios.FIONREAD, pending)
+            if pending[0] == 0:
+                return
+            assert time.monotonic() < deadline, "the line was never drained"
+            time.sleep(0.005)
 
     def close(self) -> None:
         self._stop.set()
@@ -121,7 +137,7 @@ def test_after_a_sigkill_no_heartbeat_comes(tmp_path, rig):
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         killed = time.monotonic()
-    time.sleep(3 * TIMEOUT_S / 4)  # three beats' time without one: the absence observed
+    watchdog.drained()  # the writer is reaped: what it wrote is all there will ever be
     after = [line for t, line in watchdog.lines if t > killed + 0.05]
     assert after == [] and watchdog.lines and watchdog.lines[-1][1] == "HB"  # no stop either
 
