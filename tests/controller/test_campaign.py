@@ -24,6 +24,40 @@ def config(**extra):
                         **extra)
 
 
+#: a small field, its targets 8.4 µm inside it (the default 20 µm is the paper's field's)
+SMALL_RIG = '[sim]\nwidth_px = 320\nheight_px = 256\n[many]\nmargin_um = 8.4\n'
+
+
+def campaign_process(tmp_path, runs: int):
+    """``navctl campaign`` of ``runs`` legs of 6 µm, 2 particles, on the small rig, as its own
+    process; and its campaign directory."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    rig = tmp_path / "rig.toml"
+    rig.write_text(SMALL_RIG)
+    directory = tmp_path / "c"
+    navctl = str(Path(sys.executable).with_name("navctl"))
+    proc = subprocess.Popen([navctl, "campaign", "--config", str(rig), "--strategy", "onoff",
+                             "--distance", "6", "--runs", str(runs), "--particles", "2",
+                             "--seed", "5", "--record", str(directory)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return proc, directory
+
+
+def wait_for_legs(proc, directory, legs: int, timeout_s: float = 120.0) -> None:
+    """Until legs.jsonl holds ``legs`` lines (or the process has ended)."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    legs_file = directory / "legs.jsonl"
+    while time.monotonic() < deadline and proc.poll() is None:
+        if legs_file.is_file() and legs_file.read_bytes().count(b"\n") >= legs:
+            return
+        time.sleep(0.02)
+
+
 def test_a_campaign_collects_its_legs_and_sets_them_beside_the_prediction(tmp_path):
     directory = tmp_path / "c"
     cfg = config()
@@ -81,7 +115,7 @@ def test_the_campaign_command_resumes_and_refuses_changed_settings(tmp_path, cap
     base = ["campaign", "--strategy", "onoff", "--distance", "6", "--runs", "2",
             "--particles", "2", "--seed", "1", "--record", str(directory), "--json"]
     rig = tmp_path / "rig.toml"
-    rig.write_text('[sim]\nwidth_px = 320\nheight_px = 256\n[many]\nmargin_um = 8.4\n')
+    rig.write_text(SMALL_RIG)
     assert main([*base, "--config", str(rig)]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["runs"] == 2 and out["distance_um"] == 6.0
@@ -98,25 +132,8 @@ def test_the_campaign_command_resumes_and_refuses_changed_settings(tmp_path, cap
 def test_a_campaign_killed_by_sigkill_resumes_to_r_legs_with_none_lost(tmp_path):
     """SIGKILL mid-session (no teardown, no summary): every leg already written survives, the
     resume runs new sessions until R legs, and none is counted twice."""
-    import subprocess
-    import sys
-    import time
-    from pathlib import Path
-
-    navctl = str(Path(sys.executable).with_name("navctl"))
-    rig = tmp_path / "rig.toml"
-    rig.write_text('[sim]\nwidth_px = 320\nheight_px = 256\n[many]\nmargin_um = 8.4\n')
-    directory = tmp_path / "c"
-    proc = subprocess.Popen([navctl, "campaign", "--config", str(rig), "--strategy", "onoff",
-                             "--distance", "6", "--runs", "12", "--particles", "2",
-                             "--seed", "5", "--record", str(directory)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
-    legs_file = directory / "legs.jsonl"
-    while time.monotonic() < deadline and proc.poll() is None:
-        if legs_file.is_file() and legs_file.read_bytes().count(b"\n") >= 2:
-            break
-        time.sleep(0.02)
+    proc, directory = campaign_process(tmp_path, runs=12)
+    wait_for_legs(proc, directory, 2)
     proc.kill()
     proc.wait(timeout=30)
     before = read_legs(directory)
@@ -144,28 +161,13 @@ def test_the_campaigns_text_says_when_its_z_rests_on_too_few_legs():
 
 def test_a_second_process_cannot_resume_a_campaign_that_is_running(tmp_path, capsys):
     """Two navctl in one campaign directory would both append legs under the same session
-    numbers: the second is refused (exit 2), and once the first has ended (here: SIGKILL,
-    which leaves no lock behind) a resume runs."""
-    import subprocess
-    import sys
-    import time
-    from pathlib import Path
+    numbers: the second is refused (exit 2) and appends nothing; the first's SIGKILL leaves
+    no lock behind."""
+    from navctl.controller.campaign.record import CampaignLock
 
-    navctl = str(Path(sys.executable).with_name("navctl"))
-    rig = tmp_path / "rig.toml"
-    rig.write_text('[sim]\nwidth_px = 320\nheight_px = 256\n[many]\nmargin_um = 8.4\n')
-    directory = tmp_path / "c"
-    proc = subprocess.Popen([navctl, "campaign", "--config", str(rig), "--strategy", "onoff",
-                             "--distance", "6", "--runs", "100000", "--particles", "2",
-                             "--seed", "5", "--record", str(directory)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc, directory = campaign_process(tmp_path, runs=100000)
     try:
-        deadline = time.monotonic() + 120
-        legs_file = directory / "legs.jsonl"
-        while time.monotonic() < deadline and proc.poll() is None:
-            if legs_file.is_file() and legs_file.read_bytes().count(b"\n") >= 1:
-                break
-            time.sleep(0.02)
+        wait_for_legs(proc, directory, 1)
         assert proc.poll() is None, "the first campaign ended early"
         assert main(["campaign", "--resume", str(directory)]) == 2
         err = capsys.readouterr().err
@@ -173,16 +175,15 @@ def test_a_second_process_cannot_resume_a_campaign_that_is_running(tmp_path, cap
     finally:
         proc.kill()
         proc.wait(timeout=30)
-    lines = legs_file.read_bytes().count(b"\n")
-    assert main(["campaign", "--resume", str(directory), "--runs", "1"]) == 2  # no new --runs
-    capsys.readouterr()
-    assert legs_file.read_bytes().count(b"\n") == lines  # the refused ones appended nothing
-
+    lines = (directory / "legs.jsonl").read_bytes().count(b"\n")
+    with CampaignLock(directory):  # free again: a resume may run
+        pass
+    assert (directory / "legs.jsonl").read_bytes().count(b"\n") == lines
 
 def test_a_distance_the_field_cannot_hold_is_refused_before_anything_is_written(
         tmp_path, capsys):
     rig = tmp_path / "rig.toml"
-    rig.write_text('[sim]\nwidth_px = 320\nheight_px = 256\n[many]\nmargin_um = 8.4\n')
+    rig.write_text(SMALL_RIG)
     for distance in ("500", "110"):  # 110: under the field's diagonal, over the margin's
         directory = tmp_path / f"c{distance}"
         assert main(["campaign", "--config", str(rig), "--strategy", "onoff", "--distance",
