@@ -61,6 +61,24 @@ def test_a_target_is_always_inside_the_field_or_none(x, y, phi, distance):
         assert math.hypot(target[0] - x, target[1] - y) == pytest.approx(distance)
 
 
+def reference_segment_distance(a, b) -> float:
+    """Two segments' least distance, one pair at a time (targets.py's first version)."""
+    def point_segment(p, a, b):
+        ab = b - a
+        length2 = float(ab @ ab)
+        t = 0.0 if length2 == 0.0 else min(1.0, max(0.0, float((p - a) @ ab) / length2))
+        return float(np.hypot(*(p - (a + t * ab))))
+
+    def side(a, b, c):
+        return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
+    (p1, p2), (q1, q2) = a, b
+    if side(q1, q2, p1) * side(q1, q2, p2) < 0 and side(p1, p2, q1) * side(p1, p2, q2) < 0:
+        return 0.0
+    return min(point_segment(p1, q1, q2), point_segment(p2, q1, q2),
+               point_segment(q1, p1, p2), point_segment(q2, p1, p2))
+
+
 def reference_next_target(r0, p, distance, field, margin, clearance, legs=(), others=(),
                           max_turn_deg=180.0):
     """The rule of targets.py, one direction and one leg at a time (its first version)."""
@@ -73,15 +91,22 @@ def reference_next_target(r0, p, distance, field, margin, clearance, legs=(), ot
         if not (margin <= target[0] <= field[0] - margin
                 and margin <= target[1] <= field[1] - margin):
             continue
-        if any(segment_distance_um((r0, target), other) < clearance for other in legs):
+        if any(reference_segment_distance((r0, target), other) < clearance for other in legs):
             continue
-        if any(segment_distance_um((q, q), (r0, target)) < clearance for q in others):
+        if any(reference_segment_distance((q, q), (r0, target)) < clearance for q in others):
             continue
         return target
     return None
 
 
 POINT = st.tuples(st.floats(0, 390), st.floats(0, 310)).map(np.array)
+
+
+@settings(max_examples=300, deadline=None)
+@given(POINT, POINT, POINT, POINT)
+def test_the_segment_distance_is_the_one_pair_at_a_time_one(p1, p2, q1, q2):
+    assert segment_distance_um((p1, p2), (q1, q2)) == pytest.approx(
+        reference_segment_distance((p1, p2), (q1, q2)), abs=1e-9)
 
 
 @settings(max_examples=300, deadline=None)

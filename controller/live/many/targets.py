@@ -34,27 +34,8 @@ STEP_DEG = 5.0
 
 def segment_distance_um(a: Segment, b: Segment) -> float:
     """The least distance between two segments (µm); 0 when they cross."""
-    (p1, p2), (q1, q2) = a, b
-    if _crosses(p1, p2, q1, q2):
-        return 0.0
-    return min(_point_segment(p1, q1, q2), _point_segment(p2, q1, q2),
-               _point_segment(q1, p1, p2), _point_segment(q2, p1, p2))
-
-
-def _point_segment(p: Point, a: Point, b: Point) -> float:
-    ab = b - a
-    length2 = float(ab @ ab)
-    t = 0.0 if length2 == 0.0 else min(1.0, max(0.0, float((p - a) @ ab) / length2))
-    return float(np.hypot(*(p - (a + t * ab))))
-
-
-def _crosses(p1: Point, p2: Point, q1: Point, q2: Point) -> bool:
-    def side(a: Point, b: Point, c: Point) -> float:
-        return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
-
-    d1, d2 = side(q1, q2, p1), side(q1, q2, p2)
-    d3, d4 = side(p1, p2, q1), side(p1, p2, q2)
-    return d1 * d2 < 0 and d3 * d4 < 0
+    (p1, p2), (q1, q2) = (tuple(np.asarray(v, dtype=float) for v in seg) for seg in (a, b))
+    return float(_segments_apart(p1, p2[None], q1[None], q2[None])[0, 0])
 
 
 def next_target(r0_um: Point, p: Point, distance_um: float, field_um: tuple[float, float],
@@ -105,7 +86,7 @@ def _point_segments(points: NDArray[np.float64], a: NDArray[np.float64],
 def _segments_apart(r0: NDArray[np.float64], targets: NDArray[np.float64],
                     q1: NDArray[np.float64], q2: NDArray[np.float64]) -> NDArray[np.float64]:
     """(K, M): the least distance between each candidate leg r0 -> targets[k] and each leg
-    q1[m] -> q2[m]; 0 where they cross (:func:`segment_distance_um`, vectorised)."""
+    q1[m] -> q2[m]; 0 where they cross."""
     t = targets[:, None, :]
     a, b = q1[None, :, :], q2[None, :, :]
 
