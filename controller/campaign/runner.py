@@ -220,7 +220,8 @@ def _say_damaged(directory: Path) -> None:
     read_legs(directory, bad)
     path = directory / "legs.jsonl"
     if bad and path.is_file():
-        lines = path.read_bytes().count(b"\n") + (not path.read_bytes().endswith(b"\n"))
+        data = path.read_bytes()
+        lines = data.count(b"\n") + (not data.endswith(b"\n"))
         inner = [n for n in bad if n < lines]
         if inner:
             log.warning("%s: line(s) %s are not legs and are skipped", path,

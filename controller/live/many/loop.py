@@ -473,14 +473,13 @@ class ManyLoop(LoopBase):
             target = picked.get(s.id)
             if d is not None and _located(d):
                 s.last_seen_s = now
+            if d is not None and d.found:
+                s.r_um, s.p = self._position(d)
             # where it is (or, unseen, was last seen: x_um without x_px), and its pick
             where: dict[str, Any] = {"x_um": float(s.r_um[0]), "y_um": float(s.r_um[1]),
                                      "p_x": float(s.p[0]), "p_y": float(s.p[1])}
             if d is not None and d.found:
-                s.r_um, s.p = self._position(d)
-                where = {"x_px": d.x_px, "y_px": d.y_px, "px_px": d.px_px, "py_px": d.py_px,
-                         "x_um": float(s.r_um[0]), "y_um": float(s.r_um[1]),
-                         "p_x": float(s.p[0]), "p_y": float(s.p[1])}
+                where |= {"x_px": d.x_px, "y_px": d.y_px, "px_px": d.px_px, "py_px": d.py_px}
             if target is not None:
                 where |= {"target_um": (float(target[0]), float(target[1])),
                           "r0_um": (float(s.r_um[0]), float(s.r_um[1]))}
