@@ -2,12 +2,18 @@
 in the same run (one ensemble evaluation of 600 runs of OnOff 63° at the same distance).
 
     python bench/dp.py [--distance 30 100] [--out bench/results/dp.json]
+    python bench/dp.py --lateral [--distance 30] [--out bench/results/dp_lateral.json]
 
 For each distance and each grid of ``navctl optimize --method dp`` (and the report's finest):
 the build time of the one-step kernel, the solve time (value iteration to the stated bound),
 the sweeps, the Bellman value at the start, and both times as multiples of the baseline. A
 "front point" of the dp method is one weight W_e (W_d is not solved by dp); its cost is the
 sum over the grids of ``optimize --method dp``'s levels.
+
+With ``--lateral``: the lateral solver of the D-weighted front
+(:mod:`navctl.controller.studies.dp.front`) instead, at each distance: the lattice's build
+time, one Bellman sweep (the mean of 5), one front point solved from the start values (the
+first lambda of the front, cold), and the table written from it, against the same baseline.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ sys.path.insert(0, str(ROOT))
 os.environ.setdefault("PYTHONWARNINGS", "ignore")
 
 import numba  # noqa: E402
+import numpy as np  # noqa: E402
 
 from navctl.controller.studies.dp.polar import PolarProblem  # noqa: E402
 from navctl.controller.studies.dp.solve import FINE, LEVELS, TOL_S  # noqa: E402
@@ -43,15 +50,54 @@ def baseline_s(distance: float) -> float:
     return time.perf_counter() - began
 
 
+def lateral_rows(distance: float, base: float) -> list[dict[str, object]]:
+    from navctl.controller.studies.dp import front
+    from navctl.controller.studies.dp.lateral import LateralProblem, table
+
+    weight = front.LAMBDAS.get(distance, (0.01,))[0]
+    problem = LateralProblem(distance, front.GRID, EnsembleSettings(), weight_y2=weight)
+    apply, _ = problem.operator(problem.costs)
+    values = problem.initial()
+    apply(values)  # compiled, warm
+    began = time.perf_counter()
+    for _ in range(5):
+        values = apply(values)
+    sweep_s = (time.perf_counter() - began) / 5
+    solution = problem.solve(tol_s=front.TOL_S)
+    began = time.perf_counter()
+    written = table(problem, solution, "bench", "bench", {})
+    table_s = time.perf_counter() - began
+    row = {"distance_um": distance, "grid": f"lateral {front.GRID.label()}",
+           "lambda_per_um2": weight, "nodes": int(np.prod(problem.shape)),
+           "build_s": problem.build_s, "sweep_s": sweep_s, "solve_s": solution.solve_s,
+           "sweeps": solution.sweeps, "table_s": table_s, "table_cells": list(written.shape),
+           "bellman_value_s": solution.start_value_s, "converged": solution.converged,
+           "baseline_s": base, "build_x": problem.build_s / base, "sweep_x": sweep_s / base,
+           "solve_x": solution.solve_s / base}
+    print(f"l = {distance:5g} µm  lateral, lambda {weight:g}: {row['nodes']} nodes  build "
+          f"{problem.build_s:.2f} s  sweep {sweep_s:.3f} s ({row['sweep_x']:.2f} x)  solve "
+          f"{solution.solve_s:.0f} s ({row['solve_x']:.0f} x, {solution.sweeps} sweeps)  "
+          f"table {table_s:.1f} s  J = {solution.start_value_s:.1f} s", flush=True)
+    return [row]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--distance", type=float, nargs="+", default=[30.0, 100.0])
-    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "dp.json")
+    parser.add_argument("--distance", type=float, nargs="+",
+                        help="µm (default: 30 100; with --lateral, 30)")
+    parser.add_argument("--lateral", action="store_true",
+                        help="time the lateral solver of the D-weighted front instead")
+    parser.add_argument("--out", type=Path)
     args = parser.parse_args()
+    out = args.out or ROOT / "bench" / "results" / ("dp_lateral.json" if args.lateral
+                                                    else "dp.json")
     PolarProblem(6.0, LEVELS[0], EnsembleSettings()).solve(tol_s=1e9)  # compile
     rows = []
-    for distance in args.distance:
+    for distance in args.distance or ([30.0] if args.lateral else [30.0, 100.0]):
         base = baseline_s(distance)
+        if args.lateral:
+            rows += lateral_rows(distance, base)
+            continue
         for grid in (*LEVELS, FINE):
             problem = PolarProblem(distance, grid, EnsembleSettings())
             solution = problem.solve(tol_s=TOL_S)
@@ -72,11 +118,11 @@ def main() -> int:
         print(f"l = {distance:5g} µm  baseline (600 runs of OnOff 63): {base:.2f} s; one dp "
               f"front point (optimize's {len(LEVELS)} grids): {point:.0f} s "
               f"({point / base:.0f} x)")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"machine": platform.platform(), "cpus": os.cpu_count(),
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"machine": platform.platform(), "cpus": os.cpu_count(),
                                     "numba_threads": numba.get_num_threads(), "rows": rows},
                                    indent=1) + "\n")
-    print(f"wrote {args.out}")
+    print(f"wrote {out}")
     return 0
 
 

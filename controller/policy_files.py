@@ -112,9 +112,15 @@ def resolve_strategy(name: str, recorded: Mapping[str, Any] | None = None) -> St
 
 
 def policy_text(table: PolicyTable) -> str:
-    """The table as the file navctl writes: readable, with the cells compact on one line."""
+    """The table as the file navctl writes: readable, with the cells compact on one line
+    (whole numbers, as on/off tables have, written without a decimal point: a lattice
+    policy of a million cells is half the size)."""
     mapping = table.to_mapping()
-    cells = json.dumps(mapping.pop("speed_fraction"), separators=(",", ":"))
+    values = mapping.pop("speed_fraction")
+    fractions = table.speed_fraction
+    if bool((fractions == fractions.round()).all()):
+        values = fractions.astype("int64").tolist()
+    cells = json.dumps(values, separators=(",", ":"))
     text = json.dumps(mapping, indent=1)
     return text[:text.rindex("}")].rstrip() + f',\n "speed_fraction": {cells}\n}}\n'
 

@@ -105,8 +105,10 @@ def _add_optimize(sub: Any) -> None:
     p.add_argument("--method", choices=("cem", "dp"), default="cem",
                    help="cem: the cross-entropy search over the cone family (default); dp: "
                    "value iteration of the Bellman equation on (distance, alpha, tilt), for T "
-                   "and W_e E (not --weight-d), on refined grids; --runs then counts the "
-                   "fresh runs that measure the table (--budget-s, --start do not apply)")
+                   "and W_e E, on refined grids, or with --weight-d (one --distance) on "
+                   "(progress, offset, heading, tilt) for T + lambda sum y^2 dt; --runs then "
+                   "counts the fresh runs that measure the table (--budget-s, --start do not "
+                   "apply)")
     _add_study_flags(p)
     p.add_argument("--json", action="store_true", help="print one JSON object at the end")
     p.set_defaults(command="navctl.controller.commands.studies:optimize")

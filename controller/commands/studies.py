@@ -268,9 +268,10 @@ def _optimize_dp(args: argparse.Namespace) -> int:
     else:
         print("\n".join([
             f"optimize: wrote {out} (dp on {row['grid']}, {row['elapsed_s']:.0f} s)",
-            f"  Bellman value at the start: {row['bellman_value_s']:.1f} s (grid refinement "
-            f"changed it by {row['refinement_error_s'] or 0:.1f} s; converged: "
-            f"{'yes' if row['converged'] else 'NO'})",
+            f"  Bellman value at the start: {row['bellman_value_s']:.1f} s"
+            + (" (of T + lambda sum y^2 dt, one grid" if args.weight_d > 0 else
+               f" (grid refinement changed it by {row['refinement_error_s'] or 0:.1f} s")
+            + f"; converged: {'yes' if row['converged'] else 'NO'})",
             f"  the table measured on a fresh seed, {settings.runs} runs per distance: "
             f"{row['objective']:.1f} ± {row['objective_se']:.1f} (SE); T "
             f"{_cell(row['T_s'], 0)} s, D {_cell(row['D_um'], 2)} µm, arrived "

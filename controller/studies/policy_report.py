@@ -1,12 +1,17 @@
 """The policy report: optimised policies on the (T, D) front against the paper's strategies.
 
-    python -m navctl.controller.studies.policy_report --out docs [--dp] [--optimize] [--runs 1200]
+    python -m navctl.controller.studies.policy_report --out docs [--dp] [--dp-front] [--optimize]
+        [--runs 1200]
 
 With ``--dp`` it first solves the Bellman equation of T at each distance on three refined grids
 (:mod:`navctl.controller.studies.dp`): T*, the limit of every policy, with its refinement error,
 and the T-optimal tables ``strategies/policies/optimal-<l>um.json``; without it the limit of the
 last ``--dp`` run is read back from ``policies.json``. The tables are then measured against the
 paper's OnOff 63° and the best fixed cone with :data:`LIMIT_RUNS` runs on one seed (paired).
+
+With ``--dp-front`` it first solves the D-weighted dp front
+(:mod:`navctl.controller.studies.dp.front`) and writes its tables
+``strategies/policies/dpfront-<l>um-l<lambda>.json``.
 
 With ``--optimize`` it first regenerates the shipped front (``strategies/policies/``): one
 ``navctl optimize`` search per distance and weight w_D, each started from the previous one's
@@ -277,6 +282,20 @@ def regenerate(folder: Path, log: Callable[[str], None]) -> dict[str, float]:
     return timings
 
 
+def solve_dp_front(folder: Path, log: Callable[[str], None]) -> dict[str, Any]:
+    """The dp front's tables at each distance of :data:`dp.front.LAMBDAS`, written."""
+    from navctl.controller.studies.dp import front
+
+    out: dict[str, Any] = {}
+    for distance, weights in front.LAMBDAS.items():
+        points = front.solve(distance, weights, EnsembleSettings(), log=log)
+        for point in points:
+            write_policy(folder / f"{point.table.name}.json", point.table)
+        out[f"{distance:g}"] = {"elapsed_s": front.elapsed(points),
+                                "points": [p.row() for p in points]}
+    return out
+
+
 def _version() -> str:
     from navctl.controller.studies.dp.solve import navctl_version
 
@@ -302,7 +321,8 @@ class Point:
 def evaluate(distance: float, runs: int, seed: int) -> list[Point]:
     """The shipped policies of ``distance``, the paper's strategies and the OnOff sweep, on
     one seed."""
-    names = [n for n in shipped_names() if n.startswith(f"front-{distance:g}um-")
+    names = [n for n in shipped_names() if n.startswith((f"front-{distance:g}um-",
+                                                         f"dpfront-{distance:g}um-"))
              or n == optimal_name(distance)]
     conditions = [Condition(f"policy:{n}", 63.0, distance, policy=read_policy(n))
                   for n in names]
@@ -349,14 +369,7 @@ def goals(distance: float, points: Sequence[Point]) -> list[dict[str, Any]]:
     out.append(best_for(0.90 * middle.mean("T_s"), 0.90 * middle.mean("D_um"),
                         f"T <= 0.90 T({middle.label}) and D <= 0.90 D({middle.label})"))
     for paper in (p for p in points if p.kind == "paper"):
-        winners = []
-        for p in policies:
-            if p.mean("T_s") > paper.mean("T_s") or p.mean("D_um") > paper.mean("D_um"):
-                continue
-            margin = max((paper.mean(k) - p.mean(k)) / math.hypot(paper.se(k), p.se(k))
-                         for k in ("T_s", "D_um"))
-            if margin > 2:
-                winners.append((margin, p.label))
+        winners = [(m, p.label) for p in policies if (m := dominates(p, paper)) is not None]
         out.append({"goal": f"{paper.label} dominated (as good in T and D, > 2 SE better "
                             "in one)", "met": bool(winners),
                     "policy": max(winners)[1] if winners else None,
@@ -375,6 +388,50 @@ def t_optimal(distance: float, points: Sequence[Point]) -> dict[str, Any]:
             "T_se_s": best_policy.se("T_s"), "best_fixed_alpha0": best_cone.label,
             "T_fixed_s": best_cone.mean("T_s"), "T_fixed_se_s": best_cone.se("T_s"),
             "limit_s": limit}
+
+
+def dominates(a: Point, b: Point) -> float | None:
+    """By how many SE ``a`` is better than ``b`` in T or D where it is as good in both (the
+    larger margin; None if it is worse in one, or better by 2 SE in neither)."""
+    if a.mean("T_s") > b.mean("T_s") or a.mean("D_um") > b.mean("D_um"):
+        return None
+    margin = max((b.mean(k) - a.mean(k)) / math.hypot(b.se(k), a.se(k))
+                 for k in ("T_s", "D_um"))
+    return margin if margin > 2 else None
+
+
+def dp_front_lines(distance: float, points: Sequence[Point],
+                   solved: dict[str, Any] | None) -> list[str]:
+    """The dp front at one distance: what it dominates, and the fast end's best D."""
+    dp = sorted((p for p in points if p.label.startswith("dpfront-")),
+                key=lambda p: p.mean("T_s"))
+    if not dp:
+        return [f"The D-weighted dp front is not built at l = {distance:g} µm: its lateral "
+                "lattice is about "
+                f"{(distance + 18) / 48:.1f} times the one at 30 µm, and a point there takes "
+                "about 8 min (see `bench/dp.py`); the cem front here is compared with T* "
+                "only.", ""]
+    lines = ["The dp front: " + "; ".join(
+        f"{p.label} T {p.mean('T_s'):.0f} s, D {p.mean('D_um'):.2f} µm" for p in dp) + "."]
+    for cem in (p for p in points if p.label.startswith("front-")):
+        beaten = [(m, p.label) for p in dp if (m := dominates(p, cem)) is not None]
+        lines[-1] += (f" {cem.label} is dominated by {max(beaten)[1]} (by {max(beaten)[0]:.1f}"
+                      " SE)." if beaten else f" {cem.label} is not dominated by a dp table.")
+    fast = _find(points, f"onoff {FAST[distance]:g}°")
+    under = [p for p in points if p.kind == "policy" and p.mean("T_s") <= fast.mean("T_s")]
+    if under:
+        best = min(under, key=lambda p: p.mean("D_um"))
+        lines[-1] += (f" At T <= T({fast.label}) = {fast.mean('T_s'):.0f} s the smallest D of "
+                      f"any table is {best.mean('D_um'):.2f} ± {best.se('D_um'):.2f} µm "
+                      f"({best.label}, {100 * (best.mean('D_um') / fast.mean('D_um') - 1):+.0f}"
+                      f" % against {fast.label}).")
+    lines[-1] += (" The dp front is optimal for E[T + lambda sum y^2 dt], not for mean D: it is "
+                  "not a limit of D, so beyond T* no (T, D) point is shown impossible.")
+    if solved:
+        lines[-1] += (f" Solving it (`--dp-front`, {len(solved['points'])} points) took "
+                      f"{solved['elapsed_s'] / 60:.1f} min on the 2-core development machine, "
+                      "measured when it was last solved.")
+    return [*lines, ""]
 
 
 def figure(distance: float, points: Sequence[Point], path: Path,
@@ -401,6 +458,16 @@ def figure(distance: float, points: Sequence[Point], path: Path,
     ax.errorbar([p.mean("T_s") for p in policies], [p.mean("D_um") for p in policies],
                 xerr=[p.se("T_s") for p in policies], yerr=[p.se("D_um") for p in policies],
                 fmt="o-", color="tab:blue", capsize=3, label="optimised policies (navctl)")
+    dp_front = sorted((p for p in points if p.label.startswith("dpfront-")),
+                      key=lambda p: p.mean("T_s"))
+    if dp_front:
+        ax.errorbar([p.mean("T_s") for p in dp_front], [p.mean("D_um") for p in dp_front],
+                    xerr=[p.se("T_s") for p in dp_front], yerr=[p.se("D_um") for p in dp_front],
+                    fmt="D-", ms=5, color="tab:green", capsize=3,
+                    label="dp front (lateral Bellman policies, lambda in the name)")
+        for p in dp_front:
+            ax.annotate(p.label.split("-")[-1], (p.mean("T_s"), p.mean("D_um")), fontsize=8,
+                        xytext=(5, 4), textcoords="offset points", color="tab:green")
     for p in policies:  # below left: the paper's labels are below right
         ax.annotate(p.label.split("-")[-1], (p.mean("T_s"), p.mean("D_um")), fontsize=8,
                     xytext=(-5, -11), textcoords="offset points", ha="right",
@@ -446,7 +513,8 @@ def write_report(out: Path, evaluated: dict[float, list[Point]], runs: int, seed
                  measured: dict[float, dict[str, Any]] | None = None,
                  command: str = "python -m navctl.controller.studies.policy_report --out docs",
                  limit: dict[str, Any] | None = None,
-                 figures: Figures | None = None) -> list[dict[str, Any]]:
+                 figures: Figures | None = None,
+                 dp_front: dict[str, Any] | None = None) -> list[dict[str, Any]]:
     figures = figures or Figures(out)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     lines = [
@@ -464,9 +532,11 @@ def write_report(out: Path, evaluated: dict[float, list[Point]], runs: int, seed
         "the target (< 8 µm or not), the distance from the line (< 0.5, < 1.5 µm or more) and "
         "whether p points back to the line or away from it. `optimal-<l>um` is the "
         "T-optimal table of the Bellman equation (`navctl optimize --method dp`; see the "
-        "limit below). The D-weighted dp front is not built (`--method dp` refuses "
-        "`--weight-d`): the cem front below is compared with T* only, and no cem table is "
-        "shown to be dominated by a dp table.",
+        "limit below). `dpfront-<l>um-l<lambda>` is the dp policy of E[T + lambda sum y^2 "
+        "dt] on the lateral lattice (progress, offset, heading, tilt; `--dp-front` solves "
+        "them; `navctl optimize --method dp --weight-d W` solves one): D is a root mean square "
+        "per run, not a sum of step costs, so these are Bellman-optimal for their own "
+        "objective only, and their (T, D) is what the ensemble measures.",
         "",
     ]
     all_goals: list[dict[str, Any]] = []
@@ -519,6 +589,7 @@ def write_report(out: Path, evaluated: dict[float, list[Point]], runs: int, seed
         lines[-1] += "."
         lines.append("")
         all_goals.append({"distance_um": distance, "goal": "T-optimal"} | t)
+        lines += dp_front_lines(distance, points, (dp_front or {}).get(f"{distance:g}"))
     missed = [g for g in all_goals if g.get("met") is False]
     lines += ["## Goals missed", ""]
     lines += [f"- l = {g['distance_um']:g} µm: {g['goal']}: {g['by']}"
@@ -528,7 +599,8 @@ def write_report(out: Path, evaluated: dict[float, list[Point]], runs: int, seed
     (out / "policies.md").write_text("\n".join(lines))
     (out / "policies.json").write_text(json.dumps({
         "runs": runs, "seed": seed, "timings_s": timings, "goals": all_goals,
-        "limit": limit, "limit_measured": {f"{d:g}": m for d, m in (measured or {}).items()},
+        "limit": limit, "dp_front": dp_front,
+        "limit_measured": {f"{d:g}": m for d, m in (measured or {}).items()},
         "rows": {f"{d:g}": [{"label": p.label, "kind": p.kind} | p.row for p in pts]
                  for d, pts in evaluated.items()}}, indent=1, default=float) + "\n")
     return all_goals
@@ -552,6 +624,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="regenerate the shipped policies first")
     parser.add_argument("--dp", action="store_true",
                         help="solve the limit T* (dp) and write the optimal tables first")
+    parser.add_argument("--dp-front", action="store_true",
+                        help="solve the D-weighted dp front and write its tables first")
     parser.add_argument("--runs", type=int, default=1200)
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--limit-runs", type=int, default=LIMIT_RUNS)
@@ -568,6 +642,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "policies.json").write_text(json.dumps(
             _previous(args.out) | {"limit": limit}, indent=1, default=float) + "\n")
+    dp_front = solve_dp_front(shipped_folder(), log) if args.dp_front \
+        else _previous(args.out).get("dp_front")
+    if args.dp_front:
+        (args.out / "policies.json").write_text(json.dumps(
+            _previous(args.out) | {"dp_front": dp_front}, indent=1, default=float) + "\n")
     evaluated = {d: evaluate(d, args.runs, args.seed) for d in FRONT}
     measured = None
     if limit is not None:
@@ -577,10 +656,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                         *(argv if argv is not None else sys.argv[1:])])
     solve_s = sum(float(v.get("elapsed_s", 0.0)) for v in limit.values()) \
         if args.dp and limit else 0.0
+    if args.dp_front and dp_front:
+        solve_s += sum(float(v["elapsed_s"]) for v in dp_front.values())
     all_goals = write_report(args.out, evaluated, args.runs, args.seed, timings,
                              time.perf_counter() - start - solve_s
                              - (sum((timings or {}).values()) if args.optimize else 0.0),
-                             measured, command, limit, Figures(args.out, args.format, args.dpi))
+                             measured, command, limit, Figures(args.out, args.format, args.dpi),
+                             dp_front)
     met = sum(1 for g in all_goals if g.get("met"))
     scored = sum(1 for g in all_goals if "met" in g)
     log(f"wrote {args.out / 'policies.md'}: {met} of {scored} goals met")

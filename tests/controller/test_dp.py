@@ -116,7 +116,7 @@ def test_a_dp_table_runs_simulates_and_replays(capsys, tmp_path, dp_table):
 
 @pytest.mark.parametrize(("argv", "named"), [
     (["--method", "xyz"], "--method"),
-    (["--method", "dp", "--weight-d", "10"], "--weight-d"),
+    (["--method", "dp", "--weight-d", "10", "--distance", "10", "30"], "--weight-d"),
     (["--method", "dp", "--epsilon", "0.01"], "lattice spacing"),
 ])
 def test_bad_dp_input_exits_2_in_one_line(capsys, tmp_path, argv, named):

@@ -302,10 +302,14 @@ def anderson(sweep: Callable[[FloatArray], FloatArray], residual: Callable[[Floa
     """
     x = x0.copy().ravel()
     n = x.size
-    d_x = np.zeros((depth, n))  # ring buffers of the differences of iterates and residuals
+    # ring buffers of the differences of residuals (d_g) and of iterates plus residuals (d_s:
+    # the update needs only their sum), and d_g d_g^T kept up to date one row at a time
     d_g = np.zeros((depth, n))
+    d_s = np.zeros((depth, n))
+    gram = np.zeros((depth, depth))
     filled, slot = 0, 0
     x_prev = g_prev = None
+    projection: FloatArray | None = None
     best_norm = math.inf
     r, bound = math.inf, math.inf
     for k in range(1, max_sweeps + 1):
@@ -313,7 +317,7 @@ def anderson(sweep: Callable[[FloatArray], FloatArray], residual: Callable[[Floa
         g = fx - x
         norm = float(np.max(np.abs(g)))
         if norm > 4 * best_norm:  # the mixing went astray: forget the history
-            filled, x_prev, g_prev = 0, None, None
+            filled, slot, x_prev, g_prev = 0, 0, None, None
         best_norm = min(best_norm, norm)
         if k % CHECK_EVERY == 0:
             r = residual(fx.reshape(x0.shape))
@@ -321,16 +325,22 @@ def anderson(sweep: Callable[[FloatArray], FloatArray], residual: Callable[[Floa
             if bound < tol_s:
                 return fx.reshape(x0.shape), k, r, bound, True
         if x_prev is not None and g_prev is not None:
-            np.subtract(x, x_prev, out=d_x[slot])
             np.subtract(g, g_prev, out=d_g[slot])
-            slot, filled = (slot + 1) % depth, min(filled + 1, depth)
+            np.subtract(fx, x_prev, out=d_s[slot])
+            d_s[slot] -= g_prev  # (x - x_prev) + (g - g_prev) = fx - x_prev - g_prev
+            filled = min(filled + 1, depth)
+            both = d_g[:filled] @ np.stack([d_g[slot], g], axis=1)  # one pass over d_g
+            gram[slot, :filled] = both[:, 0]
+            gram[:filled, slot] = both[:, 0]
+            slot = (slot + 1) % depth
+            projection = both[:, 1]
+        else:
+            projection = None
         x_prev, g_prev = x, g
-        if filled == 0:
+        if filled == 0 or projection is None:
             x = fx
             continue
-        dg = d_g[:filled]
-        gram = dg @ dg.T
-        gram += 1e-12 * np.trace(gram) * np.eye(filled)
-        gamma = np.linalg.solve(gram, dg @ g)
-        x = fx - gamma @ (d_x[:filled] + dg)
+        sub = gram[:filled, :filled] + 1e-12 * np.trace(gram[:filled, :filled]) * np.eye(filled)
+        gamma = np.linalg.solve(sub, projection)
+        x = fx - gamma @ d_s[:filled]
     return x.reshape(x0.shape), max_sweeps, r, bound, False

@@ -8,6 +8,11 @@ alone, whatever the start, so one solution with r_max beyond the farthest distan
 ``--distance``. The table is then measured by the ensemble on a fresh seed, like a ``cem``
 result: the Bellman value at the start and that measurement must agree within their standard
 error and the refinement error (they are the same model, one as a lattice chain, one sampled).
+
+With ``--weight-d W`` (one distance) the lateral solver
+(:mod:`navctl.controller.studies.dp.lateral`) solves one point of the dp front, the policy of
+E[T + lambda sum y^2 dt + W_e E] at the lambda of W (:func:`dp.front.lambda_for`), on one grid;
+its Bellman value is that objective's, not mean(T + W D), which the fresh runs measure.
 """
 
 from __future__ import annotations
@@ -20,6 +25,9 @@ from typing import Any
 
 import numpy as np
 
+from navctl.controller.studies.dp import front
+from navctl.controller.studies.dp.lateral import LateralGrid, LateralProblem
+from navctl.controller.studies.dp.lateral import table as lateral_table
 from navctl.controller.studies.dp.polar import PolarGrid, PolarProblem, PolarSolution, table
 from navctl.controller.studies.ensemble import (
     Condition,
@@ -43,8 +51,8 @@ TOL_S = 0.05
 
 @dataclass
 class Level:
-    grid: PolarGrid
-    shape: tuple[int, int, int]
+    grid: PolarGrid | LateralGrid
+    shape: tuple[int, ...]
     start_values_s: list[float]  # one per distance
     sweeps: int
     error_bound_s: float
@@ -96,10 +104,10 @@ class DpResult:
 
 def check_supported(objective: Objective, settings: EnsembleSettings) -> None:
     """ValueError (one line) for what the dp method does not solve."""
-    if objective.weight_d > 0:
-        raise ValueError(f"--method dp solves T and W_e E only: --weight-d "
-                         f"{objective.weight_d:g} needs the lateral state (not built); use "
-                         "--method cem")
+    if objective.weight_d > 0 and len(objective.distances_um) != 1:
+        raise ValueError(f"--method dp with --weight-d {objective.weight_d:g} solves one "
+                         f"distance (its lattice is the path of one run), got --distance "
+                         f"{' '.join(f'{d:g}' for d in objective.distances_um)}")
 
 
 def start_values(problem: PolarProblem, solution: PolarSolution,
@@ -134,6 +142,31 @@ def solve_levels(objective: Objective, settings: EnsembleSettings,
     return levels, problem, solution
 
 
+def _solve_lateral(objective: Objective, settings: EnsembleSettings, name: str,
+                   description: str, log: Callable[[str], None] | None,
+                   grid: LateralGrid) -> tuple[list[Level], PolicyTable]:
+    """--weight-d: one point of the dp front (:mod:`navctl.controller.studies.dp.front`), at
+    the lambda of W_d, on the lateral lattice (one grid: no refinement error)."""
+    check_supported(objective, settings)
+    distance = objective.distances_um[0]
+    weight_y2 = front.lambda_for(objective.weight_d, distance)
+    problem = LateralProblem(distance, grid, settings, weight_y2=weight_y2,
+                             weight_e=objective.weight_e)
+    if log is not None:
+        log(f"optimize: dp on the lateral lattice {grid.label()} "
+            f"({math.prod(problem.shape)} nodes), lambda = {weight_y2:.4g} /µm² for "
+            f"--weight-d {objective.weight_d:g}")
+    solution = problem.solve(tol_s=front.TOL_S)
+    level = Level(grid, problem.shape, [solution.start_value_s], solution.sweeps,
+                  solution.error_bound_s, solution.converged, problem.build_s,
+                  solution.solve_s)
+    trained = provenance([level], objective, settings) | {
+        "method": "dp (value iteration on progress, lateral offset, heading, tilt)",
+        "weights": {"d_s_per_um": objective.weight_d, "e_s_per_j_mm2": objective.weight_e,
+                    "y2_per_um2": weight_y2}}
+    return [level], lateral_table(problem, solution, name, description, trained)
+
+
 def provenance(levels: Sequence[Level], objective: Objective,
                settings: EnsembleSettings) -> dict[str, Any]:
     return {"method": "dp (value iteration on distance, alpha, tilt)",
@@ -157,16 +190,23 @@ def navctl_version() -> str:
 def run(objective: Objective, settings: EnsembleSettings, seed: int, name: str,
         description: str, executor: Executor = run_here,
         grids: Sequence[PolarGrid] = LEVELS,
-        log: Callable[[str], None] | None = None) -> DpResult:
+        log: Callable[[str], None] | None = None,
+        lateral_grid: LateralGrid = front.GRID) -> DpResult:
     """Solve, write the table in memory and measure it on the fresh seed (``settings.runs``
     runs per distance)."""
     began = time.monotonic()
-    levels, _, solution = solve_levels(objective, settings, grids, log)
-    result_table = table(solution, name, description, provenance(levels, objective, settings))
+    if objective.weight_d > 0:
+        levels, result_table = _solve_lateral(objective, settings, name, description, log,
+                                              lateral_grid)
+    else:
+        levels, _, solution = solve_levels(objective, settings, grids, log)
+        result_table = table(solution, name, description,
+                             provenance(levels, objective, settings))
     conditions = [Condition(f"policy:{name}", 63.0, d, policy=result_table)
                   for d in objective.distances_um]
     fresh = simulate(conditions, settings, derived_seed(seed, 2), executor=executor)
-    per_run = [r.every_run.time_s + objective.weight_e * r.every_run.energy_j_mm2
+    per_run = [r.every_run.time_s + objective.weight_d * r.every_run.deviation_um
+               + objective.weight_e * r.every_run.energy_j_mm2
                for r in fresh if r.every_run is not None]
     means = [float(np.mean(v)) for v in per_run]
     ses = [float(np.std(v, ddof=1) / math.sqrt(len(v))) for v in per_run]

@@ -1,0 +1,98 @@
+"""The D-weighted dp front: lateral Bellman policies for a few weights lambda on the offset.
+
+Each point is the policy that minimises E[sum of dt (1 + lambda y^2)] on the lateral lattice
+(:mod:`navctl.controller.studies.dp.lateral`), written as a ``navctl-policy/1`` table named
+``dpfront-<l>um-l<lambda>``; the ensemble then measures its (T, D) like any table (the report,
+:mod:`navctl.controller.studies.policy_report`, puts them beside the cem front). The weights
+are solved in increasing order, each started from the values of the one before (a warm start
+about halves the sweeps).
+
+``navctl optimize --method dp --weight-d W`` solves one point, at the lambda of
+:func:`lambda_for`: for mean(T + W D) with D = sqrt(sum y^2 dt / T) per run, the first-order
+condition at a point (T, D) of the front gives lambda = W / (2 D T) (the Lagrange multiplier
+of E sum y^2 dt against T, with the T-dependence of D dropped); D and T are taken from the
+T-optimal policy's measured figures at the distance, a fixed reference, so that lambda is a
+function of W and l alone.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from navctl.controller.studies.dp.lateral import LateralGrid, LateralProblem, LateralSolution, table
+from navctl.controller.studies.ensemble import EnsembleSettings
+from navctl.strategies.policy import PolicyTable
+
+#: The lattice of the front (the spacings are the polar solver's coarse grid; the walls are
+#: where runs of the D-weighted policies rarely go: the tables cover a window inside them).
+GRID = LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0, side_um=14.0)
+#: The weights lambda (1/µm^2) of the shipped front, per distance.
+LAMBDAS: dict[float, tuple[float, ...]] = {30.0: (0.01, 0.03, 0.1, 0.3)}
+#: (T s, D µm) of the T-optimal table at each distance, measured in docs/policies.md (seed 7,
+#: 1200 runs): the reference point of :func:`lambda_for`.
+REFERENCE = {30.0: (673.0, 4.93), 100.0: (2102.0, 11.88)}
+#: Convergence tolerance of the value iteration at the start (s).
+TOL_S = 0.05
+
+
+@dataclass
+class FrontPoint:
+    weight_y2: float
+    table: PolicyTable
+    solution: LateralSolution
+    shape: tuple[int, int, int, int]
+
+    def row(self) -> dict[str, Any]:
+        s = self.solution
+        return {"lambda_per_um2": self.weight_y2, "name": self.table.name,
+                "nodes": list(self.shape), "bellman_value_s": s.start_value_s,
+                "sweeps": s.sweeps, "error_bound_s": s.error_bound_s,
+                "converged": s.converged, "build_s": s.build_s, "solve_s": s.solve_s,
+                "table_cells": list(self.table.shape)}
+
+
+def front_name(distance_um: float, weight_y2: float) -> str:
+    return f"dpfront-{distance_um:g}um-l{weight_y2:g}"
+
+
+def lambda_for(weight_d: float, distance_um: float) -> float:
+    """lambda (1/µm^2) for the objective mean(T + ``weight_d`` D): W / (2 D T) at the
+    reference point of the distance (the nearest tabulated one)."""
+    nearest = min(REFERENCE, key=lambda d: abs(d - distance_um))
+    t_s, d_um = REFERENCE[nearest]
+    scale = distance_um / nearest  # T and D grow about linearly with l
+    return weight_d / (2.0 * d_um * scale * t_s * scale)
+
+
+def solve(distance_um: float, weights_y2: Sequence[float], settings: EnsembleSettings,
+          grid: LateralGrid = GRID, log: Callable[[str], None] | None = None,
+          names: Callable[[float, float], str] = front_name) -> list[FrontPoint]:
+    """One table per lambda, solved in increasing order from the previous one's values."""
+    points: list[FrontPoint] = []
+    previous = None
+    for weight in sorted(weights_y2):
+        problem = LateralProblem(distance_um, grid, settings, weight_y2=weight)
+        solution = problem.solve(tol_s=TOL_S, initial=previous)
+        previous = solution.values_s
+        name = names(distance_um, weight)
+        description = (f"the dp policy of E[T + {weight:g} sum y^2 dt] at l = "
+                       f"{distance_um:g} µm (lateral lattice {grid.label()})")
+        trained = {"method": "dp (value iteration on progress, lateral offset, heading, tilt)",
+                   "physics": settings.physics(), "distances_um": [distance_um],
+                   "weights": {"y2_per_um2": weight}, "lattice": grid.label(),
+                   "nodes": list(problem.shape), "bellman_value_s": solution.start_value_s,
+                   "sweeps": solution.sweeps, "converged": solution.converged,
+                   "runs": None, "seed": None}
+        points.append(FrontPoint(weight, table(problem, solution, name, description, trained),
+                                 solution, problem.shape))
+        if log is not None:
+            log(f"dp front: {name} ({problem.shape}): J = {solution.start_value_s:.1f} s after "
+                f"{solution.sweeps} sweeps ({problem.build_s + solution.solve_s:.0f} s)")
+    return points
+
+
+def elapsed(points: Sequence[FrontPoint]) -> float:
+    return sum(p.solution.build_s + p.solution.solve_s for p in points)
+

@@ -1,0 +1,170 @@
+"""The lateral Bellman solver (the state for D): its chain conserves probability and has the
+model's moments, its value iteration converges, at lambda = 0 it agrees with the polar solver
+(the same model on another state), a weight on y^2 buys less deviation for more time, and its
+table is the lattice's policy, mirrored, wherever a policy is looked up.
+
+On a physics with more diffusion than the paper's (D_T 0.1 µm^2/s, D_R 0.03 1/s), so that a
+0.5 µm x 15° x 15° lattice is fine enough and a solve takes seconds."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from navctl.controller.commands.cli import main
+from navctl.controller.policy_files import write_policy
+from navctl.controller.studies.dp import solve as dp
+from navctl.controller.studies.dp.lateral import LateralGrid, LateralProblem, table
+from navctl.controller.studies.dp.polar import PolarGrid, PolarProblem
+from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
+from navctl.controller.studies.optimize import Objective
+from navctl.sim_camera.physics import DiffusionParams, ParticleState, step
+from navctl.strategies.params import StrategyParams
+from navctl.strategies.policy import Policy
+from tests.controller.helpers import run_small
+
+SETTINGS = EnsembleSettings(diffusion=DiffusionParams(translational_um2_s=0.1,
+                                                      rotational_1_s=0.03))
+GRID = LateralGrid(0.5, 15.0, 15.0, behind_um=10.0, beyond_um=10.0, side_um=12.0)
+DISTANCE_UM = 6.0
+
+
+@pytest.fixture(scope="module")
+def problem() -> LateralProblem:
+    return LateralProblem(DISTANCE_UM, GRID, SETTINGS)
+
+
+@pytest.fixture(scope="module")
+def solved(problem):
+    return problem.solve(tol_s=0.05)
+
+
+def test_the_chain_conserves_probability_and_has_the_models_moments(problem):
+    for w in (problem.x_w, problem.y_w, problem.phi_w, problem.psi_w):
+        assert np.allclose(w.sum(axis=-1), 1.0, atol=1e-12)
+    # one step of every node with the target's mask lifted: the folds (y = 0, tilt 0 and
+    # pi/2, heading) and the walls keep every walker
+    saved = problem.mask.copy()
+    problem.mask[:] = 1.0
+    try:
+        apply, _ = problem.operator(np.zeros(problem.costs.shape),
+                                    np.ones(problem.shape, np.int64))
+        assert np.allclose(apply(np.ones(problem.shape)), 1.0, atol=1e-12)
+        # the mean displacement along y from a node off the line, swimming at 45° from e_x,
+        # against the simulated rig's own physics (200 000 steps)
+        j = int(np.argmin(np.abs(problem.phi_nodes - math.radians(52.5))))
+        m, i, k = 1, 20, 8
+        y = np.ascontiguousarray(np.broadcast_to(problem.y_nodes, problem.shape))
+        lattice_dy = apply(y)[j, m, i, k] - problem.y_nodes[k]
+    finally:
+        problem.mask[:] = saved
+    n = 200_000
+    state = ParticleState.create([0.0, 0.0], problem.phi_nodes[j], problem.psi_nodes[m], n=n)
+    step(state, SETTINGS.v_max_um_s, SETTINGS.dt_s, SETTINGS.diffusion,
+         np.random.default_rng(1))
+    sampled = state.r_um[:, 1]
+    assert abs(lattice_dy - sampled.mean()) < 4 * sampled.std() / math.sqrt(n)
+
+
+def test_value_iteration_converges_and_agrees_with_the_polar_solver(problem, solved):
+    assert solved.converged and solved.error_bound_s < 0.05
+    apply, _ = problem.operator(problem.costs)
+    assert np.max(np.abs(apply(solved.values_s) - solved.values_s)) < 1e-3
+    polar = PolarProblem(DISTANCE_UM, PolarGrid(0.5, 15.0, 15.0, margin_um=10.0), SETTINGS)
+    t_star = polar.solve(tol_s=0.05).start_value_s
+    # measured: 93.7 s and 94.5 s; the lateral walls reflect (10 µm out: 0.8 % faster; 6 µm
+    # out: 12 %), the polar one is 10 µm past the start
+    assert abs(solved.start_value_s / t_star - 1) < 0.02
+    # the optimum is below the chain's own value of fixed cones
+    for alpha0 in (45.0, 80.0):
+        cone, _, ok = problem.evaluate(problem.cone_action(alpha0), problem.costs)
+        assert ok and solved.start_value_s <= cone + 1e-6
+
+
+def test_a_weight_on_the_offset_buys_less_deviation_for_more_time(problem, solved):
+    weighted = LateralProblem(DISTANCE_UM, GRID, SETTINGS, weight_y2=0.5)
+    policy = weighted.solve(tol_s=0.05, initial=solved.values_s)
+    figures = []
+    for action in (solved.action, policy.action):
+        t, _, ok_t = problem.evaluate(action, problem.time_costs())
+        y2, _, ok_y = problem.evaluate(action, problem.y2_costs())
+        assert ok_t and ok_y
+        figures.append((t, y2))
+    (t0, y0), (t1, y1) = figures
+    assert t1 > t0 and y1 < 0.8 * y0, figures
+    # the weighted solution's value is its own J = T + lambda sum y^2 dt
+    assert policy.start_value_s == pytest.approx(t1 + 0.5 * y1, rel=2e-3)
+
+
+def test_the_table_is_the_lattices_policy_mirrored(problem, solved):
+    # a window over the whole lattice, which fits the cell limit: no lossy merge
+    t = table(problem, solved, "dpd-test", "test", {"method": "dp"},
+              window_um=(GRID.behind_um, GRID.beyond_um, GRID.side_um))
+    lookup, params = Policy("policy:dpd-test", t), StrategyParams(SETTINGS.v_max_um_s)
+    rng = np.random.default_rng(4)
+    n = 400
+    i = rng.integers(0, problem.shape[2], n)
+    k = rng.integers(0, problem.shape[3], n)
+    j = rng.integers(0, problem.shape[0], n)
+    m = rng.integers(0, problem.shape[1], n)
+    x, y = problem.x_nodes[i], problem.y_nodes[k]
+    phi, psi = problem.phi_nodes[j], problem.psi_nodes[m]
+    p = np.stack([np.cos(phi), np.sin(phi)], axis=1) * np.cos(psi)[:, None]
+    start, target = np.zeros((n, 2)), np.tile([DISTANCE_UM, 0.0], (n, 1))
+    expected = problem.speeds[solved.action[j, m, i, k]] * SETTINGS.v_max_um_s
+    above = lookup(np.stack([x, y], axis=1), p, start, target, params)
+    below = lookup(np.stack([x, -y], axis=1), p * [1.0, -1.0], start, target, params)
+    assert np.array_equal(above, expected) and np.array_equal(below, expected)
+
+
+def test_the_bellman_value_is_the_tables_measured_time(problem, solved):
+    t = table(problem, solved, "dpd-test", "test", {"method": "dp"})
+    result = simulate([Condition("policy:dpd-test", 63.0, DISTANCE_UM, policy=t)],
+                      EnsembleSettings(runs=2000, diffusion=SETTINGS.diffusion), seed=5)[0]
+    times = result.every_run.time_s
+    se = times.std(ddof=1) / math.sqrt(len(times))
+    # the lattice's value and the sampled model's, within 3 SE and the walls' 2 %
+    assert abs(times.mean() - solved.start_value_s) < 3 * se + 0.02 * times.mean()
+
+
+def test_optimize_dp_with_a_weight_on_d_trades_time_for_deviation():
+    # one point of the dp front through the optimize path, against the T-only table (polar),
+    # measured on the same seed: the weight buys a smaller D for a longer T
+    settings = EnsembleSettings(runs=600, diffusion=SETTINGS.diffusion)
+    weighted = dp.run(Objective((DISTANCE_UM,), weight_d=200.0), settings, 3, "dpd", "test",
+                      grids=(PolarGrid(0.5, 15.0, 15.0, margin_um=10.0),), lateral_grid=GRID)
+    plain = dp.run(Objective((DISTANCE_UM,)), settings, 3, "dpt", "test",
+                   grids=(PolarGrid(0.5, 15.0, 15.0, margin_um=10.0),))
+    assert weighted.table.features == ("progress_um", "lateral_um", "heading_deg",
+                                       "p_fraction")
+    assert weighted.table.trained["weights"]["y2_per_um2"] > 0
+    d_w, d_p = (r.figures()["D_um"]["mean"] for r in (weighted, plain))
+    t_w, t_p = (r.figures()["T_s"]["mean"] for r in (weighted, plain))
+    # measured: D 1.94 against 2.10 µm, T 105 against 91 s (this physics diffuses a lot: most
+    # of its D is not the policy's to reduce)
+    assert d_w < 0.96 * d_p and t_w > t_p, (d_w, d_p, t_w, t_p)
+    # the measured objective is mean(T + W_d D) over the fresh runs
+    run = weighted.fresh[0].every_run
+    assert weighted.fresh_objective == pytest.approx(
+        float(np.mean(run.time_s + 200.0 * run.deviation_um)))
+
+
+def test_a_lateral_table_runs_simulates_and_replays(capsys, tmp_path):
+    problem = LateralProblem(10.0, GRID, SETTINGS, weight_y2=0.05)
+    path = tmp_path / "dpd-10um.json"
+    write_policy(path, table(problem, problem.solve(tol_s=0.05), "dpd-10um", "test",
+                             {"method": "dp"}))
+    result, _ = run_small(record=tmp_path / "rec", strategy={"name": f"policy:{path}"},
+                          target={"distance_um": 10.0}, seed=2)
+    assert result.outcome.value == "reached"
+    assert main(["replay", str(result.record_dir), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["decisions"]["compared"] == result.step_count > 0
+    assert summary["decisions"]["mismatched"] == 0
+    assert main(["simulate", "--strategy", f"policy:{path}", "--distance", "10",
+                 "--runs", "64", "--json"]) == 0
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert row["arrived_fraction"] == 1.0
