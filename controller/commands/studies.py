@@ -269,7 +269,7 @@ def _optimize_dp(args: argparse.Namespace) -> int:
         print("\n".join([
             f"optimize: wrote {out} (dp on {row['grid']}, {row['elapsed_s']:.0f} s)",
             f"  Bellman value at the start: {row['bellman_value_s']:.1f} s"
-            + (" (of T + lambda sum y^2 dt, one grid" if args.weight_d > 0 else
+            + (" (of T + lambda sum y^2 dt + W_e E, one grid" if args.weight_d > 0 else
                f" (grid refinement changed it by {row['refinement_error_s'] or 0:.1f} s")
             + f"; converged: {'yes' if row['converged'] else 'NO'})",
             f"  the table measured on a fresh seed, {settings.runs} runs per distance: "

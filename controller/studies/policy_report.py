@@ -69,8 +69,10 @@ ALPHA0_SWEEP = [float(a) for a in range(40, 101, 3)]
 TRAINING_SEED = 1
 #: cem points searched (the next weight starts from them) but not shipped: dominated by a dp
 #: table in this report (seed 7, 1200 runs: optimal-30um T 673 ± 13 s, D 4.93 ± 0.07 µm
-#: against 711 ± 14 s, 5.16 ± 0.07 µm).
-NOT_SHIPPED = {"front-30um-w0": "dominated by optimal-30um, the dp T-optimal table"}
+#: against 711 ± 14 s, 5.16 ± 0.07 µm; and as below).
+NOT_SHIPPED = {"front-30um-w0": "dominated by optimal-30um, the dp T-optimal table",
+               # T 940 ± 23 s, D 2.44 ± 0.03 µm against 1052 ± 23 s, 2.56 ± 0.03 µm
+               "front-30um-w1000": "dominated by dpfront-30um-l0.3, a dp front table"}
 #: Runs of the limit's paired comparison (an SE of about 0.35 % of T).
 LIMIT_RUNS = 40_000
 
@@ -406,10 +408,10 @@ def dp_front_lines(distance: float, points: Sequence[Point],
     dp = sorted((p for p in points if p.label.startswith("dpfront-")),
                 key=lambda p: p.mean("T_s"))
     if not dp:
-        return [f"The D-weighted dp front is not built at l = {distance:g} µm: its lateral "
-                "lattice is about "
-                f"{(distance + 18) / 48:.1f} times the one at 30 µm, and a point there takes "
-                "about 8 min (see `bench/dp.py`); the cem front here is compared with T* "
+        return [f"The D-weighted dp front is not built at l = {distance:g} µm (no "
+                f"`dpfront-{distance:g}um-*` table; `--dp-front` solves the distances of "
+                "`dp/front.py`'s LAMBDAS, and a point's time grows with the lattice, "
+                "(l + 18 µm) x 28 µm of positions): the cem front here is compared with T* "
                 "only.", ""]
     lines = ["The dp front: " + "; ".join(
         f"{p.label} T {p.mean('T_s'):.0f} s, D {p.mean('D_um'):.2f} µm" for p in dp) + "."]
@@ -645,6 +647,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     dp_front = solve_dp_front(shipped_folder(), log) if args.dp_front \
         else _previous(args.out).get("dp_front")
     if args.dp_front:
+        args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "policies.json").write_text(json.dumps(
             _previous(args.out) | {"dp_front": dp_front}, indent=1, default=float) + "\n")
     evaluated = {d: evaluate(d, args.runs, args.seed) for d in FRONT}

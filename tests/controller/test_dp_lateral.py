@@ -168,3 +168,21 @@ def test_a_lateral_table_runs_simulates_and_replays(capsys, tmp_path):
                  "--runs", "64", "--json"]) == 0
     row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert row["arrived_fraction"] == 1.0
+
+
+def test_rotation_control_turns_the_idle_particle_faster_on_the_lattice():
+    # epsilon 50: the idle particle's rotational step (70°) is wider than the tilt's range, so
+    # its noise folds several times; E cos(2 psi') = cos(2 psi) exp(-2 sigma^2) whatever the
+    # folds (cos 2 psi is even about 0 and about pi/2), per action's rotation class
+    settings = EnsembleSettings(diffusion=DiffusionParams(
+        translational_um2_s=0.1, rotational_1_s=0.03, epsilon=50.0))
+    problem = LateralProblem(DISTANCE_UM, GRID, settings)
+    problem.mask[:] = 1.0
+    v = np.ascontiguousarray(np.broadcast_to(np.cos(2 * problem.psi_nodes)[None, :, None, None],
+                                             problem.shape))
+    for action, epsilon in ((0, 50.0), (1, 1.0)):
+        apply, _ = problem.operator(np.zeros(problem.costs.shape),
+                                    np.full(problem.shape, action, np.int64))
+        var = 2 * 0.03 * epsilon * SETTINGS.dt_s
+        expected = np.cos(2 * problem.psi_nodes) * math.exp(-2 * var)
+        assert np.allclose(apply(v)[3, :, 10, 5], expected, atol=2e-3), action

@@ -87,11 +87,12 @@ def rotate(v, mask, phi_w, psi_w, out):  # type: ignore[no-untyped-def]
                 for t in range(psi_w.shape[1]):
                     mm = m + t - half_s
                     jj = j
-                    if mm < 0:
-                        mm = -1 - mm
-                    elif mm >= n_s:
-                        mm = 2 * n_s - 1 - mm
-                        jj = (j + shift) % n_p
+                    while mm < 0 or mm >= n_s:  # as often as a wide step needs
+                        if mm < 0:
+                            mm = -1 - mm
+                        else:
+                            mm = 2 * n_s - 1 - mm
+                            jj = (jj + shift) % n_p
                     src = a[jj, mm]
                     wt = psi_w[c, t]
                     for i in range(n_x):

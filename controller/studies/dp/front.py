@@ -70,6 +70,8 @@ def solve(distance_um: float, weights_y2: Sequence[float], settings: EnsembleSet
           grid: LateralGrid = GRID, log: Callable[[str], None] | None = None,
           names: Callable[[float, float], str] = front_name) -> list[FrontPoint]:
     """One table per lambda, solved in increasing order from the previous one's values."""
+    from navctl.controller.studies.dp.solve import navctl_version  # solve imports this module
+
     points: list[FrontPoint] = []
     previous = None
     for weight in sorted(weights_y2):
@@ -84,7 +86,7 @@ def solve(distance_um: float, weights_y2: Sequence[float], settings: EnsembleSet
                    "weights": {"y2_per_um2": weight}, "lattice": grid.label(),
                    "nodes": list(problem.shape), "bellman_value_s": solution.start_value_s,
                    "sweeps": solution.sweeps, "converged": solution.converged,
-                   "runs": None, "seed": None}
+                   "runs": None, "seed": None, "navctl": navctl_version()}
         points.append(FrontPoint(weight, table(problem, solution, name, description, trained),
                                  solution, problem.shape))
         if log is not None:

@@ -9,8 +9,8 @@ Bellman equation has mean D as its value. What dp solves is the additive objecti
 (y_k the lateral offset after step k, as the ensemble sums it for D; lambda in 1/µm^2): for
 each lambda the policy that minimises J_lambda is a corner of the front of (E T, E sum y^2 dt),
 and the ensemble measures its (T, D). Sweeping lambda gives the dp front; ``--weight-d W``
-picks, among the dp policies of a few lambdas, the one with the smallest measured
-mean(T + W D) (see :mod:`navctl.controller.studies.dp.solve`).
+solves one lambda, from W by the first-order condition of mean(T + W D) (see
+:func:`navctl.controller.studies.dp.front.lambda_for`), and the fresh runs measure the table.
 
 The state x (progress along e_x from the start), y (offset along e_y), phi (heading of p from
 e_x) and psi (tilt; |p| = cos psi) is the whole state of the model for this objective; the
@@ -97,11 +97,13 @@ def _stencil(mean: FloatArray, var: float, h: float, taps: int) -> tuple[IntArra
     return lo, w
 
 
-def _rotation_weights(sigma: float, h: float) -> FloatArray:
-    half = math.ceil(4.5 * sigma / h)
+def _rotation_weights(sigmas: list[float], h: float) -> FloatArray:
+    """One row of lattice-sampled N(0, sigma^2) weights per rotation class, all on the offsets
+    of the widest (so that the classes stack)."""
+    half = math.ceil(4.5 * max(sigmas) / h)
     offsets = (np.arange(2 * half + 1) - half) * h
-    w = np.exp(-0.5 * (offsets / sigma) ** 2)
-    return np.asarray(w / w.sum(), np.float64)
+    w = np.exp(-0.5 * (offsets[None, :] / np.asarray(sigmas)[:, None]) ** 2)
+    return np.asarray(w / w.sum(axis=1, keepdims=True), np.float64)
 
 
 class LateralProblem:
@@ -147,8 +149,8 @@ class LateralProblem:
         self.psi_nodes = (np.arange(n_s) + 0.5) * self.h_psi
         self.mask = _outside(self.x_nodes, self.y_nodes, distance_um, self.radius)
         self.classes = np.array([int(eps != 1.0 and s > 0) for s in self.speeds], np.int64)
-        self.phi_w = np.array([_rotation_weights(s, self.h_phi) for s in sig_cls])
-        self.psi_w = np.array([_rotation_weights(s, self.h_psi) for s in sig_cls])
+        self.phi_w = _rotation_weights(sig_cls, self.h_phi)
+        self.psi_w = _rotation_weights(sig_cls, self.h_psi)
         # the translation of a step from heading j, tilt m under action a
         step_um = math.sqrt(2.0) * self.speeds * settings.v_max_um_s * dt
         c = np.cos(self.psi_nodes)[None, :, None]
@@ -219,7 +221,9 @@ class LateralProblem:
 
     def start_value(self, values: FloatArray, action: int, costs: FloatArray | None = None
                     ) -> float:
-        """Q(s0, action): one exact step from the start (0, 0, heading 0, in the plane)."""
+        """Q(s0, action): one step from the exact start (0, 0, heading 0, in the plane); its
+        cost is exact for :attr:`costs`, and for other ``costs`` that of the nearest node
+        (y = h/2)."""
         d = self.settings.diffusion
         dt = self.settings.dt_s
         v = float(self.speeds[action] * self.settings.v_max_um_s)
