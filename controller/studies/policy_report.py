@@ -299,7 +299,7 @@ def solve_dp_front(folder: Path, log: Callable[[str], None]) -> dict[str, Any]:
 
 
 def _version() -> str:
-    from navctl.controller.studies.dp.solve import navctl_version
+    from navctl.controller.studies.dp import navctl_version
 
     return navctl_version()
 

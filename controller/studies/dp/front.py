@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from navctl.controller.studies.dp import navctl_version
 from navctl.controller.studies.dp.lateral import LateralGrid, LateralProblem, LateralSolution, table
 from navctl.controller.studies.ensemble import EnsembleSettings
 from navctl.strategies.policy import PolicyTable
@@ -70,8 +71,6 @@ def solve(distance_um: float, weights_y2: Sequence[float], settings: EnsembleSet
           grid: LateralGrid = GRID, log: Callable[[str], None] | None = None,
           names: Callable[[float, float], str] = front_name) -> list[FrontPoint]:
     """One table per lambda, solved in increasing order from the previous one's values."""
-    from navctl.controller.studies.dp.solve import navctl_version  # solve imports this module
-
     points: list[FrontPoint] = []
     previous = None
     for weight in sorted(weights_y2):

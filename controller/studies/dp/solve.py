@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from navctl.controller.studies.dp import front
+from navctl.controller.studies.dp import front, navctl_version
 from navctl.controller.studies.dp.lateral import LateralGrid, LateralProblem
 from navctl.controller.studies.dp.lateral import table as lateral_table
 from navctl.controller.studies.dp.polar import PolarGrid, PolarProblem, PolarSolution, table
@@ -175,16 +175,6 @@ def provenance(levels: Sequence[Level], objective: Objective,
             "levels": [level.row() for level in levels],
             # nothing is sampled: no training runs, no seed (the fresh measurement is the CLI's)
             "runs": None, "seed": None, "navctl": navctl_version()}
-
-
-def navctl_version() -> str:
-    """The installed navctl's version, for a file's provenance ("unknown" if not installed)."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("navctl")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 def run(objective: Objective, settings: EnsembleSettings, seed: int, name: str,
