@@ -458,10 +458,17 @@ def placements(cond: Condition, settings: EnsembleSettings,
     return starts, phi
 
 
+#: After a signal, how long the ensemble's worker is given to see ``stop`` (s).
+STOP_WAIT_S = 1.0
+
+
 def _interruptible(kernel: Callable[..., Outputs], *args: Any) -> Outputs:
     """``kernel(*args, stop)`` in a worker thread, while the main thread polls for signals in
     short slices (:func:`navctl.controller.signals.check`); on a signal the kernel is told to
-    stop (it polls ``stop``) and waited for, then RunAborted goes on up."""
+    stop (it polls ``stop``) and waited for at most :data:`STOP_WAIT_S`, then RunAborted goes
+    on up. The wait is bounded because a kernel that is still being compiled (the first call
+    on a machine: 20 s) cannot see ``stop``; the worker is a daemon thread that touches no
+    device, and its result is not used."""
     stop = np.zeros(1, np.uint8)
     failure: list[BaseException] = []
     result: list[Outputs] = []
@@ -480,7 +487,7 @@ def _interruptible(kernel: Callable[..., Outputs], *args: Any) -> Outputs:
             worker.join(signals.SLICE_S)
     except BaseException:
         stop[0] = 1
-        worker.join()
+        worker.join(STOP_WAIT_S)
         raise
     if failure:
         raise failure[0]
