@@ -125,3 +125,16 @@ def test_bad_dp_input_exits_2_in_one_line(capsys, tmp_path, argv, named):
     assert code == 2
     assert named in err and "Traceback" not in err, err
     assert len(err.strip().splitlines()) == 1, err
+
+
+def test_a_tilt_step_wider_than_the_tilts_range_folds_as_often_as_it_needs():
+    # the idle step of rotation control (epsilon 50: sigma 70°) against 90° of tilt: E cos 2psi'
+    # = cos 2psi exp(-2 sigma^2), whatever the folds (cos 2psi is even about 0 and pi/2)
+    n_a, n_p, h = 6, 15, 0.5 * math.pi / 15
+    psi = (np.arange(n_p) + 0.5) * h
+    sigma = math.sqrt(2 * 50 * DiffusionParams().rotational_1_s * 0.5)
+    half = math.ceil(4.5 * sigma / h)
+    w = np.exp(-0.5 * ((np.arange(2 * half + 1) - half) * h / sigma) ** 2)[None, :]
+    out = np.zeros((1, n_a, n_p))
+    kernel.tilt_contract(np.tile(np.cos(2 * psi), (n_a, 1)), w / w.sum(), out)
+    assert np.allclose(out[0], np.cos(2 * psi) * math.exp(-2 * sigma ** 2), atol=2e-3)

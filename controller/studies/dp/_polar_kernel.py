@@ -123,11 +123,12 @@ def tilt_contract(v_slab, p_w, out):  # type: ignore[no-untyped-def]
                 for t in range(p_w.shape[1]):
                     mm = m + t - half
                     jj = j
-                    if mm < 0:
-                        mm = -1 - mm
-                    elif mm >= n_p:
-                        mm = 2 * n_p - 1 - mm
-                        jj = n_a - 1 - j
+                    while mm < 0 or mm >= n_p:  # as often as a wide step needs
+                        if mm < 0:
+                            mm = -1 - mm
+                        else:
+                            mm = 2 * n_p - 1 - mm
+                            jj = n_a - 1 - jj
                     acc += p_w[c, t] * v_slab[jj, mm]
                 out[c, j, m] = acc
 
