@@ -45,3 +45,24 @@ def run_small(record: Path | None = None, on_step: Callable[..., Any] | None = N
     before the loop starts (to wrap the camera, replace the strategy, ...)."""
     run = make_run(record, on_step, **overrides)
     return run.execute(prepare), run.rig
+
+
+def check_policy_runs_simulates_and_replays(path: Path, distance_um: float, record: Path,
+                                            capsys: Any) -> None:
+    """A policy file reaches the target on the simulated rig, its recording replays every
+    decision the same, and ``simulate`` takes it (every run arrives)."""
+    import json
+
+    from navctl.controller.commands.cli import main
+
+    result, _ = run_small(record=record, strategy={"name": f"policy:{path}"},
+                          target={"distance_um": distance_um}, seed=2)
+    assert result.outcome.value == "reached"
+    assert main(["replay", str(result.record_dir), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["decisions"]["compared"] == result.step_count > 0
+    assert summary["decisions"]["mismatched"] == 0
+    assert main(["simulate", "--strategy", f"policy:{path}", "--distance", f"{distance_um:g}",
+                 "--runs", "64", "--json"]) == 0
+    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert row["arrived_fraction"] == 1.0

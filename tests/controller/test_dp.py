@@ -4,7 +4,6 @@ the table works wherever a policy does (run, simulate, replay)."""
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -17,7 +16,7 @@ from navctl.controller.studies.dp import _polar_kernel as kernel
 from navctl.controller.studies.dp.polar import PolarGrid, PolarProblem, table
 from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
 from navctl.sim_camera.physics import DiffusionParams, ParticleState, step
-from tests.controller.helpers import run_small
+from tests.controller.helpers import check_policy_runs_simulates_and_replays
 
 COARSE = PolarGrid(0.25, 7.5, 7.5, margin_um=6.0)
 DISTANCE_UM = 10.0
@@ -101,17 +100,7 @@ def test_the_dp_table_beats_or_equals_every_fixed_cone_on_common_noise(solved, d
 
 
 def test_a_dp_table_runs_simulates_and_replays(capsys, tmp_path, dp_table):
-    result, _ = run_small(record=tmp_path, strategy={"name": f"policy:{dp_table}"},
-                          target={"distance_um": DISTANCE_UM}, seed=2)
-    assert result.outcome.value == "reached"
-    assert main(["replay", str(result.record_dir), "--json"]) == 0
-    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["decisions"]["compared"] == result.step_count > 0
-    assert summary["decisions"]["mismatched"] == 0
-    assert main(["simulate", "--strategy", f"policy:{dp_table}", "--distance", "10",
-                 "--runs", "64", "--json"]) == 0
-    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert row["arrived_fraction"] == 1.0
+    check_policy_runs_simulates_and_replays(dp_table, DISTANCE_UM, tmp_path, capsys)
 
 
 @pytest.mark.parametrize(("argv", "named"), [

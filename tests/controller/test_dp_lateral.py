@@ -8,13 +8,11 @@ On a physics with more diffusion than the paper's (D_T 0.1 µm^2/s, D_R 0.03 1/s
 
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
 import pytest
 
-from navctl.controller.commands.cli import main
 from navctl.controller.policy_files import write_policy
 from navctl.controller.studies.dp import solve as dp
 from navctl.controller.studies.dp.lateral import LateralGrid, LateralProblem, table
@@ -24,7 +22,7 @@ from navctl.controller.studies.optimize import Objective
 from navctl.sim_camera.physics import DiffusionParams, ParticleState, step
 from navctl.strategies.params import StrategyParams
 from navctl.strategies.policy import Policy
-from tests.controller.helpers import run_small
+from tests.controller.helpers import check_policy_runs_simulates_and_replays
 
 SETTINGS = EnsembleSettings(diffusion=DiffusionParams(translational_um2_s=0.1,
                                                       rotational_1_s=0.03))
@@ -162,17 +160,7 @@ def test_a_lateral_table_runs_simulates_and_replays(capsys, tmp_path):
     path = tmp_path / "dpd-10um.json"
     write_policy(path, table(problem, problem.solve(tol_s=0.05), "dpd-10um", "test",
                              {"method": "dp"}))
-    result, _ = run_small(record=tmp_path / "rec", strategy={"name": f"policy:{path}"},
-                          target={"distance_um": 10.0}, seed=2)
-    assert result.outcome.value == "reached"
-    assert main(["replay", str(result.record_dir), "--json"]) == 0
-    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert summary["decisions"]["compared"] == result.step_count > 0
-    assert summary["decisions"]["mismatched"] == 0
-    assert main(["simulate", "--strategy", f"policy:{path}", "--distance", "10",
-                 "--runs", "64", "--json"]) == 0
-    row = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert row["arrived_fraction"] == 1.0
+    check_policy_runs_simulates_and_replays(path, 10.0, tmp_path / "rec", capsys)
 
 
 def test_rotation_control_turns_the_idle_particle_faster_on_the_lattice():

@@ -23,31 +23,13 @@ stencil in y and then in x.
 
 from __future__ import annotations
 
-import math
-
 import numba
 import numpy as np
 
+from navctl.controller.studies.dp._polar_kernel import fold_tilt
+
 _jit = numba.njit(cache=True, error_model="numpy", fastmath=False)
 _pjit = numba.njit(cache=True, error_model="numpy", parallel=True)
-
-
-@_jit
-def sampled_gaussian(center, var, h, taps, out):  # type: ignore[no-untyped-def]
-    """Weights of N(center, var) on the lattice offsets n h (n integer) around 0, over ``taps``
-    nodes from the returned first offset n0, normalised to sum 1 (the displacement, in nodes,
-    of a node-to-node step)."""
-    u = center / h
-    n0 = math.floor(u + 0.5) - (taps - 1) // 2
-    total = 0.0
-    for t in range(taps):
-        z = (n0 + t - u) * h
-        w = math.exp(-0.5 * z * z / var)
-        out[t] = w
-        total += w
-    for t in range(taps):
-        out[t] /= total
-    return n0
 
 
 @_jit
@@ -85,15 +67,8 @@ def rotate(v, mask, phi_w, psi_w, out):  # type: ignore[no-untyped-def]
                 plane = out[c, j, m]
                 plane[:, :] = 0.0
                 for t in range(psi_w.shape[1]):
-                    mm = m + t - half_s
-                    jj = j
-                    while mm < 0 or mm >= n_s:  # as often as a wide step needs
-                        if mm < 0:
-                            mm = -1 - mm
-                        else:
-                            mm = 2 * n_s - 1 - mm
-                            jj = (jj + shift) % n_p
-                    src = a[jj, mm]
+                    mm, flipped = fold_tilt(m + t - half_s, n_s)
+                    src = a[(j + shift) % n_p if flipped else j, mm]
                     wt = psi_w[c, t]
                     for i in range(n_x):
                         for k in range(n_y):

@@ -111,6 +111,20 @@ def _fold_a(j, n):  # type: ignore[no-untyped-def]
 
 
 @_jit
+def fold_tilt(m, n):  # type: ignore[no-untyped-def]
+    """The tilt node m (any integer) folded into [0, n): mirrored at 0 and at pi/2, as often as
+    a wide step needs; and whether p ends flipped (an odd number of folds at pi/2)."""
+    flipped = False
+    while m < 0 or m >= n:
+        if m < 0:
+            m = -1 - m
+        else:
+            m = 2 * n - 1 - m
+            flipped = not flipped
+    return m, flipped
+
+
+@_jit
 def tilt_contract(v_slab, p_w, out):  # type: ignore[no-untyped-def]
     """out[c, j, m] = E over the tilt step of class c of v_slab at (j, folded psi'): psi' below
     0 mirrors, past pi/2 mirrors and flips alpha to pi - alpha."""
@@ -121,14 +135,8 @@ def tilt_contract(v_slab, p_w, out):  # type: ignore[no-untyped-def]
             for m in range(n_p):
                 acc = 0.0
                 for t in range(p_w.shape[1]):
-                    mm = m + t - half
-                    jj = j
-                    while mm < 0 or mm >= n_p:  # as often as a wide step needs
-                        if mm < 0:
-                            mm = -1 - mm
-                        else:
-                            mm = 2 * n_p - 1 - mm
-                            jj = n_a - 1 - jj
+                    mm, flipped = fold_tilt(m + t - half, n_p)
+                    jj = n_a - 1 - j if flipped else j
                     acc += p_w[c, t] * v_slab[jj, mm]
                 out[c, j, m] = acc
 

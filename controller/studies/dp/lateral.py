@@ -34,9 +34,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from navctl.controller.studies.dp import _lateral_kernel as kernel
-from navctl.controller.studies.dp.polar import MAX_SPACING_SIGMAS, anderson
+from navctl.controller.studies.dp import _polar_kernel as polar_kernel
+from navctl.controller.studies.dp.polar import (
+    anderson,
+    check_spacings,
+    rotation_weights,
+    step_costs,
+)
 from navctl.controller.studies.ensemble import EnsembleSettings
-from navctl.hardware.calibration import intensity_for_speed
 from navctl.strategies.policy import MAX_CELLS, PolicyTable
 
 FloatArray = NDArray[np.float64]
@@ -92,18 +97,10 @@ def _stencil(mean: FloatArray, var: float, h: float, taps: int) -> tuple[IntArra
     w = np.zeros((*mean.shape, taps))
     buf = np.empty(taps)
     for idx in np.ndindex(mean.shape):
-        lo[idx] = kernel.sampled_gaussian(float(mean[idx]), var, h, taps, buf)
+        # node-to-node displacements: the lattice n h, i.e. offset -h/2 + (n + 1/2) h
+        lo[idx] = polar_kernel.sampled_gaussian(float(mean[idx]), var, h, -0.5 * h, taps, buf)
         w[idx] = buf
     return lo, w
-
-
-def _rotation_weights(sigmas: list[float], h: float) -> FloatArray:
-    """One row of lattice-sampled N(0, sigma^2) weights per rotation class, all on the offsets
-    of the widest (so that the classes stack)."""
-    half = math.ceil(4.5 * max(sigmas) / h)
-    offsets = (np.arange(2 * half + 1) - half) * h
-    w = np.exp(-0.5 * (offsets[None, :] / np.asarray(sigmas)[:, None]) ** 2)
-    return np.asarray(w / w.sum(axis=1, keepdims=True), np.float64)
 
 
 class LateralProblem:
@@ -123,17 +120,9 @@ class LateralProblem:
         eps = d.epsilon
         active_rot = math.sqrt(2 * d.rotational_1_s * dt)
         sig_cls = [math.sqrt(eps) * active_rot, active_rot] if eps != 1.0 else [active_rot]
-        h_phi, h_psi = math.radians(grid.h_phi_deg), math.radians(grid.h_psi_deg)
-        for what, h, s, unit in (("position", grid.h_um, sigma, "µm"),
-                                 ("heading", h_phi, min(sig_cls), "°"),
-                                 ("tilt", h_psi, min(sig_cls), "°")):
-            if not h <= MAX_SPACING_SIGMAS * s:
-                shown = (h, s) if unit == "µm" else (math.degrees(h), math.degrees(s))
-                raise ValueError(
-                    f"dp: the {what} lattice spacing {shown[0]:.3g} {unit} is more than "
-                    f"{MAX_SPACING_SIGMAS} times the step's standard deviation "
-                    f"({shown[1]:.3g} {unit}); use a finer grid (or D_T, D_R, epsilon "
-                    "large enough)")
+        check_spacings([("position", grid.h_um, sigma, "µm"),
+                        ("heading", math.radians(grid.h_phi_deg), min(sig_cls), "°"),
+                        ("tilt", math.radians(grid.h_psi_deg), min(sig_cls), "°")])
         h = grid.h_um
         n_x = round((distance_um + grid.behind_um + grid.beyond_um) / h)
         n_y = round(grid.side_um / h)
@@ -149,8 +138,8 @@ class LateralProblem:
         self.psi_nodes = (np.arange(n_s) + 0.5) * self.h_psi
         self.mask = _outside(self.x_nodes, self.y_nodes, distance_um, self.radius)
         self.classes = np.array([int(eps != 1.0 and s > 0) for s in self.speeds], np.int64)
-        self.phi_w = _rotation_weights(sig_cls, self.h_phi)
-        self.psi_w = _rotation_weights(sig_cls, self.h_psi)
+        self.phi_w = rotation_weights(sig_cls, self.h_phi)
+        self.psi_w = rotation_weights(sig_cls, self.h_psi)
         # the translation of a step from heading j, tilt m under action a
         step_um = math.sqrt(2.0) * self.speeds * settings.v_max_um_s * dt
         c = np.cos(self.psi_nodes)[None, :, None]
@@ -160,10 +149,7 @@ class LateralProblem:
         self.sigma_um = sigma
         self.x_lo, self.x_w = _stencil(ax, sigma * sigma, h, taps)
         self.y_lo, self.y_w = _stencil(ay, sigma * sigma, h, taps)
-        cal = settings.calibration
-        intensity = intensity_for_speed(self.speeds * settings.v_max_um_s, cal.threshold_w_mm2,
-                                        cal.slope_um_s_per_w_mm2, cal.max_intensity_w_mm2)
-        self.step_costs = np.asarray(dt * (1.0 + weight_e * intensity), np.float64)
+        self.step_costs = step_costs(self.speeds * settings.v_max_um_s, settings, weight_e)
         # E y'^2 = (y + a_y)^2 + sigma^2: the lateral offset after the step, as D sums it
         y2 = (self.y_nodes[None, None, :, None] + ay[:, :, None, :]) ** 2 + sigma * sigma
         self.y2_step = np.ascontiguousarray(dt * y2)

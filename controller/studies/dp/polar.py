@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,6 +43,39 @@ MAX_SPACING_SIGMAS = 1.6
 #: Anderson mixing depth, and sweeps between two measurements of the Bellman residual.
 ANDERSON_DEPTH = 12
 CHECK_EVERY = 10
+
+
+def check_spacings(checks: Sequence[tuple[str, float, float, str]]) -> None:
+    """ValueError (one line) for a lattice spacing h more than :data:`MAX_SPACING_SIGMAS`
+    times the standard deviation sigma of the step it samples; ``checks`` are (what, h,
+    sigma, unit), h and sigma in µm, or in rad when the unit is "°" (shown in degrees)."""
+    for what, h, sigma, unit in checks:
+        if not h <= MAX_SPACING_SIGMAS * sigma:
+            shown = (h, sigma) if unit == "µm" else (math.degrees(h), math.degrees(sigma))
+            raise ValueError(
+                f"dp: the {what} lattice spacing {shown[0]:.3g} {unit} is more than "
+                f"{MAX_SPACING_SIGMAS} times the step's standard deviation "
+                f"({shown[1]:.3g} {unit}); use a finer grid (or D_T, D_R, epsilon "
+                "large enough)")
+
+
+def rotation_weights(sigmas: Sequence[float], h: float) -> FloatArray:
+    """One row of lattice-sampled N(0, sigma^2) weights per rotation class, all on the offsets
+    of the widest (so that the classes stack)."""
+    half = math.ceil(4.5 * max(sigmas) / h)
+    offsets = (np.arange(2 * half + 1) - half) * h
+    w = np.exp(-0.5 * (offsets[None, :] / np.asarray(sigmas)[:, None]) ** 2)
+    return np.asarray(w / w.sum(axis=1, keepdims=True), np.float64)
+
+
+def step_costs(speeds_um_s: FloatArray, settings: EnsembleSettings,
+               weight_e: float) -> FloatArray:
+    """dt (1 + W_e I(v)) per speed (s): the time of a step and its weighted energy, I the
+    calibrated intensity (0 at v = 0)."""
+    cal = settings.calibration
+    intensity = intensity_for_speed(speeds_um_s, cal.threshold_w_mm2,
+                                    cal.slope_um_s_per_w_mm2, cal.max_intensity_w_mm2)
+    return np.asarray(settings.dt_s * (1.0 + weight_e * intensity), np.float64)
 
 
 @dataclass(frozen=True)
@@ -97,17 +130,9 @@ class PolarProblem:
         eps = d.epsilon
         sig_rot = [math.sqrt(2 * d.rotational_1_s * dt * (eps if v == 0 else 1.0))
                    for v in self.speeds]
-        check = [("distance", grid.h_r_um, sigma_r, "µm")]
-        check += [("angle", math.radians(grid.h_alpha_deg), min(sig_rot), "°"),
-                  ("tilt", math.radians(grid.h_psi_deg), min(sig_rot), "°")]
-        for what, h, sigma, unit in check:
-            if not h <= MAX_SPACING_SIGMAS * sigma:
-                shown = (h, sigma) if unit == "µm" else (math.degrees(h), math.degrees(sigma))
-                raise ValueError(
-                    f"dp: the {what} lattice spacing {shown[0]:.3g} {unit} is more than "
-                    f"{MAX_SPACING_SIGMAS} times the step's standard deviation "
-                    f"({shown[1]:.3g} {unit}); use a finer grid (or D_T, D_R, epsilon "
-                    "large enough)")
+        check_spacings([("distance", grid.h_r_um, sigma_r, "µm"),
+                        ("angle", math.radians(grid.h_alpha_deg), min(sig_rot), "°"),
+                        ("tilt", math.radians(grid.h_psi_deg), min(sig_rot), "°")])
         n_r = max(2, round((distance_um + grid.margin_um - self.radius) / grid.h_r_um))
         n_a = max(2, round(180.0 / grid.h_alpha_deg))
         n_p = max(2, round(90.0 / grid.h_psi_deg))
@@ -134,14 +159,8 @@ class PolarProblem:
                      self.r_w, self.a_lo, self.a_w)
         active = math.sqrt(2 * d.rotational_1_s * dt)
         sig_cls = [math.sqrt(eps) * active, active] if eps != 1.0 else [active]  # by class
-        half = math.ceil(4.5 * max(sig_cls) / self.h_p)
-        offsets = (np.arange(2 * half + 1) - half) * self.h_p
-        self.p_w = np.array([np.exp(-0.5 * (offsets / s) ** 2) for s in sig_cls])
-        self.p_w /= self.p_w.sum(axis=1, keepdims=True)
-        cal = settings.calibration
-        intensity = intensity_for_speed(v, cal.threshold_w_mm2, cal.slope_um_s_per_w_mm2,
-                                        cal.max_intensity_w_mm2)
-        self.costs = np.asarray(dt * (1.0 + weight_e * intensity), np.float64)
+        self.p_w = rotation_weights(sig_cls, self.h_p)
+        self.costs = step_costs(v, settings, weight_e)
         self.build_s = time.perf_counter() - began
 
     @property
