@@ -35,12 +35,8 @@ from numpy.typing import NDArray
 
 from navctl.controller.studies.dp import _lateral_kernel as kernel
 from navctl.controller.studies.dp import _polar_kernel as polar_kernel
-from navctl.controller.studies.dp.polar import (
-    anderson,
-    check_spacings,
-    rotation_weights,
-    step_costs,
-)
+from navctl.controller.studies.dp.anderson import anderson
+from navctl.controller.studies.dp.polar import check_spacings, rotation_weights, step_costs
 from navctl.controller.studies.ensemble import EnsembleSettings
 from navctl.strategies.policy import MAX_CELLS, PolicyTable
 
@@ -189,14 +185,10 @@ class LateralProblem:
                 tol_s: float, max_sweeps: int
                 ) -> tuple[FloatArray, int, float, float, bool, IntArray]:
         apply, act = self.operator(costs, fixed)
-
-        def residual(x: FloatArray) -> float:
-            return float(np.max(np.abs(apply(x) - x)))
-
         # a bound on the expected steps to go: the largest value of time alone
         steps = float(np.max(self.initial())) * 4 / self.settings.dt_s
-        solved = anderson(apply, residual, np.ascontiguousarray(values, np.float64), tol_s,
-                          steps, max_sweeps)
+        solved = anderson(apply, None, np.ascontiguousarray(values, np.float64), tol_s, steps,
+                          max_sweeps)  # apply is T: its change is the residual
         return (*solved, act)
 
     def start_index(self) -> tuple[int, int, int, int]:

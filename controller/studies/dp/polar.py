@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from navctl.controller.studies.dp import _polar_kernel as kernel
+from navctl.controller.studies.dp.anderson import anderson
 from navctl.controller.studies.ensemble import EnsembleSettings
 from navctl.hardware.calibration import intensity_for_speed
 from navctl.strategies.policy import PolicyTable
@@ -40,9 +41,6 @@ FloatArray = NDArray[np.float64]
 #: Lattice spacing at most this many standard deviations of the step it samples (beyond it a
 #: sampled Gaussian no longer keeps its mean and variance).
 MAX_SPACING_SIGMAS = 1.6
-#: Anderson mixing depth, and sweeps between two measurements of the Bellman residual.
-ANDERSON_DEPTH = 12
-CHECK_EVERY = 10
 
 
 def check_spacings(checks: Sequence[tuple[str, float, float, str]]) -> None:
@@ -302,64 +300,3 @@ def table(solution: PolarSolution, name: str, description: str,
                               tuple(p_edges)),
                        speed_fraction=np.ascontiguousarray(values, np.float64),
                        description=description, trained=trained)
-
-
-def anderson(sweep: Callable[[FloatArray], FloatArray], residual: Callable[[FloatArray], float],
-             x0: FloatArray, tol_s: float, steps_to_go: float, max_sweeps: int,
-             depth: int = ANDERSON_DEPTH) -> tuple[FloatArray, int, float, float, bool]:
-    """Anderson-accelerated fixed-point iteration of ``sweep`` (a Gauss-Seidel sweep of the
-    Bellman operator T) from ``x0``.
-
-    Plain value iteration needs about as many sweeps as the steps a run takes, and more (the
-    orientation's random walk): thousands. Anderson mixing of the last ``depth`` iterates
-    (type II; for a linear map it is GMRES) needs a few hundred. Every ``CHECK_EVERY`` sweeps
-    the Jacobi residual r = max |T V - V| is measured: for a proper policy V_pi - V =
-    (I - P_pi)^-1 (T V - V), so the error of the value at any state is at most r times the
-    expected number of steps from it, bounded by ``steps_to_go`` (the largest value over the
-    smallest step cost). The iteration stops when that bound, r x steps_to_go, is below
-    ``tol_s``. Returns (V, sweeps, r, bound, converged).
-    """
-    x = x0.copy().ravel()
-    n = x.size
-    # ring buffers of the differences of residuals (d_g) and of iterates plus residuals (d_s:
-    # the update needs only their sum), and d_g d_g^T kept up to date one row at a time
-    d_g = np.zeros((depth, n))
-    d_s = np.zeros((depth, n))
-    gram = np.zeros((depth, depth))
-    filled, slot = 0, 0
-    x_prev = g_prev = None
-    projection: FloatArray | None = None
-    best_norm = math.inf
-    r, bound = math.inf, math.inf
-    for k in range(1, max_sweeps + 1):
-        fx = sweep(x.reshape(x0.shape)).ravel()
-        g = fx - x
-        norm = float(np.max(np.abs(g)))
-        if norm > 4 * best_norm:  # the mixing went astray: forget the history
-            filled, slot, x_prev, g_prev = 0, 0, None, None
-        best_norm = min(best_norm, norm)
-        if k % CHECK_EVERY == 0:
-            r = residual(fx.reshape(x0.shape))
-            bound = r * steps_to_go
-            if bound < tol_s:
-                return fx.reshape(x0.shape), k, r, bound, True
-        if x_prev is not None and g_prev is not None:
-            np.subtract(g, g_prev, out=d_g[slot])
-            np.subtract(fx, x_prev, out=d_s[slot])
-            d_s[slot] -= g_prev  # (x - x_prev) + (g - g_prev) = fx - x_prev - g_prev
-            filled = min(filled + 1, depth)
-            both = d_g[:filled] @ np.stack([d_g[slot], g], axis=1)  # one pass over d_g
-            gram[slot, :filled] = both[:, 0]
-            gram[:filled, slot] = both[:, 0]
-            slot = (slot + 1) % depth
-            projection = both[:, 1]
-        else:
-            projection = None
-        x_prev, g_prev = x, g
-        if filled == 0 or projection is None:
-            x = fx
-            continue
-        sub = gram[:filled, :filled] + 1e-12 * np.trace(gram[:filled, :filled]) * np.eye(filled)
-        gamma = np.linalg.solve(sub, projection)
-        x = fx - gamma @ d_s[:filled]
-    return x.reshape(x0.shape), max_sweeps, r, bound, False
