@@ -13,9 +13,8 @@ v = 0). The one-step law is the model's (:mod:`navctl.sim_camera.physics`), disc
 lattice as :mod:`navctl.controller.studies.dp._polar_kernel` describes; the solver is
 Gauss-Seidel value iteration from the target outwards.
 
-Convergence: a sweep changes the values by at most delta_k, and the ratio rho of successive
-deltas estimates the contraction; the iteration stops when delta_k rho / (1 - rho), the bound
-on the remaining error of a linear contraction, is below ``tol_s``. The time limit of the
+Convergence: Gauss-Seidel sweeps mixed by Anderson acceleration, until the error bound of
+:func:`navctl.controller.studies.dp.anderson.anderson` is below ``tol_s``. The time limit of the
 ensemble is not in the state: with V in the thousands of seconds and a limit of 6 h, runs that
 reach it are a fraction of a per mille, which the ensemble measurement shows.
 """
