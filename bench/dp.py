@@ -55,7 +55,8 @@ def lateral_rows(distance: float, base: float) -> list[dict[str, object]]:
     from navctl.controller.studies.dp.lateral import LateralProblem, table
 
     weight = front.LAMBDAS.get(distance, (0.01,))[0]
-    problem = LateralProblem(distance, front.GRID, EnsembleSettings(), weight_y2=weight)
+    grid = front.nearest(front.GRIDS, distance)
+    problem = LateralProblem(distance, grid, EnsembleSettings(), weight_y2=weight)
     apply, _ = problem.operator(problem.costs)
     values = problem.initial()
     apply(values)  # compiled, warm
@@ -65,9 +66,10 @@ def lateral_rows(distance: float, base: float) -> list[dict[str, object]]:
     sweep_s = (time.perf_counter() - began) / 5
     solution = problem.solve(tol_s=front.TOL_S)
     began = time.perf_counter()
-    written = table(problem, solution, "bench", "bench", {})
+    written = table(problem, solution, "bench", "bench", {},
+                    window_um=front.nearest(front.WINDOWS, distance))
     table_s = time.perf_counter() - began
-    row = {"distance_um": distance, "grid": f"lateral {front.GRID.label()}",
+    row = {"distance_um": distance, "grid": f"lateral {grid.label()}",
            "lambda_per_um2": weight, "nodes": int(np.prod(problem.shape)),
            "build_s": problem.build_s, "sweep_s": sweep_s, "solve_s": solution.solve_s,
            "sweeps": solution.sweeps, "table_s": table_s, "table_cells": list(written.shape),

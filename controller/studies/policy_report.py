@@ -220,8 +220,9 @@ def limit_lines(measured: dict[float, dict[str, Any]], link: str) -> list[str]:
               "the dashed line in the figures below is impossible, and a fast end of the front "
               "can gain at most the gap between T* and the fastest strategy there "
               f"({fast}). Whether a policy can be as fast as OnOff 63° with 15 % less D is not "
-              "settled by T*: that needs the D-weighted Bellman front, which `--method dp` does "
-              "not build yet (the state needs the lateral offset and the heading).", ""]
+              "settled by T*: that needs the D-weighted front, which the dp front on the lateral "
+              "state (offset and heading; below, per distance) answers for its own additive "
+              "objective.", ""]
     return lines
 
 

@@ -144,11 +144,13 @@ def solve_levels(objective: Objective, settings: EnsembleSettings,
 
 def _solve_lateral(objective: Objective, settings: EnsembleSettings, name: str,
                    description: str, log: Callable[[str], None] | None,
-                   grid: LateralGrid) -> tuple[list[Level], PolicyTable]:
+                   grid: LateralGrid | None) -> tuple[list[Level], PolicyTable]:
     """--weight-d: one point of the dp front (:mod:`navctl.controller.studies.dp.front`), at
-    the lambda of W_d, on the lateral lattice (one grid: no refinement error)."""
+    the lambda of W_d, on the lateral lattice (one grid: no refinement error; by default the
+    front's grid and window of the nearest distance)."""
     check_supported(objective, settings)
     distance = objective.distances_um[0]
+    grid = front.nearest(front.GRIDS, distance) if grid is None else grid
     weight_y2 = front.lambda_for(objective.weight_d, distance)
     problem = LateralProblem(distance, grid, settings, weight_y2=weight_y2,
                              weight_e=objective.weight_e)
@@ -164,7 +166,8 @@ def _solve_lateral(objective: Objective, settings: EnsembleSettings, name: str,
         "method": "dp (value iteration on progress, lateral offset, heading, tilt)",
         "weights": {"d_s_per_um": objective.weight_d, "e_s_per_j_mm2": objective.weight_e,
                     "y2_per_um2": weight_y2}}
-    return [level], lateral_table(problem, solution, name, description, trained)
+    return [level], lateral_table(problem, solution, name, description, trained,
+                                  window_um=front.nearest(front.WINDOWS, distance))
 
 
 def provenance(levels: Sequence[Level], objective: Objective,
@@ -181,7 +184,7 @@ def run(objective: Objective, settings: EnsembleSettings, seed: int, name: str,
         description: str, executor: Executor = run_here,
         grids: Sequence[PolarGrid] = LEVELS,
         log: Callable[[str], None] | None = None,
-        lateral_grid: LateralGrid = front.GRID) -> DpResult:
+        lateral_grid: LateralGrid | None = None) -> DpResult:
     """Solve, write the table in memory and measure it on the fresh seed (``settings.runs``
     runs per distance)."""
     began = time.monotonic()
