@@ -14,6 +14,7 @@ The Python API (``navctl.run(distance_um=...)``) takes the same settings by :att
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -238,17 +239,26 @@ def _base(annotation: Any) -> Any:
     return annotation
 
 
+@functools.cache
+def _adapter(key: str) -> Any:
+    """The pydantic validator of the config key's field (built once: a parser has hundreds
+    of flags, and building them all took most of the time of a command's start)."""
+    from pydantic import ConfigDict, TypeAdapter
+
+    info = field(key)
+    annotated: Any = Annotated[info.annotation, *info.metadata] if info.metadata else \
+        info.annotation
+    return TypeAdapter(annotated, config=ConfigDict(allow_inf_nan=False))
+
+
 def key_checker(flag: Flag) -> Callable[[str], Any]:
     """The argparse type of a flag with a key: the text as the field's type, validated by the
     field itself (type, range, validators), with the message naming the key's rule."""
     assert flag.key is not None
-    from pydantic import ConfigDict, TypeAdapter, ValidationError
+    from pydantic import ValidationError
 
-    info = field(flag.key)
-    base = _base(info.annotation)
-    annotated: Any = Annotated[info.annotation, *info.metadata] if info.metadata else \
-        info.annotation
-    adapter: TypeAdapter[Any] = TypeAdapter(annotated, config=ConfigDict(allow_inf_nan=False))
+    base = _base(field(flag.key).annotation)
+    adapter = _adapter(flag.key)
 
     allowed = describe_rule(flag.key).partition("; ")[2]
     allowed = f", {allowed}" if allowed else ""
