@@ -371,6 +371,15 @@ def goals(distance: float, points: Sequence[Point]) -> list[dict[str, Any]]:
                         "D <= D(mindev) and T <= 0.70 T(mindev)"))
     out.append(best_for(0.90 * middle.mean("T_s"), 0.90 * middle.mean("D_um"),
                         f"T <= 0.90 T({middle.label}) and D <= 0.90 D({middle.label})"))
+    gaps = [(gap, p) for p in policies if p.label.startswith("front-")
+            and (gap := dp_gap(p, points)) is not None]
+    if gaps:
+        worst, worst_p = max(gaps, key=lambda g: g[0])
+        out.append({"goal": "every cem table within 1 % in T of the dp front at its D",
+                    "met": worst <= 0.01, "policy": worst_p.label,
+                    "by": ", ".join(f"{p.label} {100 * gap:+.1f} % (SE "
+                                    f"{100 * p.se('T_s') / p.mean('T_s'):.1f} %)"
+                                    for gap, p in gaps)})
     for paper in (p for p in points if p.kind == "paper"):
         winners = [(m, p.label) for p in policies if (m := dominates(p, paper)) is not None]
         out.append({"goal": f"{paper.label} dominated (as good in T and D, > 2 SE better "
@@ -401,6 +410,18 @@ def dominates(a: Point, b: Point) -> float | None:
     margin = max((b.mean(k) - a.mean(k)) / math.hypot(b.se(k), a.se(k))
                  for k in ("T_s", "D_um"))
     return margin if margin > 2 else None
+
+
+def dp_gap(table: Point, points: Sequence[Point]) -> float | None:
+    """T of ``table`` over the dp front's T at its D, minus 1 (the dp front linear in D between
+    its points); None outside the dp front's range of D, or without two dp points."""
+    front = sorted((p.mean("D_um"), p.mean("T_s")) for p in points
+                   if p.label.startswith("dpfront-"))
+    d = table.mean("D_um")
+    if len(front) < 2 or not front[0][0] <= d <= front[-1][0]:
+        return None
+    d_um, t_s = [x for x, _ in front], [t for _, t in front]
+    return table.mean("T_s") / float(np.interp(d, d_um, t_s)) - 1
 
 
 def dp_front_lines(distance: float, points: Sequence[Point],

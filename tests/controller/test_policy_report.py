@@ -1,0 +1,48 @@
+"""The policy report's verdicts (controller/studies/policy_report.py) on made-up figures: what
+dominates what, and how far a cem table is from the dp front at its D."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from navctl.controller.studies.policy_report import Point, dominates, dp_gap, goals
+
+
+def point(label: str, t_s: float, d_um: float, kind: str = "policy", se: float = 0.01) -> Point:
+    """A strategy with mean T and D and standard errors of ``se`` times the mean (400 runs)."""
+    sd = 20 * se  # SE = SD / sqrt(400)
+    return Point(label, kind, {"runs": 400, "arrived_fraction": 1.0,
+                               "T_s": {"mean": t_s, "std": sd * t_s},
+                               "D_um": {"mean": d_um, "std": sd * d_um}})
+
+
+DP = [point("dpfront-30um-l0.01", 720.0, 3.8), point("dpfront-30um-l0.1", 860.0, 2.7)]
+
+
+def test_a_table_is_dominated_only_when_as_good_in_both_and_2_se_better_in_one():
+    a, b = point("a", 700.0, 3.0), point("b", 760.0, 3.0)
+    assert dominates(a, b) == pytest.approx(60 / math.hypot(7.0, 7.6))
+    assert dominates(b, a) is None  # slower
+    assert dominates(a, point("c", 705.0, 3.0)) is None  # within 2 SE
+    assert dominates(a, point("d", 800.0, 2.9)) is None  # worse in D
+
+
+def test_the_gap_to_the_dp_front_is_read_at_equal_d_between_its_points():
+    middle = point("front-30um-w100", 800.0, 3.25)  # the dp front gives 790 s at D = 3.25
+    assert dp_gap(middle, [middle]) is None  # without the dp front among the points
+    assert dp_gap(middle, [middle, *DP]) == pytest.approx(800 / 790 - 1)
+    assert dp_gap(point("front-30um-w40", 700.0, 3.9), DP) is None  # beyond its range of D
+    assert dp_gap(middle, [middle, DP[0]]) is None  # one dp point is no front
+
+
+@pytest.mark.parametrize(("t_s", "met"), [(795.0, True), (805.0, False)])
+def test_the_goal_of_the_cem_tables_against_the_dp_front(t_s, met):
+    paper = [point("onoff 63°", 723.0, 4.7, "sweep"), point("onoff 32°", 1200.0, 3.0, "sweep"),
+             point("mindev", 2000.0, 2.6, "paper")]
+    cem = point("front-30um-w100", t_s, 3.25)
+    verdict = next(g for g in goals(30.0, [*DP, cem, *paper])
+                   if g["goal"].startswith("every cem table"))
+    assert verdict["met"] is met and verdict["policy"] == "front-30um-w100"
+    assert f"{100 * (t_s / 790 - 1):+.1f} %" in verdict["by"]
