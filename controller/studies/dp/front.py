@@ -33,9 +33,9 @@ from navctl.strategies.policy import PolicyTable
 GRIDS = {30.0: LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0, side_um=14.0),
          100.0: LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0, side_um=20.0)}
 WINDOWS = {30.0: (3.0, 4.0, 8.0), 100.0: (3.0, 4.0, 14.0)}
-#: The weights lambda (1/µm^2) of the shipped front, per distance (at 100 µm one point, for
-#: the fast end: a point takes about 20 min there).
-LAMBDAS: dict[float, tuple[float, ...]] = {30.0: (0.01, 0.03, 0.1, 0.3), 100.0: (0.0015,)}
+#: The weights lambda (1/µm^2) of the shipped front, per distance. None at 100 µm: one point
+#: there (lambda 0.0015 on GRIDS[100], 21.7 M nodes) had not converged after 41 min.
+LAMBDAS: dict[float, tuple[float, ...]] = {30.0: (0.01, 0.03, 0.1, 0.3)}
 #: (T s, D µm) of the T-optimal table at each distance, measured in docs/policies.md (seed 7,
 #: 1200 runs): the reference point of :func:`lambda_for`.
 REFERENCE = {30.0: (673.0, 4.93), 100.0: (2102.0, 11.88)}
