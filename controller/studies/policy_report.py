@@ -37,6 +37,7 @@ import numpy as np
 from navctl.controller.offline.plots import save_figure, standard_error
 from navctl.controller.output import DEFAULT_DPI, OneLineParser, add_figure_flags, run_parsed
 from navctl.controller.policy_files import read_policy, shipped_folder, shipped_names, write_policy
+from navctl.controller.studies.dp import navctl_version
 from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
 from navctl.controller.studies.family import ConeFamily
 from navctl.controller.studies.optimize import Objective, search
@@ -267,7 +268,7 @@ def regenerate(folder: Path, log: Callable[[str], None]) -> dict[str, float]:
                 "generations": result.generations, "chosen": result.chosen,
                 "objective_validation": result.validation_objective,
                 "objective_start_validation": result.start_objective,
-                "navctl": _version()})
+                "navctl": navctl_version()})
             timings[name] = time.perf_counter() - began
             if previous is not None and np.array_equal(result.cones_deg, previous):
                 (folder / f"{name}.json").unlink(missing_ok=True)
@@ -297,12 +298,6 @@ def solve_dp_front(folder: Path, log: Callable[[str], None]) -> dict[str, Any]:
         out[f"{distance:g}"] = {"elapsed_s": front.elapsed(points),
                                 "points": [p.row() for p in points]}
     return out
-
-
-def _version() -> str:
-    from navctl.controller.studies.dp import navctl_version
-
-    return navctl_version()
 
 
 @dataclass
