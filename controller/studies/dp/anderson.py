@@ -116,12 +116,12 @@ def anderson(sweep: Callable[[FloatArray], FloatArray],
             bound = r * steps_to_go
             if bound < tol_s:
                 return fx.reshape(shape), k, r, bound, True
-        if norm > 4 * best_norm or not started:  # the mixing went astray: forget the history
+        astray = norm > 4 * best_norm  # the mixing went astray: forget the history
+        best_norm = min(best_norm, norm)
+        if astray or not started:
             filled, slot, started = 0, 0, True
-            best_norm = min(best_norm, norm)
             x = fx.copy()
             continue
-        best_norm = min(best_norm, norm)
         filled = grow
         gram[slot, :filled] = dots[0, :filled]
         gram[:filled, slot] = dots[0, :filled]
