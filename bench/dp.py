@@ -54,8 +54,9 @@ def lateral_rows(distance: float, base: float) -> list[dict[str, object]]:
     from navctl.controller.studies.dp import front
     from navctl.controller.studies.dp.lateral import LateralProblem, table
 
-    weight = front.LAMBDAS.get(distance, (0.01,))[0]
-    grid = front.nearest(front.GRIDS, distance)
+    setup = front.setup_for(distance)
+    weight = setup.lambdas[0] if setup.lambdas else 0.01
+    grid = setup.grid
     problem = LateralProblem(distance, grid, EnsembleSettings(), weight_y2=weight)
     apply, _ = problem.operator(problem.costs)
     values = problem.initial()
@@ -67,7 +68,7 @@ def lateral_rows(distance: float, base: float) -> list[dict[str, object]]:
     solution = problem.solve(tol_s=front.TOL_S)
     began = time.perf_counter()
     written = table(problem, solution, "bench", "bench", {},
-                    window_um=front.nearest(front.WINDOWS, distance))
+                    window_um=setup.window_um)
     table_s = time.perf_counter() - began
     row = {"distance_um": distance, "grid": f"lateral {grid.label()}",
            "lambda_per_um2": weight, "nodes": int(np.prod(problem.shape)),

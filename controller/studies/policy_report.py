@@ -1,6 +1,7 @@
 """The policy report: optimised policies on the (T, D) front against the paper's strategies.
 
-    python -m navctl.controller.studies.policy_report --out docs [--dp] [--dp-front] [--optimize]
+    python -m navctl.controller.studies.policy_report --out docs [--dp] [--dp-front [L ...]]
+        [--optimize]
         [--runs 1200]
 
 With ``--dp`` it first solves the Bellman equation of T at each distance on three refined grids
@@ -11,7 +12,8 @@ paper's OnOff 63° and the best fixed cone with :data:`LIMIT_RUNS` runs on one s
 
 With ``--dp-front`` it first solves the D-weighted dp front
 (:mod:`navctl.controller.studies.dp.front`) and writes its tables
-``strategies/policies/dpfront-<l>um-l<lambda>.json``.
+``strategies/policies/dpfront-<l>um-l<lambda>.json``: at the distances given, or with none at
+every distance with weights; the other distances' records are kept.
 
 With ``--optimize`` it first regenerates the shipped front (``strategies/policies/``): one
 ``navctl optimize`` search per distance and weight w_D, each started from the previous one's
@@ -27,7 +29,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -286,18 +288,32 @@ def regenerate(folder: Path, log: Callable[[str], None]) -> dict[str, float]:
     return timings
 
 
-def solve_dp_front(folder: Path, log: Callable[[str], None]) -> dict[str, Any]:
-    """The dp front's tables at each distance of :data:`dp.front.LAMBDAS`, written."""
+def solve_dp_front(folder: Path, distances: Sequence[float], log: Callable[[str], None]
+                   ) -> Iterator[tuple[str, dict[str, Any]]]:
+    """The dp front's tables at each of ``distances`` (keys of :data:`dp.front.SETUPS` with
+    weights), written; yields each distance's record as soon as it is solved."""
     from navctl.controller.studies.dp import front
 
-    out: dict[str, Any] = {}
-    for distance, weights in front.LAMBDAS.items():
-        points = front.solve(distance, weights, EnsembleSettings(), log=log)
+    for distance in distances:
+        points = front.solve(distance, front.SETUPS[distance].lambdas, EnsembleSettings(),
+                             log=log)
         for point in points:
             write_policy(folder / f"{point.table.name}.json", point.table)
-        out[f"{distance:g}"] = {"elapsed_s": front.elapsed(points),
+        yield f"{distance:g}", {"elapsed_s": front.elapsed(points),
                                 "points": [p.row() for p in points]}
-    return out
+
+
+def dp_front_distances(asked: Sequence[float]) -> list[float]:
+    """The distances ``--dp-front`` solves: ``asked``, or with none every distance of
+    :data:`dp.front.SETUPS` with weights; ValueError (one line) for one without."""
+    from navctl.controller.studies.dp import front
+
+    weighted = [d for d, setup in front.SETUPS.items() if setup.lambdas]
+    for distance in asked:
+        if distance not in weighted:
+            raise ValueError(f"--dp-front {distance:g}: the dp front has weights at "
+                             f"{', '.join(f'{d:g}' for d in weighted)} µm only")
+    return list(asked) or weighted
 
 
 @dataclass
@@ -427,9 +443,9 @@ def dp_front_lines(distance: float, points: Sequence[Point],
     if not dp:
         return [f"The D-weighted dp front is not built at l = {distance:g} µm (no "
                 f"`dpfront-{distance:g}um-*` table; `--dp-front` solves the distances of "
-                "`dp/front.py`'s LAMBDAS, and a point's time grows with the lattice: at 100 µm "
-                "one point, on 21.7 M nodes, had not converged after 41 min): the cem front "
-                "here is compared with T* only.", ""]
+                "`dp/front.py`'s SETUPS with weights, and a point's time grows with the "
+                "lattice: at 100 µm one point, on 21.7 M nodes, had not converged after 41 "
+                "min): the cem front here is compared with T* only.", ""]
     lines = ["The dp front: " + "; ".join(
         f"{p.label} T {p.mean('T_s'):.0f} s, D {p.mean('D_um'):.2f} µm" for p in dp) + "."]
     for cem in (p for p in points if p.label.startswith("front-")):
@@ -643,8 +659,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="regenerate the shipped policies first")
     parser.add_argument("--dp", action="store_true",
                         help="solve the limit T* (dp) and write the optimal tables first")
-    parser.add_argument("--dp-front", action="store_true",
-                        help="solve the D-weighted dp front and write its tables first")
+    parser.add_argument("--dp-front", type=float, nargs="*", metavar="L_UM",
+                        help="solve the D-weighted dp front (at these distances; by default "
+                             "at all) and write its tables first")
     parser.add_argument("--runs", type=int, default=1200)
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--limit-runs", type=int, default=LIMIT_RUNS)
@@ -661,9 +678,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "policies.json").write_text(json.dumps(
             _previous(args.out) | {"limit": limit}, indent=1, default=float) + "\n")
-    dp_front = solve_dp_front(shipped_folder(), log) if args.dp_front \
-        else _previous(args.out).get("dp_front")
-    if args.dp_front:
+    try:
+        front_distances = [] if args.dp_front is None else dp_front_distances(args.dp_front)
+    except ValueError as exc:
+        parser.error(str(exc))
+    dp_front = _previous(args.out).get("dp_front") or {}
+    front_solve_s = 0.0
+    for key, record in solve_dp_front(shipped_folder(), front_distances, log):
+        # kept at once, beside the distances not solved now
+        dp_front = dp_front | {key: record}
+        front_solve_s += float(record["elapsed_s"])
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "policies.json").write_text(json.dumps(
             _previous(args.out) | {"dp_front": dp_front}, indent=1, default=float) + "\n")
@@ -676,8 +700,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         *(argv if argv is not None else sys.argv[1:])])
     solve_s = sum(float(v.get("elapsed_s", 0.0)) for v in limit.values()) \
         if args.dp and limit else 0.0
-    if args.dp_front and dp_front:
-        solve_s += sum(float(v["elapsed_s"]) for v in dp_front.values())
+    solve_s += front_solve_s
     all_goals = write_report(args.out, evaluated, args.runs, args.seed, timings,
                              time.perf_counter() - start - solve_s
                              - (sum((timings or {}).values()) if args.optimize else 0.0),

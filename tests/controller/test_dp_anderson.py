@@ -28,7 +28,6 @@ def test_the_fixed_point_within_its_bound_in_far_fewer_sweeps_than_plain_iterati
         gauss_seidel: bool) -> None:
     p, c = chain(3, 2e-3)
     exact = np.linalg.solve(np.eye(N) - p, c)
-    steps = float(np.max(np.linalg.solve(np.eye(N) - p, np.ones(N))))  # the true E[steps]
 
     def jacobi(x: np.ndarray) -> np.ndarray:
         return (c + p @ x.ravel()).reshape(x.shape)
@@ -45,7 +44,7 @@ def test_the_fixed_point_within_its_bound_in_far_fewer_sweeps_than_plain_iterati
     x0 = np.zeros((20, 20))
     tol = 1e-6
     v, sweeps, _, bound, ok = anderson(sweep if gauss_seidel else jacobi,
-                                       residual if gauss_seidel else None, x0, tol, steps,
+                                       residual if gauss_seidel else None, x0, tol, c.min(),
                                        5000)
     assert ok and bound < tol and sweeps > ANDERSON_DEPTH  # the ring of iterates wrapped
     assert np.max(np.abs(v.ravel() - exact)) <= bound
@@ -66,6 +65,6 @@ def test_a_history_that_goes_astray_is_dropped_and_the_iteration_still_converges
             out = out + 1e3
         return out.reshape(x.shape)
 
-    v, sweeps, _, _, ok = anderson(jumpy, None, np.zeros(N), 1e-6, 1e3, 5000)
+    v, sweeps, _, _, ok = anderson(jumpy, None, np.zeros(N), 1e-6, c.min(), 5000)
     assert ok and sweeps > 30
     assert np.max(np.abs(v - exact)) < 1e-6

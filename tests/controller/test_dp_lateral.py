@@ -15,7 +15,7 @@ import pytest
 
 from navctl.controller.policy_files import write_policy
 from navctl.controller.studies.dp import solve as dp
-from navctl.controller.studies.dp.lateral import LateralGrid, LateralProblem, table
+from navctl.controller.studies.dp.lateral import LateralGrid, LateralProblem, _interpolate, table
 from navctl.controller.studies.dp.polar import PolarGrid, PolarProblem
 from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
 from navctl.controller.studies.optimize import Objective
@@ -82,6 +82,34 @@ def test_value_iteration_converges_and_agrees_with_the_polar_solver(problem, sol
     for alpha0 in (45.0, 80.0):
         cone, _, ok = problem.evaluate(problem.cone_action(alpha0), problem.costs, tol_s=0.2)
         assert ok and solved.start_value_s <= cone + 1e-6
+
+
+def test_the_coarse_start_is_near_the_fixed_point_and_leads_to_the_same_one(problem, solved):
+    start = problem.coarse_start()
+    assert start.shape == problem.shape
+    outside = problem.mask[None, None] > 0  # inside the target the values are never read
+    error = np.abs(start - solved.values_s)[np.broadcast_to(outside, problem.shape)]
+    cold = np.abs(problem.initial() - solved.values_s)[np.broadcast_to(outside, problem.shape)]
+    # measured: mean 15 s against 40 s from the plain start, the largest 30 s against 99 s;
+    # 180 sweeps against 210
+    assert np.mean(error) < 0.5 * np.mean(cold), (np.mean(error), np.mean(cold))
+    assert np.max(error) < 0.5 * np.max(cold), (np.max(error), np.max(cold))
+    # from the plain start (solve's default is the coarse one) the same values, within bounds
+    plain = problem.solve(tol_s=0.05, initial=problem.initial())
+    assert plain.converged
+    assert np.max(np.abs(plain.values_s - solved.values_s)) <= (plain.error_bound_s
+                                                               + solved.error_bound_s)
+
+
+def test_interpolation_is_linear_between_nodes_periodic_or_held_at_the_ends():
+    src = np.array([0.5, 1.5, 2.5, 3.5])
+    dst = np.array([0.25, 0.75, 1.0, 3.25, 3.75])
+    values = np.stack([src, 2 * src])  # axis 1 varies along the nodes
+    held = _interpolate(values, 1, src, dst, None)
+    assert np.allclose(held, np.stack([np.clip(dst, 0.5, 3.5), 2 * np.clip(dst, 0.5, 3.5)]))
+    # periodic over 4: past 3.5 towards 4.5 (= 0.5) the value goes back from 3.5 to 0.5
+    wrapped = _interpolate(values, 1, src, dst, 4.0)
+    assert np.allclose(wrapped[0], [1.25, 0.75, 1.0, 3.25, 2.75])
 
 
 def test_a_weight_on_the_offset_buys_less_deviation_for_more_time():

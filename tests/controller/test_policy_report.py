@@ -7,7 +7,15 @@ import math
 
 import pytest
 
-from navctl.controller.studies.policy_report import Point, dominates, dp_gap, goals
+from navctl.controller.output import run_parsed
+from navctl.controller.studies.policy_report import (
+    Point,
+    dominates,
+    dp_front_distances,
+    dp_gap,
+    goals,
+    main,
+)
 
 
 def point(label: str, t_s: float, d_um: float, kind: str = "policy", se: float = 0.01) -> Point:
@@ -46,3 +54,15 @@ def test_the_goal_of_the_cem_tables_against_the_dp_front(t_s, met):
                    if g["goal"].startswith("every cem table"))
     assert verdict["met"] is met and verdict["policy"] == "front-30um-w100"
     assert f"{100 * (t_s / 790 - 1):+.1f} %" in verdict["by"]
+
+
+def test_dp_front_solves_the_distances_asked_and_refuses_one_without_weights(tmp_path, capsys):
+    from navctl.controller.studies.dp import front
+
+    weighted = [d for d, setup in front.SETUPS.items() if setup.lambdas]
+    assert dp_front_distances([]) == weighted and 30.0 in weighted
+    assert dp_front_distances([30.0]) == [30.0]
+    assert run_parsed(lambda: main(["--out", str(tmp_path), "--dp-front", "55"])) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--dp-front 55" in err and "30" in err, err
+    assert not any(tmp_path.iterdir())  # nothing solved, nothing written

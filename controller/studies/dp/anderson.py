@@ -79,18 +79,20 @@ def _mix(fx, gamma, d_s, x):  # type: ignore[no-untyped-def]
 
 def anderson(sweep: Callable[[FloatArray], FloatArray],
              residual: Callable[[FloatArray], float] | None, x0: FloatArray, tol_s: float,
-             steps_to_go: float, max_sweeps: int, depth: int = ANDERSON_DEPTH
+             min_step_cost_s: float, max_sweeps: int, depth: int = ANDERSON_DEPTH
              ) -> tuple[FloatArray, int, float, float, bool]:
     """Anderson-accelerated fixed-point iteration of ``sweep`` (a sweep of the Bellman
     operator T) from ``x0``.
 
     Every ``CHECK_EVERY`` sweeps the Jacobi residual r = max |T V - V| is measured, by
     ``residual`` (for a Gauss-Seidel ``sweep``), or, when ``residual`` is None (``sweep`` is
-    T itself, Jacobi), read off the sweep just made. For a proper policy V_pi - V =
-    (I - P_pi)^-1 (T V - V), so the error of the value at any state is at most r times the
-    expected number of steps from it, bounded by ``steps_to_go`` (the caller's bound). The
-    iteration stops when that bound, r x steps_to_go, is below ``tol_s``. Returns (V, sweeps,
-    r, bound, converged): V = T of the last iterate (its error is at most the iterate's).
+    T itself, Jacobi), read off the sweep just made. For the greedy policy pi of the iterate
+    V, V_pi - V = (I - P_pi)^-1 (T V - V), so at every state |V_pi - V| <= r N_pi, N_pi the
+    expected number of steps to go. Every step costs at least ``min_step_cost_s`` = c, so
+    c N_pi <= V_pi <= V + r N_pi, and N_pi <= V / (c - r): the error of the value at any state
+    is at most r max V / (c - r). The iteration stops when that bound is below ``tol_s``.
+    Returns (V, sweeps, r, bound, converged): V = T of the last iterate (its error is at most
+    the iterate's).
     """
     shape = x0.shape
     x = np.array(x0, np.float64).ravel()
@@ -113,7 +115,8 @@ def anderson(sweep: Callable[[FloatArray], FloatArray],
         norm = float(_record(fx, x, x_prev, g_prev, d_g, d_s, slot, grow, dots))
         if k % CHECK_EVERY == 0:
             r = norm if residual is None else residual(fx.reshape(shape))
-            bound = r * steps_to_go
+            bound = r * float(np.max(fx)) / (min_step_cost_s - r) if r < min_step_cost_s \
+                else math.inf
             if bound < tol_s:
                 return fx.reshape(shape), k, r, bound, True
         astray = norm > 4 * best_norm  # the mixing went astray: forget the history

@@ -26,21 +26,34 @@ from navctl.controller.studies.dp.lateral import LateralGrid, LateralProblem, La
 from navctl.controller.studies.ensemble import EnsembleSettings
 from navctl.strategies.policy import PolicyTable
 
-#: The lattice of the front per distance (the spacings are the polar solver's coarse grid; the
-#: walls are where runs of the D-weighted policies rarely go), and the window the tables cover
-#: inside them (µm behind the start, past the target, from the line): at 100 µm runs stray
-#: about twice as far from the line as at 30 µm.
-GRIDS = {30.0: LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0, side_um=14.0),
-         100.0: LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0, side_um=20.0)}
-WINDOWS = {30.0: (3.0, 4.0, 8.0), 100.0: (3.0, 4.0, 14.0)}
-#: The weights lambda (1/µm^2) of the shipped front, per distance. None at 100 µm: one point
-#: there (lambda 0.0015 on GRIDS[100], 21.7 M nodes) had not converged after 41 min.
-LAMBDAS: dict[float, tuple[float, ...]] = {30.0: (0.01, 0.03, 0.1, 0.3)}
-#: (T s, D µm) of the T-optimal table at each distance, measured in docs/policies.md (seed 7,
-#: 1200 runs): the reference point of :func:`lambda_for`.
-REFERENCE = {30.0: (673.0, 4.93), 100.0: (2102.0, 11.88)}
-#: Convergence tolerance of the value iteration at the start (s).
-TOL_S = 0.05
+
+@dataclass(frozen=True)
+class Setup:
+    """What the front uses at one distance: the lattice (the spacings are the polar solver's
+    coarse grid; the walls are where runs of the D-weighted policies rarely go), the window
+    the tables cover inside it (µm behind the start, past the target, from the line), the
+    weights lambda (1/µm^2) of the shipped front, and (T s, D µm) of the T-optimal table
+    measured in docs/policies.md (seed 7, 1200 runs): the reference point of
+    :func:`lambda_for`."""
+
+    distance_um: float
+    grid: LateralGrid
+    window_um: tuple[float, float, float]
+    lambdas: tuple[float, ...]
+    reference: tuple[float, float]
+
+
+#: At 100 µm runs stray about twice as far from the line as at 30 µm.
+SETUPS = {30.0: Setup(30.0, LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0,
+                                        side_um=14.0), (3.0, 4.0, 8.0),
+                      (0.01, 0.03, 0.1, 0.3), (673.0, 4.93)),
+          100.0: Setup(100.0, LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0,
+                                          side_um=20.0), (3.0, 4.0, 14.0),
+                       (), (2102.0, 11.88))}
+#: The value iteration's error bound at which it stops (s): every value within 0.5 s, of a
+#: J of 800-5000 s whose ensemble measurement has an SE of 15-25 s (at 30 µm, from 0.05 s,
+#: it saves about a tenth of the sweeps).
+TOL_S = 0.5
 
 
 @dataclass
@@ -63,27 +76,27 @@ def front_name(distance_um: float, weight_y2: float) -> str:
     return f"dpfront-{distance_um:g}um-l{weight_y2:g}"
 
 
+def setup_for(distance_um: float) -> Setup:
+    """The setup of the nearest tabulated distance."""
+    return SETUPS[min(SETUPS, key=lambda d: abs(d - distance_um))]
+
+
 def lambda_for(weight_d: float, distance_um: float) -> float:
     """lambda (1/µm^2) for the objective mean(T + ``weight_d`` D): W / (2 D T) at the
-    reference point of the distance (the nearest tabulated one)."""
-    closest = min(REFERENCE, key=lambda d: abs(d - distance_um))
-    t_s, d_um = REFERENCE[closest]
-    scale = distance_um / closest  # T and D grow about linearly with l
+    reference point of the nearest tabulated distance, scaled to ``distance_um``."""
+    closest = setup_for(distance_um)
+    t_s, d_um = closest.reference
+    scale = distance_um / closest.distance_um  # T and D grow about linearly with l
     return weight_d / (2.0 * d_um * scale * t_s * scale)
-
-
-def nearest(table: dict[float, Any], distance_um: float) -> Any:
-    """The entry of ``table`` (keyed by distance) for the nearest tabulated distance."""
-    return table[min(table, key=lambda d: abs(d - distance_um))]
 
 
 def solve(distance_um: float, weights_y2: Sequence[float], settings: EnsembleSettings,
           grid: LateralGrid | None = None, log: Callable[[str], None] | None = None,
           names: Callable[[float, float], str] = front_name) -> list[FrontPoint]:
     """One table per lambda, solved in increasing order from the previous one's values, on
-    ``grid`` (by default the one of the nearest distance in :data:`GRIDS`)."""
-    grid = nearest(GRIDS, distance_um) if grid is None else grid
-    window = nearest(WINDOWS, distance_um)
+    ``grid`` (by default the one of the nearest distance in :data:`SETUPS`)."""
+    setup = setup_for(distance_um)
+    grid = setup.grid if grid is None else grid
     points: list[FrontPoint] = []
     previous = None
     for weight in sorted(weights_y2):
@@ -100,7 +113,7 @@ def solve(distance_um: float, weights_y2: Sequence[float], settings: EnsembleSet
                    "sweeps": solution.sweeps, "converged": solution.converged,
                    "runs": None, "seed": None, "navctl": navctl_version()}
         points.append(FrontPoint(weight, table(problem, solution, name, description, trained,
-                                               window_um=window), solution, problem.shape))
+                                               window_um=setup.window_um), solution, problem.shape))
         if log is not None:
             log(f"dp front: {name} ({problem.shape}): J = {solution.start_value_s:.1f} s after "
                 f"{solution.sweeps} sweeps ({problem.build_s + solution.solve_s:.0f} s)")

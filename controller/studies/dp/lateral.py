@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -42,6 +42,11 @@ from navctl.strategies.policy import MAX_CELLS, PolicyTable
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+#: The coarse start (:meth:`LateralProblem.coarse_start`): each level has a step this many
+#: times as long, on a lattice twice as coarse on every axis (the steps' standard deviations
+#: grow as the square root of dt), and is solved to within COARSE_TOL_S.
+COARSE_DT_FACTOR = 4
+COARSE_TOL_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -164,6 +169,33 @@ class LateralProblem:
         base = np.maximum(dist - self.radius, 0.0) / (0.2 * self.settings.v_max_um_s)
         return np.ascontiguousarray(np.broadcast_to(base[None, None], self.shape))
 
+    def coarse_start(self, levels: int = 1) -> FloatArray:
+        """A start for the iteration: the same problem coarse in time, solved and interpolated
+        onto this lattice (``levels`` coarse problems, each the start of the next finer one).
+
+        From :meth:`initial`, value iteration spends most of its sweeps filling the values in:
+        a sweep adds about one step to the horizon of the values, and the values are runs of
+        thousands of steps. A coarse step is :data:`COARSE_DT_FACTOR` fine ones and a coarse
+        sweep touches 1/16 of the nodes, so the values fill in for a small part of the cost;
+        the fine iteration then corrects them for the shorter step (the policy acts four
+        times as often). The start changes the sweeps only, not the fixed point or its error
+        bound.
+        """
+        g = self.grid
+        coarse = LateralProblem(
+            self.distance_um, replace(g, h_um=2 * g.h_um, h_phi_deg=2 * g.h_phi_deg,
+                                      h_psi_deg=2 * g.h_psi_deg),
+            replace(self.settings, dt_s=COARSE_DT_FACTOR * self.settings.dt_s),
+            weight_y2=self.weight_y2, weight_e=self.weight_e, speeds=tuple(self.speeds))
+        start = coarse.initial() if levels <= 1 else coarse.coarse_start(levels - 1)
+        values = coarse.iterate(start, coarse.costs, None, COARSE_TOL_S, 20000)[0]
+        for axis, (src, dst) in enumerate([(coarse.phi_nodes, self.phi_nodes),
+                                           (coarse.psi_nodes, self.psi_nodes),
+                                           (coarse.x_nodes, self.x_nodes),
+                                           (coarse.y_nodes, self.y_nodes)]):
+            values = _interpolate(values, axis, src, dst, 2 * math.pi if axis == 0 else None)
+        return np.ascontiguousarray(values)
+
     def operator(self, costs: FloatArray, fixed: IntArray | None = None
                  ) -> tuple[Any, IntArray]:
         """T (the Bellman operator, or the policy ``fixed``'s) as a function of V, and the array
@@ -185,10 +217,8 @@ class LateralProblem:
                 tol_s: float, max_sweeps: int
                 ) -> tuple[FloatArray, int, float, float, bool, IntArray]:
         apply, act = self.operator(costs, fixed)
-        # a bound on the expected steps to go: the largest value of time alone
-        steps = float(np.max(self.initial())) * 4 / self.settings.dt_s
-        solved = anderson(apply, None, np.ascontiguousarray(values, np.float64), tol_s, steps,
-                          max_sweeps)  # apply is T: its change is the residual
+        solved = anderson(apply, None, np.ascontiguousarray(values, np.float64), tol_s,
+                          float(np.min(costs)), max_sweeps)  # apply is T: its change is r
         return (*solved, act)
 
     def start_index(self) -> tuple[int, int, int, int]:
@@ -230,7 +260,7 @@ class LateralProblem:
     def solve(self, tol_s: float = 0.05, max_sweeps: int = 20000,
               initial: FloatArray | None = None) -> LateralSolution:
         began = time.perf_counter()
-        v0 = self.initial() if initial is None else initial
+        v0 = self.coarse_start() if initial is None else initial
         v, sweeps, delta, bound, ok, act = self.iterate(v0, self.costs, None, tol_s, max_sweeps)
         start = self.start_value(v, int(act[self.start_index()]))
         return LateralSolution(self.grid, self.distance_um, self.weight_y2, v, act, start,
@@ -263,6 +293,22 @@ class LateralProblem:
         alpha = np.abs(np.angle(np.exp(1j * diff)))
         act = np.where(alpha < math.radians(alpha0_deg), on, 0).transpose(2, 0, 1)[:, None]
         return np.ascontiguousarray(np.broadcast_to(act, self.shape), np.int64)
+
+
+def _interpolate(values: FloatArray, axis: int, src: FloatArray, dst: FloatArray,
+                 period: float | None) -> FloatArray:
+    """``values`` (nodes ``src`` along ``axis``) linearly interpolated to the nodes ``dst``:
+    periodic with ``period``, else held constant past the end nodes."""
+    if period is not None:
+        src = np.concatenate([src[-1:] - period, src, src[:1] + period])
+        values = np.concatenate([np.take(values, [-1], axis), values,
+                                 np.take(values, [0], axis)], axis=axis)
+    i = np.clip(np.searchsorted(src, dst) - 1, 0, len(src) - 2)
+    t = np.clip((dst - src[i]) / (src[i + 1] - src[i]), 0.0, 1.0)
+    shape = [1] * values.ndim
+    shape[axis] = len(dst)
+    lo, hi = np.take(values, i, axis), np.take(values, i + 1, axis)
+    return np.asarray(lo + (hi - lo) * t.reshape(shape), np.float64)
 
 
 def _merge_runs(values: NDArray[Any], edges: FloatArray, axis: int

@@ -193,9 +193,8 @@ class PolarProblem:
                       self.a_lo, self.a_w, out, act)
             return float(np.max(np.abs(out - x)))
 
-        steps = float(np.max(values)) / float(np.min(costs))  # a bound on E[steps] to go
         solved = anderson(gauss_seidel, residual, np.ascontiguousarray(values, np.float64),
-                          tol_s, steps, max_sweeps)
+                          tol_s, float(np.min(costs)), max_sweeps)
         return (*solved, act)
 
     def start_value(self, values: FloatArray, action: int, distance_um: float | None = None

@@ -150,7 +150,8 @@ def _solve_lateral(objective: Objective, settings: EnsembleSettings, name: str,
     front's grid and window of the nearest distance)."""
     check_supported(objective, settings)
     distance = objective.distances_um[0]
-    grid = front.nearest(front.GRIDS, distance) if grid is None else grid
+    setup = front.setup_for(distance)
+    grid = setup.grid if grid is None else grid
     weight_y2 = front.lambda_for(objective.weight_d, distance)
     problem = LateralProblem(distance, grid, settings, weight_y2=weight_y2,
                              weight_e=objective.weight_e)
@@ -167,7 +168,7 @@ def _solve_lateral(objective: Objective, settings: EnsembleSettings, name: str,
         "weights": {"d_s_per_um": objective.weight_d, "e_s_per_j_mm2": objective.weight_e,
                     "y2_per_um2": weight_y2}}
     return [level], lateral_table(problem, solution, name, description, trained,
-                                  window_um=front.nearest(front.WINDOWS, distance))
+                                  window_um=setup.window_um)
 
 
 def provenance(levels: Sequence[Level], objective: Objective,
