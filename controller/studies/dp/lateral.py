@@ -42,9 +42,9 @@ from navctl.strategies.policy import MAX_CELLS, PolicyTable
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-#: The coarse start (:meth:`LateralProblem.coarse_start`): each level has a step this many
-#: times as long, on a lattice twice as coarse on every axis (the steps' standard deviations
-#: grow as the square root of dt), and is solved to within COARSE_TOL_S.
+#: The coarse start (:meth:`LateralProblem.coarse_start`): a step this many times as long, on
+#: a lattice twice as coarse on every axis (the steps' standard deviations grow as the square
+#: root of dt), solved to within COARSE_TOL_S.
 COARSE_DT_FACTOR = 4
 COARSE_TOL_S = 1.0
 
@@ -109,7 +109,7 @@ class LateralProblem:
 
     def __init__(self, distance_um: float, grid: LateralGrid, settings: EnsembleSettings,
                  weight_y2: float = 0.0, weight_e: float = 0.0,
-                 speeds: tuple[float, ...] = (0.0, 1.0)) -> None:
+                 speeds: tuple[float, ...] = (0.0, 1.0), coarse_levels: int = 1) -> None:
         began = time.perf_counter()
         self.grid, self.settings, self.distance_um = grid, settings, distance_um
         self.weight_y2, self.weight_e = weight_y2, weight_e
@@ -156,6 +156,8 @@ class LateralProblem:
         self.y2_step = np.ascontiguousarray(dt * y2)
         self.costs = np.ascontiguousarray(self.step_costs[None, None, None, :]
                                           + weight_y2 * self.y2_step)
+        #: Coarse problems below this one (:meth:`coarse_start`); 0: none, the plain start.
+        self.coarse_levels = coarse_levels
         self.build_s = time.perf_counter() - began
 
     @property
@@ -169,32 +171,27 @@ class LateralProblem:
         base = np.maximum(dist - self.radius, 0.0) / (0.2 * self.settings.v_max_um_s)
         return np.ascontiguousarray(np.broadcast_to(base[None, None], self.shape))
 
-    def coarse_start(self, levels: int = 1) -> FloatArray:
-        """A start for the iteration: the same problem coarse in time, solved and interpolated
-        onto this lattice (``levels`` coarse problems, each the start of the next finer one).
+    def coarse_start(self) -> FloatArray:
+        """A start for the iteration: the same problem coarse in time (see
+        :data:`COARSE_DT_FACTOR`; itself started from a coarser one while ``coarse_levels``
+        lasts), solved and interpolated onto this lattice.
 
         From :meth:`initial`, value iteration spends most of its sweeps filling the values in:
         a sweep adds about one step to the horizon of the values, and the values are runs of
         thousands of steps. A coarse step is :data:`COARSE_DT_FACTOR` fine ones and a coarse
-        sweep touches 1/16 of the nodes, so the values fill in for a small part of the cost;
-        the fine iteration then corrects them for the shorter step (the policy acts four
-        times as often). The start changes the sweeps only, not the fixed point or its error
-        bound.
+        sweep touches 1/16 of the nodes, so the values fill in for a small part of the cost.
+        The start changes the sweeps only, not the fixed point or its error bound.
         """
         g = self.grid
         coarse = LateralProblem(
             self.distance_um, replace(g, h_um=2 * g.h_um, h_phi_deg=2 * g.h_phi_deg,
                                       h_psi_deg=2 * g.h_psi_deg),
             replace(self.settings, dt_s=COARSE_DT_FACTOR * self.settings.dt_s),
-            weight_y2=self.weight_y2, weight_e=self.weight_e, speeds=tuple(self.speeds))
-        start = coarse.initial() if levels <= 1 else coarse.coarse_start(levels - 1)
+            weight_y2=self.weight_y2, weight_e=self.weight_e, speeds=tuple(self.speeds),
+            coarse_levels=self.coarse_levels - 1)
+        start = coarse.coarse_start() if coarse.coarse_levels > 0 else coarse.initial()
         values = coarse.iterate(start, coarse.costs, None, COARSE_TOL_S, 20000)[0]
-        for axis, (src, dst) in enumerate([(coarse.phi_nodes, self.phi_nodes),
-                                           (coarse.psi_nodes, self.psi_nodes),
-                                           (coarse.x_nodes, self.x_nodes),
-                                           (coarse.y_nodes, self.y_nodes)]):
-            values = _interpolate(values, axis, src, dst, 2 * math.pi if axis == 0 else None)
-        return np.ascontiguousarray(values)
+        return _resample(values, coarse, self)
 
     def operator(self, costs: FloatArray, fixed: IntArray | None = None
                  ) -> tuple[Any, IntArray]:
@@ -216,6 +213,8 @@ class LateralProblem:
     def iterate(self, values: FloatArray, costs: FloatArray, fixed: IntArray | None,
                 tol_s: float, max_sweeps: int
                 ) -> tuple[FloatArray, int, float, float, bool, IntArray]:
+        """Value iteration (or the evaluation of the policy ``fixed``) until the error bound is
+        below ``tol_s``; see :func:`anderson`."""
         apply, act = self.operator(costs, fixed)
         solved = anderson(apply, None, np.ascontiguousarray(values, np.float64), tol_s,
                           float(np.min(costs)), max_sweeps)  # apply is T: its change is r
@@ -260,7 +259,10 @@ class LateralProblem:
     def solve(self, tol_s: float = 0.05, max_sweeps: int = 20000,
               initial: FloatArray | None = None) -> LateralSolution:
         began = time.perf_counter()
-        v0 = self.coarse_start() if initial is None else initial
+        if initial is not None:
+            v0 = initial
+        else:
+            v0 = self.coarse_start() if self.coarse_levels > 0 else self.initial()
         v, sweeps, delta, bound, ok, act = self.iterate(v0, self.costs, None, tol_s, max_sweeps)
         start = self.start_value(v, int(act[self.start_index()]))
         return LateralSolution(self.grid, self.distance_um, self.weight_y2, v, act, start,
@@ -293,6 +295,16 @@ class LateralProblem:
         alpha = np.abs(np.angle(np.exp(1j * diff)))
         act = np.where(alpha < math.radians(alpha0_deg), on, 0).transpose(2, 0, 1)[:, None]
         return np.ascontiguousarray(np.broadcast_to(act, self.shape), np.int64)
+
+
+def _resample(values: FloatArray, src: LateralProblem, dst: LateralProblem) -> FloatArray:
+    """Values on the lattice of ``src`` linearly interpolated to that of ``dst`` (heading
+    periodic; the other axes held past their end nodes)."""
+    for axis, (a, b) in enumerate([(src.phi_nodes, dst.phi_nodes),
+                                   (src.psi_nodes, dst.psi_nodes),
+                                   (src.x_nodes, dst.x_nodes), (src.y_nodes, dst.y_nodes)]):
+        values = _interpolate(values, axis, a, b, 2 * math.pi if axis == 0 else None)
+    return np.ascontiguousarray(values)
 
 
 def _interpolate(values: FloatArray, axis: int, src: FloatArray, dst: FloatArray,
