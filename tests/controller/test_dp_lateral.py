@@ -207,3 +207,17 @@ def test_rotation_control_turns_the_idle_particle_faster_on_the_lattice():
         var = 2 * 0.03 * epsilon * SETTINGS.dt_s
         expected = np.cos(2 * problem.psi_nodes) * math.exp(-2 * var)
         assert np.allclose(apply(v)[3, :, 10, 5], expected, atol=2e-3), action
+
+
+def test_the_front_solves_each_weight_in_order_to_a_named_table():
+    from navctl.controller.studies.dp import front
+
+    points = front.solve(DISTANCE_UM, (0.5, 0.0), SETTINGS, grid=SMALL)
+    assert [p.weight_y2 for p in points] == [0.0, 0.5]
+    assert [p.table.name for p in points] == ["dpfront-6um-l0", "dpfront-6um-l0.5"]
+    for p in points:
+        assert p.solution.converged and p.solution.error_bound_s < front.TOL_S
+        assert p.row()["bellman_value_s"] == p.solution.start_value_s
+        assert p.table.trained["weights"] == {"y2_per_um2": p.weight_y2}
+    # a weight on y^2 only adds cost: its value is above that of T alone
+    assert points[1].solution.start_value_s > points[0].solution.start_value_s

@@ -3,9 +3,10 @@
 Each point is the policy that minimises E[sum of dt (1 + lambda y^2)] on the lateral lattice
 (:mod:`navctl.controller.studies.dp.lateral`), written as a ``navctl-policy/1`` table named
 ``dpfront-<l>um-l<lambda>``; the ensemble then measures its (T, D) like any table (the report,
-:mod:`navctl.controller.studies.policy_report`, puts them beside the cem front). The weights
-are solved in increasing order, each started from the values of the one before (a warm start
-about halves the sweeps).
+:mod:`navctl.controller.studies.policy_report`, puts them beside the cem front). Each weight
+is solved from its own coarse start (:meth:`LateralProblem.coarse_start`): at 30 µm, lambda
+0.03 and 0.3 took 780 and 1000 sweeps so, against 880 and 1640 from the values of the weight
+before.
 
 ``navctl optimize --method dp --weight-d W`` solves one point, at the lambda of
 :func:`lambda_for`: for mean(T + W D) with D = sqrt(sum y^2 dt / T) per run, the first-order
@@ -93,16 +94,14 @@ def lambda_for(weight_d: float, distance_um: float) -> float:
 def solve(distance_um: float, weights_y2: Sequence[float], settings: EnsembleSettings,
           grid: LateralGrid | None = None, log: Callable[[str], None] | None = None,
           names: Callable[[float, float], str] = front_name) -> list[FrontPoint]:
-    """One table per lambda, solved in increasing order from the previous one's values, on
-    ``grid`` (by default the one of the nearest distance in :data:`SETUPS`)."""
+    """One table per lambda, in increasing order, on ``grid`` (by default the one of the
+    nearest distance in :data:`SETUPS`)."""
     setup = setup_for(distance_um)
     grid = setup.grid if grid is None else grid
     points: list[FrontPoint] = []
-    previous = None
     for weight in sorted(weights_y2):
         problem = LateralProblem(distance_um, grid, settings, weight_y2=weight)
-        solution = problem.solve(tol_s=TOL_S, initial=previous)
-        previous = solution.values_s
+        solution = problem.solve(tol_s=TOL_S)
         name = names(distance_um, weight)
         description = (f"the dp policy of E[T + {weight:g} sum y^2 dt] at l = "
                        f"{distance_um:g} µm (lateral lattice {grid.label()})")
