@@ -184,7 +184,7 @@ def test_a_malformed_or_refused_pick_is_422_and_changes_nothing(view, body, what
     assert len(loop.taken) == before and server.control.waiting
 
 
-def declared_only(server: ViewServer, path: str, length: int) -> int:
+def declared_only(server: ViewServer, path: str, length: int | str) -> int:
     """The status of a POST that declares ``length`` bytes and sends none of them: only a
     refusal before the body is read can answer it. (Bytes the server leaves unread when it
     closes make the kernel reset the connection, which can discard the reply before the
@@ -203,9 +203,10 @@ def test_bodies_over_the_bound_are_refused_before_they_are_read(view):
     assert declared_only(server, "/api/target", 200_000) == 413
     assert declared_only(server, "/api/stop", MAX_BODY_BYTES + 1) == 413
     assert server.control.stop_reason is None
-    # a declared length that is a lie, or none: still bounded
-    status, _ = post(server, "/api/target", b"{}", headers={"Content-Length": "abc"})
-    assert status in (400, 413)
+    # a declared length that is not a number: refused (by the HTTP layer, uvicorn, with 400;
+    # sent with a body, the body it leaves unread reset the connection once in CI)
+    assert declared_only(server, "/api/target", "abc") in (400, 413)
+    assert server.control.stop_reason is None
 
 
 def test_a_wildcard_address_is_refused_saying_to_name_the_interface():
