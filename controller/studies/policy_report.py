@@ -442,10 +442,10 @@ def dp_front_lines(distance: float, points: Sequence[Point],
                 key=lambda p: p.mean("T_s"))
     if not dp:
         return [f"The D-weighted dp front is not built at l = {distance:g} µm (no "
-                f"`dpfront-{distance:g}um-*` table; `--dp-front` solves the distances of "
-                "`dp/front.py`'s SETUPS with weights, and a point's time grows with the "
-                "lattice: at 100 µm one point, on 21.7 M nodes, had not converged after 41 "
-                "min): the cem front here is compared with T* only.", ""]
+                f"`dpfront-{distance:g}um-*` table: `dp/front.py` has no weights there; at "
+                "100 µm the value iteration on 21.7 M nodes stalls short of its error bound, "
+                "held back at the lattice's walls; see docs/studies.md): the cem front here "
+                "is compared with T* only.", ""]
     lines = ["The dp front: " + "; ".join(
         f"{p.label} T {p.mean('T_s'):.0f} s, D {p.mean('D_um'):.2f} µm" for p in dp) + "."]
     for cem in (p for p in points if p.label.startswith("front-")):
