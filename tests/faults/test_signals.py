@@ -148,4 +148,6 @@ def test_a_signal_in_the_middle_of_a_long_simulation(tmp_path):
     code, out, err, teardown_s = signalled(cmd, signal.SIGINT, 1.5, signal.SIGINT, 0.01,
                                            tmp_path)
     check_outcome(code, out, err, signal.SIGINT)
-    assert teardown_s < 2.0 and out == ""
+    # the simulation alone would take hours; the bound is the other signal tests' (2.0 s here
+    # took 2.8 s once in CI, the machine's cores busy with the rest of the suite)
+    assert teardown_s < TO_EXIT_S and out == ""
