@@ -667,6 +667,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--limit-runs", type=int, default=LIMIT_RUNS)
     add_figure_flags(parser)
     args = parser.parse_args(argv)
+    try:  # refused before any solve or search runs
+        front_distances = [] if args.dp_front is None else dp_front_distances(args.dp_front)
+    except ValueError as exc:
+        parser.error(str(exc))
     start = time.perf_counter()
 
     def log(message: str) -> None:
@@ -678,10 +682,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "policies.json").write_text(json.dumps(
             _previous(args.out) | {"limit": limit}, indent=1, default=float) + "\n")
-    try:
-        front_distances = [] if args.dp_front is None else dp_front_distances(args.dp_front)
-    except ValueError as exc:
-        parser.error(str(exc))
     dp_front = _previous(args.out).get("dp_front") or {}
     front_solve_s = 0.0
     for key, record in solve_dp_front(shipped_folder(), front_distances, log):
