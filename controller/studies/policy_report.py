@@ -435,6 +435,23 @@ def dp_gap(table: Point, points: Sequence[Point]) -> float | None:
     return table.mean("T_s") / float(np.interp(d, d_um, t_s)) - 1
 
 
+def stopped_sentence(rows: Sequence[dict[str, Any]]) -> str:
+    """What the dp front's points that stopped at their sweep budget are sure of ("" when
+    every point reached its bound)."""
+    from navctl.controller.studies.dp.front import TOL_S
+
+    stopped = [r for r in rows if not r["converged"]]
+    if not stopped:
+        return ""
+    parts = "; ".join(f"{r['name']} J = {r['bellman_value_s']:.0f} s within "
+                      f"{r.get('start_error_bound_s', math.inf):.0f} s" for r in stopped)
+    return (f" {len(stopped)} of its points stopped at their budget of sweeps "
+            f"({max(r['sweeps'] for r in stopped)}), short of the {TOL_S:g} s bound of every "
+            f"value: {parts}, by the bound at the start state (docs/studies.md); their tables are "
+            "measured here like any other, but how far they are from their optimum is known only"
+            " to within these bounds.")
+
+
 def dp_front_lines(distance: float, points: Sequence[Point],
                    solved: dict[str, Any] | None) -> list[str]:
     """The dp front at one distance: what it dominates, and the fast end's best D."""
@@ -442,10 +459,8 @@ def dp_front_lines(distance: float, points: Sequence[Point],
                 key=lambda p: p.mean("T_s"))
     if not dp:
         return [f"The D-weighted dp front is not built at l = {distance:g} µm (no "
-                f"`dpfront-{distance:g}um-*` table: `dp/front.py` has no weights there; at "
-                "100 µm the value iteration on 21.7 M nodes stalls short of its error bound, "
-                "held back at the lattice's walls; see docs/studies.md): the cem front here "
-                "is compared with T* only.", ""]
+                f"`dpfront-{distance:g}um-*` table: `dp/front.py` has no weights there): the "
+                "cem front here is compared with T* only.", ""]
     lines = ["The dp front: " + "; ".join(
         f"{p.label} T {p.mean('T_s'):.0f} s, D {p.mean('D_um'):.2f} µm" for p in dp) + "."]
     for cem in (p for p in points if p.label.startswith("front-")):
@@ -466,6 +481,7 @@ def dp_front_lines(distance: float, points: Sequence[Point],
         lines[-1] += (f" Solving it (`--dp-front`, {len(solved['points'])} points) took "
                       f"{solved['elapsed_s'] / 60:.1f} min on the 2-core development machine, "
                       "measured when it was last solved.")
+        lines[-1] += stopped_sentence(solved["points"])
     return [*lines, ""]
 
 

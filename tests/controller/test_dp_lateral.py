@@ -101,6 +101,16 @@ def test_the_coarse_start_is_near_the_fixed_point_and_leads_to_the_same_one(prob
                                                                + solved.error_bound_s)
 
 
+def test_a_solve_stopped_at_its_budget_bounds_its_start_value(problem, solved):
+    stopped = problem.solve(tol_s=0.05, max_sweeps=40, initial=problem.initial())
+    assert not stopped.converged and stopped.sweeps == 40
+    # the start value's own bound is finite, within the bound of every value, and holds
+    assert stopped.start_bound_s <= stopped.error_bound_s < math.inf
+    error = abs(stopped.start_value_s - solved.start_value_s)
+    assert error <= stopped.start_bound_s + solved.start_bound_s, (error, stopped.start_bound_s)
+    assert solved.start_bound_s <= solved.error_bound_s < 0.05
+
+
 def test_interpolation_is_linear_between_nodes_periodic_or_held_at_the_ends():
     src = np.array([0.5, 1.5, 2.5, 3.5])
     dst = np.array([0.25, 0.75, 1.0, 3.25, 3.75])
@@ -218,6 +228,7 @@ def test_the_front_solves_each_weight_in_order_to_a_named_table():
     for p in points:
         assert p.solution.converged and p.solution.error_bound_s < front.TOL_S
         assert p.row()["bellman_value_s"] == p.solution.start_value_s
+        assert p.table.trained["bellman_error_bound_s"] == p.solution.start_bound_s
         assert p.table.trained["weights"] == {"y2_per_um2": p.weight_y2}
     # a weight on y^2 only adds cost: its value is above that of T alone
     assert points[1].solution.start_value_s > points[0].solution.start_value_s

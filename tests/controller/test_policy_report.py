@@ -15,6 +15,7 @@ from navctl.controller.studies.policy_report import (
     dp_gap,
     goals,
     main,
+    stopped_sentence,
 )
 
 
@@ -66,3 +67,14 @@ def test_dp_front_solves_the_distances_asked_and_refuses_one_without_weights(tmp
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--dp-front 55" in err and "30" in err, err
     assert not any(tmp_path.iterdir())  # nothing solved, nothing written
+
+
+def test_points_stopped_at_their_budget_are_reported_with_the_bound_they_reached():
+    row = {"name": "dpfront-100um-l0.003", "bellman_value_s": 2401.2, "sweeps": 450,
+           "converged": False, "start_error_bound_s": 31.4}
+    assert stopped_sentence([{**row, "converged": True}]) == ""
+    sentence = stopped_sentence([row, {**row, "name": "dpfront-100um-l0.012",
+                                       "converged": True}])
+    assert sentence.startswith(" 1 of its points stopped at their budget of sweeps (450)")
+    assert "dpfront-100um-l0.003 J = 2401 s within 31 s" in sentence
+    assert "l0.012" not in sentence

@@ -35,22 +35,29 @@ class Setup:
     the tables cover inside it (µm behind the start, past the target, from the line), the
     weights lambda (1/µm^2) of the shipped front, and (T s, D µm) of the T-optimal table
     measured in docs/policies.md (seed 7, 1200 runs): the reference point of
-    :func:`lambda_for`."""
+    :func:`lambda_for`; and the sweeps a weight may take before it stops short of
+    :data:`TOL_S`, with the error bounds it reached."""
 
     distance_um: float
     grid: LateralGrid
     window_um: tuple[float, float, float]
     lambdas: tuple[float, ...]
     reference: tuple[float, float]
+    max_sweeps: int = 20000
 
 
-#: At 100 µm runs stray about twice as far from the line as at 30 µm.
+#: At 100 µm runs stray about twice as far from the line as at 30 µm. There, on 21.7 M nodes,
+#: the residual falls to about 0.01 s in 400 sweeps and then no further in 600 more (the
+#: largest residual sits at the lattice's walls, where runs rarely go; docs/studies.md), so
+#: its weights stop at a budget, short of TOL_S, and each reports the bounds it reached. Not
+#: lambda 0.0005: its runs strayed past the table's window and the walls (D 15.4 µm), and its
+#: table measured T 2213 ± 26 s, far above its Bellman value, 2117 s within 43 s.
 SETUPS = {30.0: Setup(30.0, LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0,
                                         side_um=14.0), (3.0, 4.0, 8.0),
                       (0.01, 0.03, 0.1, 0.3), (673.0, 4.93)),
           100.0: Setup(100.0, LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0,
                                           side_um=20.0), (3.0, 4.0, 14.0),
-                       (), (2102.0, 11.88))}
+                       (0.0015, 0.003, 0.012), (2102.0, 11.88), max_sweeps=450)}
 #: The value iteration's error bound at which it stops (s): every value within 0.5 s, of a
 #: J of 800-5000 s whose ensemble measurement has an SE of 15-25 s (at 30 µm, from 0.05 s,
 #: it saves about a tenth of the sweeps).
@@ -69,6 +76,7 @@ class FrontPoint:
         return {"lambda_per_um2": self.weight_y2, "name": self.table.name,
                 "nodes": list(self.shape), "bellman_value_s": s.start_value_s,
                 "sweeps": s.sweeps, "error_bound_s": s.error_bound_s,
+                "start_error_bound_s": s.start_bound_s,
                 "converged": s.converged, "build_s": s.build_s, "solve_s": s.solve_s,
                 "table_cells": list(self.table.shape)}
 
@@ -101,7 +109,7 @@ def solve(distance_um: float, weights_y2: Sequence[float], settings: EnsembleSet
     points: list[FrontPoint] = []
     for weight in sorted(weights_y2):
         problem = LateralProblem(distance_um, grid, settings, weight_y2=weight)
-        solution = problem.solve(tol_s=TOL_S)
+        solution = problem.solve(tol_s=TOL_S, max_sweeps=setup.max_sweeps)
         name = names(distance_um, weight)
         description = (f"the dp policy of E[T + {weight:g} sum y^2 dt] at l = "
                        f"{distance_um:g} µm (lateral lattice {grid.label()})")
@@ -109,13 +117,17 @@ def solve(distance_um: float, weights_y2: Sequence[float], settings: EnsembleSet
                    "physics": settings.physics(), "distances_um": [distance_um],
                    "weights": {"y2_per_um2": weight}, "lattice": grid.label(),
                    "nodes": list(problem.shape), "bellman_value_s": solution.start_value_s,
+                   "bellman_error_bound_s": solution.start_bound_s,
                    "sweeps": solution.sweeps, "converged": solution.converged,
                    "runs": None, "seed": None, "navctl": navctl_version()}
         points.append(FrontPoint(weight, table(problem, solution, name, description, trained,
                                                window_um=setup.window_um), solution, problem.shape))
         if log is not None:
+            stopped = "" if solution.converged else (
+                f", stopped at the budget: J within {solution.start_bound_s:.1f} s, every value "
+                f"within {solution.error_bound_s:.1f} s")
             log(f"dp front: {name} ({problem.shape}): J = {solution.start_value_s:.1f} s after "
-                f"{solution.sweeps} sweeps ({problem.build_s + solution.solve_s:.0f} s)")
+                f"{solution.sweeps} sweeps ({problem.build_s + solution.solve_s:.0f} s){stopped}")
     return points
 
 

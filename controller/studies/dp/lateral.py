@@ -74,10 +74,11 @@ class LateralSolution:
     start_value_s: float
     sweeps: int
     residual_s: float
-    error_bound_s: float
+    error_bound_s: float  # of every value (the stopping rule)
     converged: bool
     build_s: float
     solve_s: float
+    start_bound_s: float = math.inf  # of the start value alone (see :meth:`LateralProblem.solve`)
 
 
 def _outside(x_nodes: FloatArray, y_nodes: FloatArray, cx: float, radius: float
@@ -258,6 +259,10 @@ class LateralProblem:
 
     def solve(self, tol_s: float = 0.05, max_sweeps: int = 20000,
               initial: FloatArray | None = None) -> LateralSolution:
+        """Value iteration to the error bound ``tol_s`` of every value, or ``max_sweeps``;
+        the solution carries both that bound and the start value's own, r V(s0) / (c - r)
+        (r the last residual, c the smallest step cost), which is smaller where the values
+        are larger than at the start (behind it, far from the line)."""
         began = time.perf_counter()
         if initial is not None:
             v0 = initial
@@ -265,9 +270,13 @@ class LateralProblem:
             v0 = self.coarse_start() if self.coarse_levels > 0 else self.initial()
         v, sweeps, delta, bound, ok, act = self.iterate(v0, self.costs, None, tol_s, max_sweeps)
         start = self.start_value(v, int(act[self.start_index()]))
+        # the bound of anderson() at one state s, N(s) <= V(s) / (c - r): the start value
+        # averages the values one step on, each at most r V(s') / (c - r), and exceeds them
+        c = float(np.min(self.costs))
+        start_bound = delta * start / (c - delta) if delta < c else math.inf
         return LateralSolution(self.grid, self.distance_um, self.weight_y2, v, act, start,
                                sweeps, delta, bound, ok, self.build_s,
-                               time.perf_counter() - began)
+                               time.perf_counter() - began, start_bound)
 
     def evaluate(self, action: IntArray, costs: FloatArray, tol_s: float = 0.05,
                  max_sweeps: int = 20000, initial: FloatArray | None = None
