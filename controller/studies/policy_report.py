@@ -349,8 +349,44 @@ def evaluate(distance: float, runs: int, seed: int) -> list[Point]:
     for cond, kind, result in zip(conditions, kinds, results, strict=True):
         label = cond.strategy.removeprefix("policy:") if kind == "policy" else (
             f"{cond.strategy} {cond.alpha0_deg:g}°" if cond.strategy != "mindev" else "mindev")
-        points.append(Point(label, kind, result.summary()))
+        row = result.summary()
+        if cond.policy is not None and label.startswith("dpfront-"):
+            row |= bellman_check(cond.policy.trained, result)
+        points.append(Point(label, kind, row))
     return points
+
+
+def bellman_check(trained: dict[str, Any], result: Any) -> dict[str, Any]:
+    """A dp front table's Bellman value J = E[T + lambda sum y^2 dt] beside the same J measured
+    over every run (sum y^2 dt = D^2 T per run): ``J_s`` {mean, std}, ``J_bellman_s``, and
+    ``J_bound_s``, the start value's error bound (the stopping bound where the solve reached it
+    and recorded no other)."""
+    from navctl.controller.studies.dp.front import TOL_S
+
+    every = result.every_run
+    weight = float(trained["weights"]["y2_per_um2"])
+    j_s = every.time_s * (1.0 + weight * every.deviation_um ** 2)
+    bound = trained.get("bellman_error_bound_s")
+    if bound is None:
+        bound = TOL_S if trained.get("converged") else math.inf
+    return {"J_s": {"mean": float(np.mean(j_s)), "std": float(np.std(j_s, ddof=1))},
+            "J_bellman_s": float(trained["bellman_value_s"]), "J_bound_s": float(bound)}
+
+
+def bellman_agrees(point: Point) -> bool:
+    """A dp point's measured J is within its Bellman value's bound plus 3 SE (True for a point
+    without the check): the proof that its lattice describes its runs. 3 SE, not 2: the
+    measured J is a little above the Bellman value throughout (the lattice's walls reflect,
+    the table merges cells), and of seven points one would fail 2 SE by chance alone."""
+    if "J_s" not in point.row:
+        return True
+    return abs(point.mean("J_s") - point.row["J_bellman_s"]) <= (point.row["J_bound_s"]
+                                                                 + 3 * point.se("J_s"))
+
+
+def dp_points(points: Sequence[Point]) -> list[Point]:
+    """The dp front: the dp tables whose Bellman value agrees with their measurement."""
+    return [p for p in points if p.label.startswith("dpfront-") and bellman_agrees(p)]
 
 
 def _find(points: Sequence[Point], label: str) -> Point:
@@ -426,8 +462,7 @@ def dominates(a: Point, b: Point) -> float | None:
 def dp_gap(table: Point, points: Sequence[Point]) -> float | None:
     """T of ``table`` over the dp front's T at its D, minus 1 (the dp front linear in D between
     its points); None outside the dp front's range of D, or without two dp points."""
-    front = sorted((p.mean("D_um"), p.mean("T_s")) for p in points
-                   if p.label.startswith("dpfront-"))
+    front = sorted((p.mean("D_um"), p.mean("T_s")) for p in dp_points(points))
     d = table.mean("D_um")
     if len(front) < 2 or not front[0][0] <= d <= front[-1][0]:
         return None
@@ -455,14 +490,20 @@ def stopped_sentence(rows: Sequence[dict[str, Any]]) -> str:
 def dp_front_lines(distance: float, points: Sequence[Point],
                    solved: dict[str, Any] | None) -> list[str]:
     """The dp front at one distance: what it dominates, and the fast end's best D."""
-    dp = sorted((p for p in points if p.label.startswith("dpfront-")),
-                key=lambda p: p.mean("T_s"))
-    if not dp:
+    shipped = [p for p in points if p.label.startswith("dpfront-")]
+    dp = sorted(dp_points(points), key=lambda p: p.mean("T_s"))
+    if not shipped:
         return [f"The D-weighted dp front is not built at l = {distance:g} µm (no "
                 f"`dpfront-{distance:g}um-*` table: `dp/front.py` has no weights there): the "
                 "cem front here is compared with T* only.", ""]
     lines = ["The dp front: " + "; ".join(
-        f"{p.label} T {p.mean('T_s'):.0f} s, D {p.mean('D_um'):.2f} µm" for p in dp) + "."]
+        f"{p.label} T {p.mean('T_s'):.0f} s, D {p.mean('D_um'):.2f} µm" for p in dp) + "."
+             if dp else "No dp table's Bellman value agrees with its measurement: no dp front."]
+    lines[-1] += " Bellman value against the J measured over the same runs: " + "; ".join(
+        f"{p.label} {p.row['J_bellman_s']:.0f} s within {p.row['J_bound_s']:.1f} s against "
+        f"{p.mean('J_s'):.0f} ± {p.se('J_s'):.0f} s "
+        f"({'agree' if bellman_agrees(p) else 'disagree: not counted as the dp front'})"
+        for p in shipped if "J_s" in p.row) + "."
     for cem in (p for p in points if p.label.startswith("front-")):
         beaten = [(m, p.label) for p in dp if (m := dominates(p, cem)) is not None]
         lines[-1] += (f" {cem.label} is dominated by {max(beaten)[1]} (by {max(beaten)[0]:.1f}"

@@ -10,6 +10,7 @@ import pytest
 from navctl.controller.output import run_parsed
 from navctl.controller.studies.policy_report import (
     Point,
+    bellman_agrees,
     dominates,
     dp_front_distances,
     dp_gap,
@@ -78,3 +79,19 @@ def test_points_stopped_at_their_budget_are_reported_with_the_bound_they_reached
     assert sentence.startswith(" 1 of its points stopped at their budget of sweeps (450)")
     assert "dpfront-100um-l0.003 J = 2401 s within 31 s" in sentence
     assert "l0.012" not in sentence
+
+
+def test_a_dp_table_whose_bellman_value_disagrees_with_its_runs_is_not_the_dp_front():
+    def checked(p: Point, measured_s: float, bellman_s: float, bound_s: float) -> Point:
+        # J's SD 400 s over 400 runs: an SE of 20 s
+        p.row |= {"J_s": {"mean": measured_s, "std": 400.0}, "J_bellman_s": bellman_s,
+                  "J_bound_s": bound_s}
+        return p
+
+    good = checked(point("dpfront-30um-l0.01", 720.0, 3.8), 870.0, 850.0, 0.5)
+    assert bellman_agrees(good)  # 20 s apart: within 0.5 s + 3 SE
+    bad = checked(point("dpfront-30um-l0.1", 860.0, 2.7), 1000.0, 900.0, 30.0)
+    assert not bellman_agrees(bad)  # 100 s apart: over 30 s + 3 SE
+    middle = point("front-30um-w100", 800.0, 3.25)
+    assert dp_gap(middle, [middle, good, bad]) is None  # one dp point left: no front
+    assert bellman_agrees(checked(point("dpfront-30um-l0.1", 860.0, 2.7), 1000.0, 900.0, 41.0))

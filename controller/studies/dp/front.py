@@ -50,14 +50,15 @@ class Setup:
 #: the residual falls to about 0.01 s in 400 sweeps and then no further in 600 more (the
 #: largest residual sits at the lattice's walls, where runs rarely go; docs/studies.md), so
 #: its weights stop at a budget, short of TOL_S, and each reports the bounds it reached. Not
-#: lambda 0.0005: its runs strayed past the table's window and the walls (D 15.4 µm), and its
-#: table measured T 2213 ± 26 s, far above its Bellman value, 2117 s within 43 s.
+#: lambda 0.0005 or 0.0015: their runs stray past the table's window towards the walls (D 15.4
+#: and 11.2 µm), and their measured J was far above the Bellman value (0.0015: 2716 ± 40 s
+#: against 2317 s within 50 s; 0.0005: T alone 2213 ± 26 s against J 2117 s within 43 s).
 SETUPS = {30.0: Setup(30.0, LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0,
                                         side_um=14.0), (3.0, 4.0, 8.0),
                       (0.01, 0.03, 0.1, 0.3), (673.0, 4.93)),
           100.0: Setup(100.0, LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0,
                                           side_um=20.0), (3.0, 4.0, 14.0),
-                       (0.0015, 0.003, 0.012), (2102.0, 11.88), max_sweeps=450)}
+                       (0.003, 0.012), (2102.0, 11.88), max_sweeps=450)}
 #: The value iteration's error bound at which it stops (s): every value within 0.5 s, of a
 #: J of 800-5000 s whose ensemble measurement has an SE of 15-25 s (at 30 µm, from 0.05 s,
 #: it saves about a tenth of the sweeps).
