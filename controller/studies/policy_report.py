@@ -375,9 +375,9 @@ def bellman_check(trained: dict[str, Any], result: Any) -> dict[str, Any]:
 
 def bellman_agrees(point: Point) -> bool:
     """A dp point's measured J is within its Bellman value's bound plus 3 SE (True for a point
-    without the check): the proof that its lattice describes its runs. 3 SE, not 2: the
-    measured J is a little above the Bellman value throughout (the lattice's walls reflect,
-    the table merges cells), and of seven points one would fail 2 SE by chance alone."""
+    without the check): the proof that its lattice describes its runs. 3 SE, not 2: at 30 µm
+    the measured J is a little above the Bellman value at every point (the lattice's walls
+    reflect, the table merges cells), and of seven points one would fail 2 SE by chance."""
     if "J_s" not in point.row:
         return True
     return abs(point.mean("J_s") - point.row["J_bellman_s"]) <= (point.row["J_bound_s"]
@@ -482,9 +482,9 @@ def stopped_sentence(rows: Sequence[dict[str, Any]]) -> str:
                       f"{r.get('start_error_bound_s', math.inf):.0f} s" for r in stopped)
     return (f" {len(stopped)} of its points stopped at their budget of sweeps "
             f"({max(r['sweeps'] for r in stopped)}), short of the {TOL_S:g} s bound of every "
-            f"value: {parts}, by the bound at the start state (docs/studies.md); their tables are "
-            "measured here like any other, but how far they are from their optimum is known only"
-            " to within these bounds.")
+            f"value: {parts}, by the bound at the start state (docs/studies.md): each Bellman "
+            "value is within its bound of the optimum's J and of its lattice policy's, so that "
+            "policy is at most twice the bound from the optimum.")
 
 
 def dp_front_lines(distance: float, points: Sequence[Point],
