@@ -29,7 +29,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -40,7 +40,12 @@ from navctl.controller.offline.plots import save_figure, standard_error
 from navctl.controller.output import DEFAULT_DPI, OneLineParser, add_figure_flags, run_parsed
 from navctl.controller.policy_files import read_policy, shipped_folder, shipped_names, write_policy
 from navctl.controller.studies.dp import navctl_version
-from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
+from navctl.controller.studies.ensemble import (
+    Condition,
+    ConditionResult,
+    EnsembleSettings,
+    simulate,
+)
 from navctl.controller.studies.family import ConeFamily
 from navctl.controller.studies.optimize import Objective, search
 from navctl.controller.studies.reproduction import Figures
@@ -356,7 +361,7 @@ def evaluate(distance: float, runs: int, seed: int) -> list[Point]:
     return points
 
 
-def bellman_check(trained: dict[str, Any], result: Any) -> dict[str, Any]:
+def bellman_check(trained: Mapping[str, Any], result: ConditionResult) -> dict[str, Any]:
     """A dp front table's Bellman value J = E[T + lambda sum y^2 dt] beside the same J measured
     over every run (sum y^2 dt = D^2 T per run): ``J_s`` {mean, std}, ``J_bellman_s``, and
     ``J_bound_s``, the start value's error bound (the stopping bound where the solve reached it
@@ -364,6 +369,7 @@ def bellman_check(trained: dict[str, Any], result: Any) -> dict[str, Any]:
     from navctl.controller.studies.dp.front import TOL_S
 
     every = result.every_run
+    assert every is not None
     weight = float(trained["weights"]["y2_per_um2"])
     j_s = every.time_s * (1.0 + weight * every.deviation_um ** 2)
     bound = trained.get("bellman_error_bound_s")
@@ -380,8 +386,8 @@ def bellman_agrees(point: Point) -> bool:
     reflect, the table merges cells), and of seven points one would fail 2 SE by chance."""
     if "J_s" not in point.row:
         return True
-    return abs(point.mean("J_s") - point.row["J_bellman_s"]) <= (point.row["J_bound_s"]
-                                                                 + 3 * point.se("J_s"))
+    gap_s = abs(point.mean("J_s") - float(point.row["J_bellman_s"]))
+    return gap_s <= float(point.row["J_bound_s"]) + 3 * point.se("J_s")
 
 
 def dp_points(points: Sequence[Point]) -> list[Point]:
