@@ -77,6 +77,14 @@ def _mix(fx, gamma, d_s, x):  # type: ignore[no-untyped-def]
             x[t] = acc
 
 
+def error_bound(residual_s: float, value_s: float, min_step_cost_s: float) -> float:
+    """r V / (c - r): the bound on the error of a value ``value_s`` whose iterate has the Bellman
+    residual r (see :func:`anderson`); infinite while r >= c."""
+    if residual_s >= min_step_cost_s:
+        return math.inf
+    return residual_s * value_s / (min_step_cost_s - residual_s)
+
+
 def anderson(sweep: Callable[[FloatArray], FloatArray],
              residual: Callable[[FloatArray], float] | None, x0: FloatArray, tol_s: float,
              min_step_cost_s: float, max_sweeps: int, depth: int = ANDERSON_DEPTH
@@ -115,8 +123,7 @@ def anderson(sweep: Callable[[FloatArray], FloatArray],
         norm = float(_record(fx, x, x_prev, g_prev, d_g, d_s, slot, grow, dots))
         if k % CHECK_EVERY == 0:
             r = norm if residual is None else residual(fx.reshape(shape))
-            bound = r * float(np.max(fx)) / (min_step_cost_s - r) if r < min_step_cost_s \
-                else math.inf
+            bound = error_bound(r, float(np.max(fx)), min_step_cost_s)
             if bound < tol_s:
                 return fx.reshape(shape), k, r, bound, True
         astray = norm > 4 * best_norm  # the mixing went astray: forget the history

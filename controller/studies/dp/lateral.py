@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 
 from navctl.controller.studies.dp import _lateral_kernel as kernel
 from navctl.controller.studies.dp import _polar_kernel as polar_kernel
-from navctl.controller.studies.dp.anderson import anderson
+from navctl.controller.studies.dp.anderson import anderson, error_bound
 from navctl.controller.studies.dp.polar import check_spacings, rotation_weights, step_costs
 from navctl.controller.studies.ensemble import EnsembleSettings
 from navctl.strategies.policy import MAX_CELLS, PolicyTable
@@ -272,8 +272,7 @@ class LateralProblem:
         start = self.start_value(v, int(act[self.start_index()]))
         # the bound of anderson() at one state s, N(s) <= V(s) / (c - r): the start value
         # averages the values one step on, each at most r V(s') / (c - r), and exceeds them
-        c = float(np.min(self.costs))
-        start_bound = delta * start / (c - delta) if delta < c else math.inf
+        start_bound = error_bound(delta, start, float(np.min(self.costs)))
         return LateralSolution(self.grid, self.distance_um, self.weight_y2, v, act, start,
                                sweeps, delta, bound, ok, self.build_s,
                                time.perf_counter() - began, start_bound)
