@@ -13,7 +13,9 @@ sum over the grids of ``optimize --method dp``'s levels.
 With ``--lateral``: the lateral solver of the D-weighted front
 (:mod:`navctl.controller.studies.dp.front`) instead, at each distance: the lattice's build
 time, one Bellman sweep (the mean of 5), one front point solved from the start values (the
-first lambda of the front, cold), and the table written from it, against the same baseline.
+first lambda of the front, cold), and the table written from it, against the same baseline;
+each by the front's two-level cycle and by plain Anderson sweeps (``coarse_levels=0``, within
+the front's sweep budget), so that the two solve times are a ratio measured in one run.
 """
 
 from __future__ import annotations
@@ -57,31 +59,38 @@ def lateral_rows(distance: float, base: float) -> list[dict[str, object]]:
     setup = front.setup_for(distance)
     weight = setup.lambdas[0] if setup.lambdas else 0.01
     grid = setup.grid
-    problem = LateralProblem(distance, grid, EnsembleSettings(), weight_y2=weight)
-    apply, _ = problem.operator(problem.costs)
-    values = problem.initial()
-    apply(values)  # compiled, warm
-    began = time.perf_counter()
-    for _ in range(5):
-        values = apply(values)
-    sweep_s = (time.perf_counter() - began) / 5
-    solution = problem.solve(tol_s=front.TOL_S)
-    began = time.perf_counter()
-    written = table(problem, solution, "bench", "bench", {},
-                    window_um=setup.window_um)
-    table_s = time.perf_counter() - began
-    row = {"distance_um": distance, "grid": f"lateral {grid.label()}",
-           "lambda_per_um2": weight, "nodes": int(np.prod(problem.shape)),
-           "build_s": problem.build_s, "sweep_s": sweep_s, "solve_s": solution.solve_s,
-           "sweeps": solution.sweeps, "table_s": table_s, "table_cells": list(written.shape),
-           "bellman_value_s": solution.start_value_s, "converged": solution.converged,
-           "baseline_s": base, "build_x": problem.build_s / base, "sweep_x": sweep_s / base,
-           "solve_x": solution.solve_s / base}
-    print(f"l = {distance:5g} µm  lateral, lambda {weight:g}: {row['nodes']} nodes  build "
-          f"{problem.build_s:.2f} s  sweep {sweep_s:.3f} s ({row['sweep_x']:.2f} x)  solve "
-          f"{solution.solve_s:.0f} s ({row['solve_x']:.0f} x, {solution.sweeps} sweeps)  "
-          f"table {table_s:.1f} s  J = {solution.start_value_s:.1f} s", flush=True)
-    return [row]
+    rows: list[dict[str, object]] = []
+    for levels, kind in ((1, "two-level"), (0, "plain Anderson")):
+        problem = LateralProblem(distance, grid, EnsembleSettings(), weight_y2=weight,
+                                 coarse_levels=levels)
+        apply, _ = problem.operator(problem.costs)
+        values = problem.initial()
+        apply(values)  # compiled, warm
+        began = time.perf_counter()
+        for _ in range(5):
+            values = apply(values)
+        sweep_s = (time.perf_counter() - began) / 5
+        solution = problem.solve(tol_s=front.TOL_S, max_sweeps=setup.max_sweeps)
+        began = time.perf_counter()
+        written = table(problem, solution, "bench", "bench", {},
+                        window_um=setup.window_um)
+        table_s = time.perf_counter() - began
+        row = {"distance_um": distance, "grid": f"lateral {grid.label()}", "solver": kind,
+               "lambda_per_um2": weight, "nodes": int(np.prod(problem.shape)),
+               "build_s": problem.build_s, "sweep_s": sweep_s, "solve_s": solution.solve_s,
+               "sweeps": solution.sweeps, "table_s": table_s,
+               "table_cells": list(written.shape), "bellman_value_s": solution.start_value_s,
+               "error_bound_s": solution.error_bound_s, "converged": solution.converged,
+               "baseline_s": base, "build_x": problem.build_s / base,
+               "sweep_x": sweep_s / base, "solve_x": solution.solve_s / base}
+        rows.append(row)
+        print(f"l = {distance:5g} µm  lateral ({kind}), lambda {weight:g}: {row['nodes']} "
+              f"nodes  build {problem.build_s:.2f} s  sweep {sweep_s:.3f} s "
+              f"({row['sweep_x']:.2f} x)  solve {solution.solve_s:.0f} s "
+              f"({row['solve_x']:.0f} x, {solution.sweeps} sweeps, every value within "
+              f"{solution.error_bound_s:.2g} s)  table {table_s:.1f} s  J = "
+              f"{solution.start_value_s:.1f} s", flush=True)
+    return rows
 
 
 def main() -> int:

@@ -101,6 +101,31 @@ def test_the_coarse_start_is_near_the_fixed_point_and_leads_to_the_same_one(prob
                                                                + solved.error_bound_s)
 
 
+def test_a_coarse_correction_removes_most_of_a_smooth_error(problem, solved):
+    # the solved policy's values V_pi (within 0.05 s), and an iterate 10 % below them: an
+    # error as smooth as the values, 0 at the target, corrected from its residual alone
+    apply, _ = problem.operator(problem.costs, solved.action)
+    guess = 0.9 * solved.values_s
+    corrected = guess + problem.correction(apply(guess) - guess, solved.action)
+    outside = np.broadcast_to(problem.mask[None, None] > 0, problem.shape)
+    before = np.max(np.abs(solved.values_s - guess)[outside])
+    after = np.max(np.abs(solved.values_s - corrected)[outside])
+    assert after < 0.2 * before, (before, after)  # measured: 38 s before, 3.0 s after
+
+
+def test_the_two_level_cycle_reaches_the_plain_fixed_point_in_fewer_sweeps(problem):
+    plain = LateralProblem(DISTANCE_UM, GRID, SETTINGS, coarse_levels=0)
+    assert plain.coarse is None
+    one_level = plain.solve(tol_s=0.05)
+    two_level = problem.solve(tol_s=0.05, initial=problem.initial())
+    assert one_level.converged and two_level.converged
+    assert np.max(np.abs(one_level.values_s - two_level.values_s)) <= (
+        one_level.error_bound_s + two_level.error_bound_s)
+    # measured: 173 sweeps against 210 (on this small lattice the error is rarely smooth; at
+    # 30 µm on the front's lattice, 164 against 620)
+    assert two_level.sweeps < one_level.sweeps, (two_level.sweeps, one_level.sweeps)
+
+
 def test_a_solve_stopped_at_its_budget_bounds_its_start_value(problem, solved):
     stopped = problem.solve(tol_s=0.05, max_sweeps=40, initial=problem.initial())
     assert not stopped.converged and stopped.sweeps == 40

@@ -92,13 +92,13 @@ def anderson(sweep: Callable[[FloatArray], FloatArray],
     """Anderson-accelerated fixed-point iteration of ``sweep`` (a sweep of the Bellman
     operator T) from ``x0``.
 
-    Every ``CHECK_EVERY`` sweeps the Jacobi residual r = max |T V - V| is measured, by
-    ``residual`` (for a Gauss-Seidel ``sweep``), or, when ``residual`` is None (``sweep`` is
-    T itself, Jacobi), read off the sweep just made. For the greedy policy pi of the iterate
-    V, V_pi - V = (I - P_pi)^-1 (T V - V), so at every state |V_pi - V| <= r N_pi, N_pi the
-    expected number of steps to go. Every step costs at least ``min_step_cost_s`` = c, so
-    c N_pi <= V_pi <= V + r N_pi, and N_pi <= V / (c - r): the error of the value at any state
-    is at most r max V / (c - r). The iteration stops when that bound is below ``tol_s``.
+    Every ``CHECK_EVERY`` sweeps, and at the last, the Jacobi residual r = max |T V - V| is
+    measured, by ``residual`` (for a Gauss-Seidel ``sweep``), or, when ``residual`` is None
+    (``sweep`` is T itself, Jacobi), read off the sweep just made. For the greedy policy pi of
+    the iterate V, V_pi - V = (I - P_pi)^-1 (T V - V), so at every state |V_pi - V| <= r N_pi,
+    N_pi the expected number of steps to go. Every step costs at least ``min_step_cost_s`` = c,
+    so c N_pi <= V_pi <= V + r N_pi, and N_pi <= V / (c - r): the error of the value at any
+    state is at most r max V / (c - r). The iteration stops when that bound is below ``tol_s``.
     Returns (V, sweeps, r, bound, converged): V = T of the last iterate (its error is at most
     the iterate's).
     """
@@ -121,7 +121,7 @@ def anderson(sweep: Callable[[FloatArray], FloatArray],
         grow = min(filled + 1, depth) if started else 0
         dots[:] = 0.0
         norm = float(_record(fx, x, x_prev, g_prev, d_g, d_s, slot, grow, dots))
-        if k % CHECK_EVERY == 0:
+        if k % CHECK_EVERY == 0 or k == max_sweeps:  # the returned bound is the last's
             r = norm if residual is None else residual(fx.reshape(shape))
             bound = error_bound(r, float(np.max(fx)), min_step_cost_s)
             if bound < tol_s:

@@ -4,9 +4,9 @@ Each point is the policy that minimises E[sum of dt (1 + lambda y^2)] on the lat
 (:mod:`navctl.controller.studies.dp.lateral`), written as a ``navctl-policy/1`` table named
 ``dpfront-<l>um-l<lambda>``; the ensemble then measures its (T, D) like any table (the report,
 :mod:`navctl.controller.studies.policy_report`, puts them beside the cem front). Each weight
-is solved from its own coarse start (:meth:`LateralProblem.coarse_start`): at 30 µm, lambda
-0.03 and 0.3 took 780 and 1000 sweeps so, against 880 and 1640 from the values of the weight
-before.
+is solved from its own coarse start (:meth:`LateralProblem.coarse_start`) by the two-level
+cycle of :meth:`LateralProblem.iterate` (Anderson sweeps, each twenty followed by a coarse
+correction).
 
 ``navctl optimize --method dp --weight-d W`` solves one point, at the lambda of
 :func:`lambda_for`: for mean(T + W D) with D = sqrt(sum y^2 dt / T) per run, the first-order
@@ -46,19 +46,18 @@ class Setup:
     max_sweeps: int = 20000
 
 
-#: At 100 µm runs stray about twice as far from the line as at 30 µm. There, on 21.7 M nodes,
-#: the residual falls to about 0.01 s in 400 sweeps and then no further in 600 more (the
-#: largest residual sits at the lattice's walls, where runs rarely go; docs/studies.md), so
-#: its weights stop at a budget, short of TOL_S, and each reports the bounds it reached. Not
-#: lambda 0.0005 or 0.0015: their runs stray past the table's window towards the walls (D 15.4
-#: and 11.2 µm), and their measured J was far above the Bellman value (0.0015: 2716 ± 40 s
-#: against 2317 s within 50 s; 0.0005: T alone 2213 ± 26 s against J 2117 s within 43 s).
+#: At 100 µm runs stray about twice as far from the line as at 30 µm, and the walls and the
+#: window are wider: with walls 20 µm from the line (21.7 M nodes), lambda 0.003 had a Bellman
+#: value 36 s (1.4 %) below that with walls at 30 µm, and a table on a 14 µm window measured
+#: J 2676 +- 34 s against it; lambda 0.0015 measured 2716 +- 40 s against 2317 s. With walls
+#: at 30 µm and a 24 µm window (32.6 M nodes): lambda 0.003 2570 +- 29 s against 2559 s,
+#: lambda 0.0015 2382 +- 26 s against 2389 s (seed 7, 1200 runs; /tmp/w/wide.py, jc2.py).
 SETUPS = {30.0: Setup(30.0, LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0,
                                         side_um=14.0), (3.0, 4.0, 8.0),
                       (0.01, 0.03, 0.1, 0.3), (673.0, 4.93)),
           100.0: Setup(100.0, LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0,
-                                          side_um=20.0), (3.0, 4.0, 14.0),
-                       (0.003, 0.012), (2102.0, 11.88), max_sweeps=450)}
+                                          side_um=30.0), (3.0, 4.0, 24.0),
+                       (0.001, 0.003, 0.012), (2102.0, 11.88))}
 #: The value iteration's error bound at which it stops (s): every value within 0.5 s, of a
 #: J of 800-5000 s whose ensemble measurement has an SE of 15-25 s (at 30 µm, from 0.05 s,
 #: it saves about a tenth of the sweeps).

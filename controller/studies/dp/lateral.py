@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -42,11 +43,21 @@ from navctl.strategies.policy import MAX_CELLS, PolicyTable
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-#: The coarse start (:meth:`LateralProblem.coarse_start`): a step this many times as long, on
-#: a lattice twice as coarse on every axis (the steps' standard deviations grow as the square
-#: root of dt), solved to within COARSE_TOL_S.
+#: The coarse problem (:attr:`LateralProblem.coarse`): a step this many times as long, on a
+#: lattice twice as coarse on every axis; the coarse start is it solved to within COARSE_TOL_S.
 COARSE_DT_FACTOR = 4
 COARSE_TOL_S = 1.0
+#: The two-level cycle of :meth:`LateralProblem.iterate`: this many Anderson sweeps on the
+#: fine lattice, then a coarse correction of their error, solved in this many coarse sweeps
+#: (each 1/16 of a fine one). Plain Anderson sweeps leave a smooth error that falls slowly
+#: (at 100 µm it stalled near a residual of 0.01 s for 600 sweeps); the coarse lattice, whose
+#: steps are COARSE_DT_FACTOR as long, removes most of it per correction. Measured with the
+#: front's lattices and TOL_S (/tmp/w/mg.py, the prototype of this cycle): at 30 µm, lambda
+#: 0.01, 95 sweeps and 38 s (620 sweeps plain; 50 + 200 took 164 sweeps and 63 s, 10 + 50 88
+#: and 33 s); at 100 µm, lambda 0.003, 158 sweeps and 221 s (50 + 200: 215 sweeps, 233 s),
+#: where 450 plain sweeps had left every value within 72 s.
+CYCLE_SWEEPS = 20
+CORRECTION_SWEEPS = 100
 
 
 @dataclass(frozen=True)
@@ -157,7 +168,8 @@ class LateralProblem:
         self.y2_step = np.ascontiguousarray(dt * y2)
         self.costs = np.ascontiguousarray(self.step_costs[None, None, None, :]
                                           + weight_y2 * self.y2_step)
-        #: Coarse problems below this one (:meth:`coarse_start`); 0: none, the plain start.
+        #: Coarse problems below this one (:attr:`coarse`: they start and correct the
+        #: iteration); 0: none, the plain start and plain Anderson sweeps.
         self.coarse_levels = coarse_levels
         self.build_s = time.perf_counter() - began
 
@@ -172,10 +184,26 @@ class LateralProblem:
         base = np.maximum(dist - self.radius, 0.0) / (0.2 * self.settings.v_max_um_s)
         return np.ascontiguousarray(np.broadcast_to(base[None, None], self.shape))
 
+    @cached_property
+    def coarse(self) -> LateralProblem | None:
+        """The same problem coarse in time and space: a step :data:`COARSE_DT_FACTOR` times as
+        long, on a lattice twice as coarse on every axis (the steps' standard deviations grow
+        as the square root of dt); None when ``coarse_levels`` is 0. It starts the iteration
+        (:meth:`coarse_start`) and corrects it (:meth:`correction`)."""
+        if self.coarse_levels <= 0:
+            return None
+        g = self.grid
+        return LateralProblem(
+            self.distance_um, replace(g, h_um=2 * g.h_um, h_phi_deg=2 * g.h_phi_deg,
+                                      h_psi_deg=2 * g.h_psi_deg),
+            replace(self.settings, dt_s=COARSE_DT_FACTOR * self.settings.dt_s),
+            weight_y2=self.weight_y2, weight_e=self.weight_e, speeds=tuple(self.speeds),
+            coarse_levels=self.coarse_levels - 1)
+
     def coarse_start(self) -> FloatArray:
-        """A start for the iteration: the same problem coarse in time (see
-        :data:`COARSE_DT_FACTOR`; itself started from a coarser one while ``coarse_levels``
-        lasts), solved and interpolated onto this lattice.
+        """A start for the iteration: :attr:`coarse` (itself started from a coarser one while
+        ``coarse_levels`` lasts) solved to within COARSE_TOL_S and interpolated onto this
+        lattice; :meth:`initial` without a coarse problem.
 
         From :meth:`initial`, value iteration spends most of its sweeps filling the values in:
         a sweep adds about one step to the horizon of the values, and the values are runs of
@@ -183,16 +211,35 @@ class LateralProblem:
         sweep touches 1/16 of the nodes, so the values fill in for a small part of the cost.
         The start changes the sweeps only, not the fixed point or its error bound.
         """
-        g = self.grid
-        coarse = LateralProblem(
-            self.distance_um, replace(g, h_um=2 * g.h_um, h_phi_deg=2 * g.h_phi_deg,
-                                      h_psi_deg=2 * g.h_psi_deg),
-            replace(self.settings, dt_s=COARSE_DT_FACTOR * self.settings.dt_s),
-            weight_y2=self.weight_y2, weight_e=self.weight_e, speeds=tuple(self.speeds),
-            coarse_levels=self.coarse_levels - 1)
-        start = coarse.coarse_start() if coarse.coarse_levels > 0 else coarse.initial()
-        values = coarse.iterate(start, coarse.costs, None, COARSE_TOL_S, 20000)[0]
+        coarse = self.coarse
+        if coarse is None:
+            return self.initial()
+        values = coarse.iterate(coarse.coarse_start(), coarse.costs, None, COARSE_TOL_S,
+                                20000)[0]
         return _resample(values, coarse, self)
+
+    def correction(self, residual: FloatArray, action: IntArray) -> FloatArray:
+        """The coarse lattice's estimate of e = V_pi - V, the error of an iterate V whose
+        residual under the policy pi = ``action`` is ``residual`` = T_pi V - V.
+
+        e solves e = g + P_pi e, i.e. (I - P_pi) e = g. I - P is dt times minus the generator
+        of the motion, so on the coarse lattice, whose step is COARSE_DT_FACTOR as long,
+        (I - P_c) e = COARSE_DT_FACTOR g, with g and pi restricted by interpolation (a block
+        mean where the lattices align; the coarse action the nearest to the block's mean).
+        That is a policy evaluation of the costs COARSE_DT_FACTOR g, CORRECTION_SWEEPS coarse
+        sweeps long, interpolated back. It corrects the smooth part of the error, which fine
+        sweeps remove slowest; like the start, it changes the sweeps, not the fixed point or
+        the error bound, which the fine sweeps after it measure.
+        """
+        coarse = self.coarse
+        assert coarse is not None
+        act = np.rint(_resample(action.astype(np.float64), self, coarse)).astype(np.int64)
+        costs = COARSE_DT_FACTOR * _resample(residual, self, coarse)
+        apply, _ = coarse.operator(np.zeros_like(coarse.costs), act)
+        # no stopping rule: the costs have either sign, so no error bound; a fixed count
+        error = anderson(lambda e: apply(e) + costs, None, np.zeros(coarse.shape), 0.0, 0.0,
+                         CORRECTION_SWEEPS)[0]
+        return _resample(error, coarse, self)
 
     def operator(self, costs: FloatArray, fixed: IntArray | None = None
                  ) -> tuple[Any, IntArray]:
@@ -215,11 +262,25 @@ class LateralProblem:
                 tol_s: float, max_sweeps: int
                 ) -> tuple[FloatArray, int, float, float, bool, IntArray]:
         """Value iteration (or the evaluation of the policy ``fixed``) until the error bound is
-        below ``tol_s``; see :func:`anderson`."""
+        below ``tol_s`` (see :func:`anderson`), or ``max_sweeps`` fine sweeps: with a coarse
+        problem, in cycles of CYCLE_SWEEPS Anderson sweeps and a :meth:`correction` (one more
+        sweep measures the residual it corrects)."""
         apply, act = self.operator(costs, fixed)
-        solved = anderson(apply, None, np.ascontiguousarray(values, np.float64), tol_s,
-                          float(np.min(costs)), max_sweeps)  # apply is T: its change is r
-        return (*solved, act)
+        min_cost = float(np.min(costs))
+        v = np.ascontiguousarray(values, np.float64)
+        done = 0
+        while True:
+            budget = max_sweeps - done
+            if self.coarse is not None:
+                budget = min(budget, CYCLE_SWEEPS)
+            # apply is T: its change is the residual r
+            v, sweeps, r, bound, ok = anderson(apply, None, v, tol_s, min_cost, budget)
+            done += sweeps
+            if ok or done >= max_sweeps:
+                return v, done, r, bound, ok, act
+            residual = apply(v) - v
+            done += 1
+            v = v + self.correction(residual, act if fixed is None else fixed)
 
     def start_index(self) -> tuple[int, int, int, int]:
         """The lattice cell of the start as the table looks it up (x = 0, y = 0+, phi = 0+,
@@ -264,10 +325,7 @@ class LateralProblem:
         (r the last residual, c the smallest step cost), which is smaller where the values
         are larger than at the start (behind it, far from the line)."""
         began = time.perf_counter()
-        if initial is not None:
-            v0 = initial
-        else:
-            v0 = self.coarse_start() if self.coarse_levels > 0 else self.initial()
+        v0 = self.coarse_start() if initial is None else initial
         v, sweeps, delta, bound, ok, act = self.iterate(v0, self.costs, None, tol_s, max_sweeps)
         start = self.start_value(v, int(act[self.start_index()]))
         # the bound of anderson() at one state s, N(s) <= V(s) / (c - r): the start value
