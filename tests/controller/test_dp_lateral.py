@@ -15,7 +15,13 @@ import pytest
 
 from navctl.controller.policy_files import write_policy
 from navctl.controller.studies.dp import solve as dp
-from navctl.controller.studies.dp.lateral import LateralGrid, LateralProblem, _interpolate, table
+from navctl.controller.studies.dp.lateral import (
+    CYCLE_SWEEPS,
+    LateralGrid,
+    LateralProblem,
+    _interpolate,
+    table,
+)
 from navctl.controller.studies.dp.polar import PolarGrid, PolarProblem
 from navctl.controller.studies.ensemble import Condition, EnsembleSettings, simulate
 from navctl.controller.studies.optimize import Objective
@@ -134,6 +140,18 @@ def test_a_solve_stopped_at_its_budget_bounds_its_start_value(problem, solved):
     error = abs(stopped.start_value_s - solved.start_value_s)
     assert error <= stopped.start_bound_s + solved.start_bound_s, (error, stopped.start_bound_s)
     assert solved.start_bound_s <= solved.error_bound_s < 0.05
+
+
+def test_every_budget_of_sweeps_stops_within_it():
+    # budgets around the cycle's ends (20 Anderson sweeps, one that measures the residual,
+    # a correction): a budget that ends right after a correction is the edge
+    problem = LateralProblem(DISTANCE_UM, SMALL, SETTINGS)
+    for budget in (1, CYCLE_SWEEPS - 1, CYCLE_SWEEPS, CYCLE_SWEEPS + 1, CYCLE_SWEEPS + 2,
+                   2 * (CYCLE_SWEEPS + 1)):
+        stopped = problem.solve(tol_s=1e-9, max_sweeps=budget, initial=problem.initial())
+        assert not stopped.converged
+        assert budget - 1 <= stopped.sweeps <= budget, (budget, stopped.sweeps)
+        assert np.isfinite(stopped.start_value_s)
 
 
 def test_interpolation_is_linear_between_nodes_periodic_or_held_at_the_ends():

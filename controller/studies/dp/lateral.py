@@ -262,9 +262,10 @@ class LateralProblem:
                 tol_s: float, max_sweeps: int
                 ) -> tuple[FloatArray, int, float, float, bool, IntArray]:
         """Value iteration (or the evaluation of the policy ``fixed``) until the error bound is
-        below ``tol_s`` (see :func:`anderson`), or ``max_sweeps`` fine sweeps: with a coarse
-        problem, in cycles of CYCLE_SWEEPS Anderson sweeps and a :meth:`correction` (one more
-        sweep measures the residual it corrects)."""
+        below ``tol_s`` (see :func:`anderson`), or ``max_sweeps`` fine sweeps (one fewer where
+        the last would measure a residual left uncorrected): with a coarse problem, in cycles
+        of CYCLE_SWEEPS Anderson sweeps and a :meth:`correction` (one more sweep measures the
+        residual it corrects)."""
         apply, act = self.operator(costs, fixed)
         min_cost = float(np.min(costs))
         v = np.ascontiguousarray(values, np.float64)
@@ -276,7 +277,7 @@ class LateralProblem:
             # apply is T: its change is the residual r
             v, sweeps, r, bound, ok = anderson(apply, None, v, tol_s, min_cost, budget)
             done += sweeps
-            if ok or done >= max_sweeps:
+            if ok or done + 1 >= max_sweeps:  # a correction needs a fine sweep after it
                 return v, done, r, bound, ok, act
             residual = apply(v) - v
             done += 1
