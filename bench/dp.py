@@ -14,8 +14,8 @@ With ``--lateral``: the lateral solver of the D-weighted front
 (:mod:`navctl.controller.studies.dp.front`) instead, at each distance: the lattice's build
 time, one Bellman sweep (the mean of 5), one front point solved from the start values (the
 first lambda of the front, cold), and the table written from it, against the same baseline;
-each by the front's two-level cycle and by plain Anderson sweeps (``coarse_levels=0``, within
-the front's sweep budget), so that the two solve times are a ratio measured in one run.
+each by the front's two-level cycle and by plain Anderson sweeps (``coarse_levels=0``), so
+that the two solve times are a ratio measured in one run.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def lateral_rows(distance: float, base: float) -> list[dict[str, object]]:
         for _ in range(5):
             values = apply(values)
         sweep_s = (time.perf_counter() - began) / 5
-        solution = problem.solve(tol_s=front.TOL_S, max_sweeps=setup.max_sweeps)
+        solution = problem.solve(tol_s=front.TOL_S)
         began = time.perf_counter()
         written = table(problem, solution, "bench", "bench", {},
                         window_um=setup.window_um)

@@ -35,15 +35,13 @@ class Setup:
     the tables cover inside it (µm behind the start, past the target, from the line), the
     weights lambda (1/µm^2) of the shipped front, and (T s, D µm) of the T-optimal table
     measured in docs/policies.md (seed 7, 1200 runs): the reference point of
-    :func:`lambda_for`; and the sweeps a weight may take before it stops short of
-    :data:`TOL_S`, with the error bounds it reached."""
+    :func:`lambda_for`."""
 
     distance_um: float
     grid: LateralGrid
     window_um: tuple[float, float, float]
     lambdas: tuple[float, ...]
     reference: tuple[float, float]
-    max_sweeps: int = 20000
 
 
 #: At 100 µm runs stray about twice as far from the line as at 30 µm, and the walls and the
@@ -109,7 +107,7 @@ def solve(distance_um: float, weights_y2: Sequence[float], settings: EnsembleSet
     points: list[FrontPoint] = []
     for weight in sorted(weights_y2):
         problem = LateralProblem(distance_um, grid, settings, weight_y2=weight)
-        solution = problem.solve(tol_s=TOL_S, max_sweeps=setup.max_sweeps)
+        solution = problem.solve(tol_s=TOL_S)
         name = names(distance_um, weight)
         description = (f"the dp policy of E[T + {weight:g} sum y^2 dt] at l = "
                        f"{distance_um:g} µm (lateral lattice {grid.label()})")

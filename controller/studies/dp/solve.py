@@ -159,7 +159,7 @@ def _solve_lateral(objective: Objective, settings: EnsembleSettings, name: str,
         log(f"optimize: dp on the lateral lattice {grid.label()} "
             f"({math.prod(problem.shape)} nodes), lambda = {weight_y2:.4g} /µm² for "
             f"--weight-d {objective.weight_d:g}")
-    solution = problem.solve(tol_s=front.TOL_S, max_sweeps=setup.max_sweeps)
+    solution = problem.solve(tol_s=front.TOL_S)
     level = Level(grid, problem.shape, [solution.start_value_s], solution.sweeps,
                   solution.error_bound_s, solution.converged, problem.build_s,
                   solution.solve_s)
