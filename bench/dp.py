@@ -57,7 +57,7 @@ def lateral_rows(distance: float, base: float) -> list[dict[str, object]]:
     from navctl.controller.studies.dp.lateral import LateralProblem, table
 
     setup = front.setup_for(distance)
-    weight = setup.lambdas[0] if setup.lambdas else 0.01
+    weight = 0.01  # a point of the 30 µm front
     grid = setup.grid
     rows: list[dict[str, object]] = []
     for levels, kind in ((1, "two-level"), (0, "plain Anderson")):

@@ -4,7 +4,7 @@ ensemble on 1 and 2 Dask workers, each against a baseline measured in the same r
     python bench/policy.py [--repeats 5] [--out bench/results/policy.json]
 
 * lookup: one decision of the live loop (``speed_one``) with a shipped 4-axis table
-  (front-30um-w40), against OnOff's and MinDev's laws on the same inputs;
+  (front-100um-w600), against OnOff's and MinDev's laws on the same inputs;
 * kernel: particle-steps per second of the ensemble with the table against OnOff 63
   (600 runs at 30 µm, in-process, every core);
 * Dask: one study (8 conditions of 600 runs of MinDev at 30 µm, 24 tasks) on a LocalCluster of
@@ -43,7 +43,7 @@ from navctl.controller.studies.ensemble import (  # noqa: E402
 from navctl.strategies import StrategyParams, get_strategy  # noqa: E402
 from navctl.strategies.policy import Policy  # noqa: E402
 
-POLICY = "front-30um-w40"
+POLICY = "front-100um-w600"
 
 
 def lookup_us(decide, inputs) -> float:

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from navctl.controller.policy_files import write_policy
+from navctl.controller.policy_files import read_policy, write_policy
 from navctl.controller.studies.dp import solve as dp
 from navctl.controller.studies.dp.lateral import (
     CYCLE_SWEEPS,
@@ -275,3 +275,21 @@ def test_the_front_solves_each_weight_in_order_to_a_named_table():
         assert p.table.trained["weights"] == {"y2_per_um2": p.weight_y2}
     # a weight on y^2 only adds cost: its value is above that of T alone
     assert points[1].solution.start_value_s > points[0].solution.start_value_s
+
+
+def test_the_report_writes_the_fronts_tables_and_removes_those_of_other_weights(tmp_path,
+                                                                                monkeypatch):
+    from navctl.controller.studies.dp import front
+    from navctl.controller.studies.policy_report import solve_dp_front
+
+    monkeypatch.setattr(front, "SETUPS", {DISTANCE_UM: front.Setup(
+        DISTANCE_UM, SMALL, (2.0, 2.0, 4.0), (0.5,), (100.0, 1.0))})
+    for stale in ("dpfront-6um-l0.2", "dpfront-60um-l0.2", "front-6um-w10"):
+        (tmp_path / f"{stale}.json").write_text("{}")
+    logged: list[str] = []
+    records = dict(solve_dp_front(tmp_path, [DISTANCE_UM], logged.append, SETTINGS))
+    assert [r["name"] for r in records["6"]["points"]] == ["dpfront-6um-l0.5"]
+    assert sorted(p.stem for p in tmp_path.iterdir()) == [
+        "dpfront-60um-l0.2", "dpfront-6um-l0.5", "front-6um-w10"]  # only 6 µm's dp tables
+    assert read_policy(str(tmp_path / "dpfront-6um-l0.5.json")).name == "dpfront-6um-l0.5"
+    assert any("dpfront-6um-l0.2 removed" in line for line in logged)

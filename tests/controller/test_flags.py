@@ -91,7 +91,7 @@ def values_for(key: str) -> st.SearchStrategy[Any]:
     base = field(key).annotation
     text = st.text(st.characters(codec="utf-8", exclude_categories=("Cs", "Cc")), max_size=12)
     if "str" in str(base):
-        return st.one_of(text, st.sampled_from(["", "onoff", "policy:front-30um-w40",
+        return st.one_of(text, st.sampled_from(["", "onoff", "policy:front-100um-w600",
                                                 "policy:nope", "sim", "opencv:0", "loop://"]))
     numbers = st.one_of(st.floats(allow_nan=True, allow_infinity=True),
                         st.floats(-1e6, 1e6), st.integers(-10**6, 10**6),

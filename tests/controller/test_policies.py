@@ -105,7 +105,7 @@ def test_the_shipped_policies_load_and_name_their_provenance():
             table.trained), name
 
 
-@pytest.mark.parametrize("name", ["optimal-30um", "front-30um-w400"])
+@pytest.mark.parametrize("name", ["optimal-30um", "front-100um-w600"])
 def test_the_live_loop_with_a_shipped_policy_reaches_the_target_and_replays(capsys, tmp_path,
                                                                           name):
     result, _ = run_small(record=tmp_path, strategy={"name": f"policy:{name}"},

@@ -9,6 +9,7 @@ import pytest
 
 from navctl.controller.output import run_parsed
 from navctl.controller.studies.policy_report import (
+    NOT_SHIPPED,
     Point,
     bellman_agrees,
     dominates,
@@ -58,6 +59,20 @@ def test_the_goal_of_the_cem_tables_against_the_dp_front(t_s, met):
     assert f"{100 * (t_s / 790 - 1):+.1f} %" in verdict["by"]
 
 
+def test_without_a_cem_table_in_the_dp_fronts_range_the_goal_says_which_were_dropped():
+    paper = [point("onoff 63°", 723.0, 4.7, "sweep"), point("onoff 32°", 1200.0, 3.0, "sweep"),
+             point("mindev", 2000.0, 2.6, "paper")]
+    outside = point("front-30um-w2000", 1500.0, 2.2)  # below the dp front's range of D
+    verdict = next(g for g in goals(30.0, [*DP, outside, *paper])
+                   if g["goal"].startswith("every cem table"))
+    assert verdict["met"] and verdict["policy"] is None
+    dropped = [n for n in NOT_SHIPPED if n.startswith("front-30um-")]
+    assert "2.70-3.80 µm" in verdict["by"] and dropped
+    assert all(n in verdict["by"] for n in dropped)
+    assert not any(g["goal"].startswith("every cem table") for g in goals(30.0, [outside,
+                                                                               *paper]))
+
+
 def test_dp_front_solves_the_distances_asked_and_refuses_one_without_weights(tmp_path, capsys):
     from navctl.controller.studies.dp import front
 
@@ -89,9 +104,9 @@ def test_a_dp_table_whose_bellman_value_disagrees_with_its_runs_is_not_the_dp_fr
         return p
 
     good = checked(point("dpfront-30um-l0.01", 720.0, 3.8), 870.0, 850.0, 0.5)
-    assert bellman_agrees(good)  # 20 s apart: within 0.5 s + 3 SE
-    bad = checked(point("dpfront-30um-l0.1", 860.0, 2.7), 1000.0, 900.0, 30.0)
-    assert not bellman_agrees(bad)  # 100 s apart: over 30 s + 3 SE
+    assert bellman_agrees(good)  # 20 s apart: within 0.5 s + 1 % + 3 SE
+    bad = checked(point("dpfront-30um-l0.1", 860.0, 2.7), 1000.0, 900.0, 21.0)
+    assert not bellman_agrees(bad)  # 100 s apart: over 21 s + 9 s + 3 SE
     middle = point("front-30um-w100", 800.0, 3.25)
     assert dp_gap(middle, [middle, good, bad]) is None  # one dp point left: no front
-    assert bellman_agrees(checked(point("dpfront-30um-l0.1", 860.0, 2.7), 1000.0, 900.0, 41.0))
+    assert bellman_agrees(checked(point("dpfront-30um-l0.1", 860.0, 2.7), 1000.0, 900.0, 32.0))

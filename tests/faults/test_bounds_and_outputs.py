@@ -223,10 +223,10 @@ def test_a_scheduler_that_answers_garbage_is_one_line(tmp_path):
 
 
 def test_the_summary_of_a_policy_run_names_no_alpha0(capsys):
-    assert main(["--strategy", "policy:front-30um-w40", "--distance", "6"]) == 0
+    assert main(["--strategy", "policy:front-100um-w600", "--distance", "6"]) == 0
     row = next(line for line in capsys.readouterr().err.splitlines()
                if line.startswith("strategy"))
-    assert "alpha0" not in row and "policy:front-30um-w40" in row
+    assert "alpha0" not in row and "policy:front-100um-w600" in row
 
 
 def test_a_micromanager_configuration_that_fails_to_load_exits_cleanly_every_time(tmp_path):

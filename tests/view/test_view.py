@@ -205,10 +205,10 @@ def test_the_frame_appears_with_the_detection_drawn_to_scale(browser, steering):
 
 
 def test_the_panel_names_a_policy(browser, start_run):
-    run = start_run("--max-duration", "60", "--strategy", "policy:front-30um-w40")
+    run = start_run("--max-duration", "60", "--strategy", "policy:front-100um-w600")
     page = open_page(browser, run)
     page.wait_for_function("document.getElementById('panel').innerText.includes('policy')")
-    assert "policy front-30um-w40" in page.locator("#panel").inner_text()
+    assert "policy front-100um-w600" in page.locator("#panel").inner_text()
     page.close()
 
 

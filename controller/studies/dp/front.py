@@ -50,12 +50,18 @@ class Setup:
 #: J 2676 +- 34 s against it; lambda 0.0015 measured 2716 +- 40 s against 2317 s. With walls
 #: at 30 µm and a 24 µm window (32.6 M nodes): lambda 0.003 2570 +- 29 s against 2559 s,
 #: lambda 0.0015 2382 +- 26 s against 2389 s (seed 7, 1200 runs; /tmp/w/wide.py, jc2.py).
+#: At 30 µm, walls 14 µm out made the Bellman value 0.7 % low (lambda 0.01: 857.7 s against
+#: 863.6 s with walls at 20 µm), and its table's measured J 2.2 % above it (876 +- 5 s; with
+#: walls at 20 µm 871 +- 5 s, 0.9 % above; seed 7, 19200 runs). The weights are where the cem
+#: tables were, so that a dp table is measured at each one's D, and at 30 µm 0.003 for the fast
+#: end: it dominates OnOff 63° (T 697.5 +- 3.5 s, D 4.36 µm against 708.9 +- 3.5 s, 4.60 µm),
+#: which lambda 0.005 did not (711 +- 4 s, 4.14 µm) (/tmp/w/walls.py, prec.py, fast.py).
 SETUPS = {30.0: Setup(30.0, LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0,
-                                        side_um=14.0), (3.0, 4.0, 8.0),
-                      (0.01, 0.03, 0.1, 0.3), (673.0, 4.93)),
+                                        side_um=20.0), (3.0, 4.0, 8.0),
+                      (0.003, 0.01, 0.02, 0.07, 0.3), (673.0, 4.93)),
           100.0: Setup(100.0, LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0,
                                           side_um=30.0), (3.0, 4.0, 24.0),
-                       (0.001, 0.003, 0.012), (2102.0, 11.88))}
+                       (0.001, 0.004, 0.012), (2102.0, 11.88))}
 #: The value iteration's error bound at which it stops (s): every value within 0.5 s, of a
 #: J of 800-5000 s whose ensemble measurement has an SE of 15-25 s (at 30 µm, from 0.05 s,
 #: it saves about a tenth of the sweeps).
