@@ -77,8 +77,8 @@ ALPHA0_SWEEP = [float(a) for a in range(40, 101, 3)]
 TRAINING_SEED = 1
 #: cem points searched (the next weight starts from them) but not shipped: dominated by a dp
 #: table (as good in T and D, > 2 SE better in one). The first two were measured in the report
-#: with 1200 runs (seed 7); the others with 19200 runs (seed 7; /tmp/w/prec.py, walls.py), the
-#: dp tables of the front solved as `--dp-front` solves them.
+#: with 1200 runs (seed 7); the others as the report measures (seed 7, 19200 runs) while they
+#: were still shipped, beside the dp tables `--dp-front` solves.
 NOT_SHIPPED = {
     "front-30um-w0": "dominated by optimal-30um: T 673 ± 13 s, D 4.93 ± 0.07 µm against "
                      "711 ± 14 s, 5.16 ± 0.07 µm (1200 runs)",

@@ -55,7 +55,7 @@ class Setup:
 #: walls at 20 µm 871 +- 5 s, 0.9 % above; seed 7, 19200 runs). The weights are where the cem
 #: tables were, so that a dp table is measured at each one's D, and at 30 µm 0.003 for the fast
 #: end: it dominates OnOff 63° (T 697.5 +- 3.5 s, D 4.36 µm against 708.9 +- 3.5 s, 4.60 µm),
-#: which lambda 0.005 did not (711 +- 4 s, 4.14 µm) (/tmp/w/walls.py, prec.py, fast.py).
+#: which lambda 0.005 did not (711 +- 4 s, 4.14 µm).
 SETUPS = {30.0: Setup(30.0, LateralGrid(0.25, 7.5, 7.5, behind_um=8.0, beyond_um=10.0,
                                         side_um=20.0), (3.0, 4.0, 8.0),
                       (0.003, 0.01, 0.02, 0.07, 0.3), (673.0, 4.93)),
