@@ -12,8 +12,8 @@ sum over the grids of ``optimize --method dp``'s levels.
 
 With ``--lateral``: the lateral solver of the D-weighted front
 (:mod:`navctl.controller.studies.dp.front`) instead, at each distance: the lattice's build
-time, one Bellman sweep (the mean of 5), one front point solved from the start values (the
-first lambda of the front, cold), and the table written from it, against the same baseline;
+time, one Bellman sweep (the mean of 5), one front point solved from the start values (lambda
+0.01, cold), and the table written from it, against the same baseline;
 each by the front's two-level cycle and by plain Anderson sweeps (``coarse_levels=0``), so
 that the two solve times are a ratio measured in one run.
 """

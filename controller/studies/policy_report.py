@@ -475,6 +475,11 @@ def goals(distance: float, points: Sequence[Point]) -> list[dict[str, Any]]:
     return out
 
 
+def not_shipped_at(distance: float) -> dict[str, str]:
+    """The entries of :data:`NOT_SHIPPED` at ``distance``: name and why."""
+    return {n: why for n, why in NOT_SHIPPED.items() if n.startswith(f"front-{distance:g}um-")}
+
+
 def cem_goal(distance: float, points: Sequence[Point]) -> list[dict[str, Any]]:
     """The goal "every cem table within 1 % in T of the dp front at its D" (none without a dp
     front); met with no cem table in the dp front's range of D, and then says which tables
@@ -486,7 +491,7 @@ def cem_goal(distance: float, points: Sequence[Point]) -> list[dict[str, Any]]:
     gaps = [(gap, p) for p in points if p.kind == "policy" and p.label.startswith("front-")
             and (gap := dp_gap(p, points)) is not None]
     if not gaps:
-        dropped = sorted(n for n in NOT_SHIPPED if n.startswith(f"front-{distance:g}um-"))
+        dropped = sorted(not_shipped_at(distance))
         return [{"goal": title, "met": True, "policy": None,
                  "by": f"no shipped cem table has its D in the dp front's range ({dp[0]:.2f}-"
                        f"{dp[-1]:.2f} µm)" + (f"; not shipped, dominated by a dp table: "
@@ -569,8 +574,7 @@ def dp_front_lines(distance: float, points: Sequence[Point],
         beaten = [(m, p.label) for p in dp if (m := dominates(p, cem)) is not None]
         lines[-1] += (f" {cem.label} is dominated by {max(beaten)[1]} (by {max(beaten)[0]:.1f}"
                       " SE)." if beaten else f" {cem.label} is not dominated by a dp table.")
-    dropped = [f"{n}, {why}" for n, why in NOT_SHIPPED.items()
-               if n.startswith(f"front-{distance:g}um-")]
+    dropped = [f"{n}, {why}" for n, why in not_shipped_at(distance).items()]
     if dropped:
         lines[-1] += (" Searched by `--optimize` but not shipped (the cem front stays only where "
                       "no dp table dominates it): " + "; ".join(dropped) + ".")

@@ -49,7 +49,7 @@ class Setup:
 #: value 36 s (1.4 %) below that with walls at 30 µm, and a table on a 14 µm window measured
 #: J 2676 +- 34 s against it; lambda 0.0015 measured 2716 +- 40 s against 2317 s. With walls
 #: at 30 µm and a 24 µm window (32.6 M nodes): lambda 0.003 2570 +- 29 s against 2559 s,
-#: lambda 0.0015 2382 +- 26 s against 2389 s (seed 7, 1200 runs; /tmp/w/wide.py, jc2.py).
+#: lambda 0.0015 2382 +- 26 s against 2389 s (seed 7, 1200 runs).
 #: At 30 µm, walls 14 µm out made the Bellman value 0.7 % low (lambda 0.01: 857.7 s against
 #: 863.6 s with walls at 20 µm), and its table's measured J 2.2 % above it (876 +- 5 s; with
 #: walls at 20 µm 871 +- 5 s, 0.9 % above; seed 7, 19200 runs). The weights are where the cem

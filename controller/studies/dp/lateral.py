@@ -52,7 +52,7 @@ COARSE_TOL_S = 1.0
 #: (each 1/16 of a fine one). Plain Anderson sweeps leave a smooth error that falls slowly
 #: (at 100 µm it stalled near a residual of 0.01 s for 600 sweeps); the coarse lattice, whose
 #: steps are COARSE_DT_FACTOR as long, removes most of it per correction. Measured with the
-#: front's lattices and TOL_S (/tmp/w/mg.py, the prototype of this cycle): at 30 µm, lambda
+#: front's lattices and TOL_S, with a prototype of this cycle: at 30 µm, lambda
 #: 0.01, 95 sweeps and 38 s (620 sweeps plain; 50 + 200 took 164 sweeps and 63 s, 10 + 50 88
 #: and 33 s); at 100 µm, lambda 0.003, 158 sweeps and 221 s (50 + 200: 215 sweeps, 233 s),
 #: where 450 plain sweeps had left every value within 72 s.
