@@ -3,8 +3,17 @@
 from __future__ import annotations
 
 import atexit
+import os
 import shutil
 import tempfile
+
+# numba's OpenMP threads spin while they wait for work. The suite runs in two processes (xdist)
+# on CI's two shared cores, each with two numba threads: when both run a parallel kernel, each
+# one's waiting threads spin on the cores the other needs. Measured on the three dp test files
+# with -n 2: more than 400 s (stopped) with the default, 27 s with passive threads, 21 s with
+# one numba thread each. Set before numba loads its OpenMP library, and inherited by the
+# commands the tests start.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numpy as np
 import pytest

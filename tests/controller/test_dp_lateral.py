@@ -90,6 +90,27 @@ def test_value_iteration_converges_and_agrees_with_the_polar_solver(problem, sol
         assert ok and solved.start_value_s <= cone + 1e-6
 
 
+def test_the_bellman_sweep_is_the_minimum_over_each_actions_own_sweep(problem):
+    # T V = min over actions a of T_a V, node by node, and its actions are the argmin: the
+    # kernel's two paths (every action free; one action a node) are the same operator
+    rng = np.random.default_rng(3)
+    v = 50.0 + 10.0 * rng.random(problem.shape)
+    apply, act = problem.operator(problem.costs)
+    best = apply(v).copy()
+    per_action = []
+    for a in range(len(problem.speeds)):
+        apply_a, _ = problem.operator(problem.costs, np.full(problem.shape, a, np.int64))
+        per_action.append(apply_a(v))
+    stacked = np.stack(per_action)
+    assert np.allclose(best, stacked.min(axis=0), rtol=0, atol=1e-9)
+    assert np.array_equal(act, stacked.argmin(axis=0))
+    # a result stays valid through the next call (the operator writes two arrays in turn)
+    first = apply(v)
+    kept = first.copy()
+    apply(2.0 * v)
+    assert np.array_equal(first, kept)
+
+
 def test_the_coarse_start_is_near_the_fixed_point_and_leads_to_the_same_one(problem, solved):
     start = problem.coarse_start()
     assert start.shape == problem.shape

@@ -244,16 +244,24 @@ class LateralProblem:
     def operator(self, costs: FloatArray, fixed: IntArray | None = None
                  ) -> tuple[Any, IntArray]:
         """T (the Bellman operator, or the policy ``fixed``'s) as a function of V, and the array
-        it writes its minimising actions to."""
-        fixed_arr = np.full(self.shape, -1, np.int64) if fixed is None else fixed
+        it writes its minimising actions to.
+
+        The function writes into two arrays of its own, in turn (a fresh array of this size a
+        sweep cost as much as a fifth of the sweep, in page faults): a result stays valid
+        through the next call, and is overwritten by the one after, which is all that
+        :func:`anderson` and :meth:`iterate` keep of it."""
+        fixed_arr = np.full((1, 1, 1, 1), -1, np.int64) if fixed is None else fixed
+        by_action = np.ascontiguousarray(costs.transpose(0, 1, 3, 2))  # the kernel's layout
         w = np.empty((self.phi_w.shape[0], *self.shape))
         act = np.zeros(self.shape, np.int64)
+        outs = [np.empty(self.shape), np.empty(self.shape)]
 
         def apply(v: FloatArray) -> FloatArray:
-            out = np.empty(self.shape)
+            outs.reverse()
+            out = outs[0]
             kernel.rotate(np.ascontiguousarray(v), self.mask, self.phi_w, self.psi_w, w)
-            kernel.bellman(w, costs, self.classes, fixed_arr, self.x_lo, self.x_w, self.y_lo,
-                           self.y_w, out, act)
+            kernel.bellman(w, by_action, self.classes, fixed_arr, self.x_lo, self.x_w,
+                           self.y_lo, self.y_w, out, act)
             return out
 
         return apply, act
