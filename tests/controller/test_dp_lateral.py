@@ -19,6 +19,7 @@ from navctl.controller.studies.dp.lateral import (
     CYCLE_SWEEPS,
     LateralGrid,
     LateralProblem,
+    _coarsen,
     _interpolate,
     table,
 )
@@ -184,6 +185,40 @@ def test_interpolation_is_linear_between_nodes_periodic_or_held_at_the_ends():
     # periodic over 4: past 3.5 towards 4.5 (= 0.5) the value goes back from 3.5 to 0.5
     wrapped = _interpolate(values, 1, src, dst, 4.0)
     assert np.allclose(wrapped[0], [1.25, 0.75, 1.0, 3.25, 2.75])
+
+
+def _coarsen_by_recounting(values, edges, max_cells):
+    """The lossy merge counted from scratch, pair by pair, before every merge: the most alike
+    pair (fewest differing cells per cell of a slab; the first axis, then the first pair, of
+    equals) loses its second slab."""
+    edges = [np.asarray(e, np.float64) for e in edges]
+    while values.size > max_cells:
+        scores = [(np.count_nonzero(np.take(values, i, axis) != np.take(values, i + 1, axis))
+                   / (values.size / values.shape[axis]), axis, i)
+                  for axis in range(values.ndim) if values.shape[axis] > 2
+                  for i in range(values.shape[axis] - 1)]
+        if not scores:
+            break
+        _, axis, i = min(scores)
+        values = np.delete(values, i + 1, axis)
+        edges[axis] = np.delete(edges[axis], i + 1)
+    return values, edges
+
+
+def test_the_lossy_merge_keeps_its_counts_as_counting_again_would():
+    # the kept-up-to-date counts choose the same merges as counting every pair again, on
+    # arrays of every rank, density and budget, ties included (0/1 arrays have many)
+    rng = np.random.default_rng(11)
+    for _ in range(150):
+        shape = tuple(int(n) for n in rng.integers(1, 8, size=rng.integers(1, 5)))
+        values = (rng.random(shape) < rng.random()).astype(np.float64)
+        edges = [np.arange(n + 1, dtype=np.float64) for n in shape]
+        budget = int(rng.integers(1, max(2, values.size)))
+        expected, expected_edges = _coarsen_by_recounting(values, edges, budget)
+        merged, merged_edges = _coarsen(values, edges, budget)
+        assert np.array_equal(merged, expected)
+        assert all(np.array_equal(a, b) for a, b in zip(merged_edges, expected_edges,
+                                                        strict=True))
 
 
 def test_a_weight_on_the_offset_buys_less_deviation_for_more_time():

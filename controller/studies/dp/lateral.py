@@ -408,28 +408,48 @@ def _merge_runs(values: NDArray[Any], edges: FloatArray, axis: int
     return np.take(values, keep, axis), new_edges
 
 
+def _pair_counts(values: NDArray[Any], axis: int) -> IntArray:
+    """The number of differing cells between each pair of adjacent slabs along ``axis``."""
+    moved = np.moveaxis(values, axis, 0)
+    return np.asarray(np.count_nonzero(moved[1:] != moved[:-1],
+                                       axis=tuple(range(1, values.ndim))), np.int64)
+
+
 def _coarsen(values: NDArray[Any], edges: list[FloatArray], max_cells: int
              ) -> tuple[NDArray[Any], list[FloatArray]]:
     """Merge adjacent slabs, on whichever axis they are most alike (the fewest differing cells
     per cell of the slab; the merged slab keeps the first's values), until the array has at
-    most ``max_cells`` cells: the lossy step, used only when the exact merge does not fit."""
+    most ``max_cells`` cells: the lossy step, used only when the exact merge does not fit.
+
+    The counts of differing cells are kept up to date, not counted again after each merge:
+    merging slab i + 1 into slab i on one axis replaces that axis's two pairs around it by the
+    pair (i, i + 2), and takes the cells of slab i + 1 out of every other axis's counts."""
     edges = [np.asarray(e, np.float64) for e in edges]
+    counts = [_pair_counts(values, axis) for axis in range(values.ndim)]
     while values.size > max_cells:
         best: tuple[float, int, int] | None = None
         for axis in range(values.ndim):
             if values.shape[axis] <= 2:
                 continue
-            moved = np.moveaxis(values, axis, 0)
-            differing = np.count_nonzero(moved[1:] != moved[:-1], axis=tuple(
-                range(1, values.ndim))) / (values.size / values.shape[axis])
+            differing = counts[axis] / (values.size / values.shape[axis])
             i = int(np.argmin(differing))
             if best is None or differing[i] < best[0]:
                 best = (float(differing[i]), axis, i)
         if best is None:
             break
         _, axis, i = best
+        gone = np.take(values, [i + 1], axis)
+        for other in range(values.ndim):
+            if other != axis:
+                counts[other] = counts[other] - _pair_counts(gone, other)
         values = np.delete(values, i + 1, axis)
         edges[axis] = np.delete(edges[axis], i + 1)
+        c = counts[axis]
+        if i + 1 < len(c):  # slab i + 2 is now slab i + 1, beside slab i
+            joined = np.count_nonzero(np.take(values, i, axis) != np.take(values, i + 1, axis))
+            counts[axis] = np.concatenate([c[:i], [joined], c[i + 2:]])
+        else:
+            counts[axis] = c[:i]
     return values, edges
 
 
