@@ -40,7 +40,9 @@ def _reflect(i, n):  # type: ignore[no-untyped-def]
 
 
 #: Rows of x that :func:`rotate` takes at a time: a block of every orientation's rows (48 x 12
-#: x 2 x 80 doubles on the front's 30 µm lattice, 0.7 MB) stays in cache for both passes.
+#: x 4 x 80 doubles on the front's 30 µm lattice, 1.5 MB) stays in cache for both passes.
+#: Measured on both front lattices: 2 and 8 rows as fast, 1 row 10-15 % slower, and a whole
+#: plane at a time (before) twice as slow.
 ROTATE_ROWS = 4
 
 

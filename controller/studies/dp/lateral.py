@@ -247,7 +247,7 @@ class LateralProblem:
         it writes its minimising actions to.
 
         The function writes into two arrays of its own, in turn (a fresh array of this size a
-        sweep cost as much as a fifth of the sweep, in page faults): a result stays valid
+        sweep cost about a seventh of the sweep, in page faults): a result stays valid
         through the next call, and is overwritten by the one after, which is all that
         :func:`anderson` and :meth:`iterate` keep of it."""
         fixed_arr = np.full((1, 1, 1, 1), -1, np.int64) if fixed is None else fixed
