@@ -446,8 +446,8 @@ def _coarsen(values: NDArray[Any], edges: list[FloatArray], max_cells: int
         edges[axis] = np.delete(edges[axis], i + 1)
         c = counts[axis]
         if i + 1 < len(c):  # slab i + 2 is now slab i + 1, beside slab i
-            joined = np.count_nonzero(np.take(values, i, axis) != np.take(values, i + 1, axis))
-            counts[axis] = np.concatenate([c[:i], [joined], c[i + 2:]])
+            joined = _pair_counts(np.take(values, [i, i + 1], axis), axis)
+            counts[axis] = np.concatenate([c[:i], joined, c[i + 2:]])
         else:
             counts[axis] = c[:i]
     return values, edges
